@@ -1,0 +1,62 @@
+//! One observation of the scene: the camera frame and its heightmap, made by a [`Perception`]
+//! that holds the calibrated camera and the heightmap projector.
+
+use opg_common::config::SimConfig;
+
+use crate::sim::camera::{Camera, CameraFrame};
+use crate::sim::error::SimError;
+use crate::sim::heightmap::{Heightmap, HeightmapProjector};
+use crate::sim::masks::{object_masks, ObjectMasks};
+use crate::sim::world::Simulator;
+
+/// The sensor side of the simulator.
+#[derive(Debug, Clone)]
+pub struct Perception {
+    /// The RGB-D camera.
+    pub camera: Camera,
+    /// Point cloud → heightmap.
+    pub projector: HeightmapProjector,
+}
+
+/// A camera frame with its heightmap.
+#[derive(Debug, Clone)]
+pub struct Observation {
+    /// RGB-D and object ids.
+    pub frame: CameraFrame,
+    /// Colour, height and ids over the workspace grid.
+    pub heightmap: Heightmap,
+}
+
+impl Perception {
+    /// Camera and projector from the configuration.
+    pub fn new(config: &SimConfig) -> Self {
+        Perception {
+            camera: Camera::new(&config.camera),
+            projector: HeightmapProjector::new(&config.workspace, &config.heightmap),
+        }
+    }
+
+    /// Renders the scene and projects it onto the heightmap.
+    pub fn observe(&self, sim: &Simulator) -> Observation {
+        let frame = self.camera.render(sim);
+        let heightmap = self.projector.project(&self.camera, &frame);
+        Observation { frame, heightmap }
+    }
+
+    /// All masks of one object in this observation.
+    pub fn masks(
+        &self,
+        sim: &Simulator,
+        obs: &Observation,
+        index: usize,
+    ) -> Result<ObjectMasks, SimError> {
+        object_masks(
+            sim,
+            &self.camera,
+            &self.projector,
+            &obs.frame,
+            &obs.heightmap,
+            index,
+        )
+    }
+}

@@ -1,0 +1,578 @@
+//! The configuration schema: one TOML document, one struct per section, every field documented
+//! with its default. `configs/default.toml` mirrors [`Config::default`] (a test holds them
+//! together) and is embedded in every binary; `--config FILE` replaces it, and fields a file
+//! leaves out take their defaults.
+//!
+//! Loading is two steps, as the conventions ask: serde parses the raw document
+//! (`deny_unknown_fields`, so a misspelt key is an error naming it), then [`Config::validate`]
+//! checks the rules serde cannot express and names the field and the rule it broke.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::ConfigError;
+
+/// The embedded default profile (`configs/default.toml`).
+pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../configs/default.toml");
+
+/// The whole configuration of an OPG run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Run identity and reproducibility.
+    pub run: RunConfig,
+    /// The clutter simulator (DESIGN §4).
+    pub sim: SimConfig,
+}
+
+/// Run identity and reproducibility.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    /// Name of the run, used for the run directory and in logs. Default "opg".
+    pub name: String,
+    /// Master seed; every random stream of the run derives from it. Default 0.
+    pub seed: u64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        Self {
+            name: "opg".into(),
+            seed: 0,
+        }
+    }
+}
+
+/// The simulator: workspace, physics, scenes, camera, heightmap and primitives.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// The workspace box in world coordinates (metres, z up, table top at z = 0).
+    pub workspace: WorkspaceConfig,
+    /// Rigid-body physics (rapier3d).
+    pub physics: PhysicsConfig,
+    /// When the scene counts as at rest.
+    pub settle: SettleConfig,
+    /// Random scenes: how objects are dropped.
+    pub drop: DropConfig,
+    /// The fixed RGB-D camera.
+    pub camera: CameraConfig,
+    /// The orthographic heightmap grid.
+    pub heightmap: HeightmapConfig,
+    /// The push primitive.
+    pub push: PushConfig,
+    /// The grasp primitive.
+    pub grasp: GraspConfig,
+}
+
+/// The workspace box. Objects whose centre leaves it leave the scene.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorkspaceConfig {
+    /// x range in metres. Default [-0.724, -0.276].
+    pub x: [f32; 2],
+    /// y range in metres. Default [-0.224, 0.224].
+    pub y: [f32; 2],
+    /// z range in metres (table top at 0). Default [0.0, 0.4].
+    pub z: [f32; 2],
+}
+
+impl Default for WorkspaceConfig {
+    fn default() -> Self {
+        Self {
+            x: [-0.724, -0.276],
+            y: [-0.224, 0.224],
+            z: [0.0, 0.4],
+        }
+    }
+}
+
+/// Rigid-body physics parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhysicsConfig {
+    /// Simulation rate in steps per second. Default 240.
+    pub timestep_hz: f32,
+    /// rapier's length unit: the typical object size, which scales its tolerances. Default 0.05.
+    pub length_unit: f32,
+    /// Solver iterations per step. Default 4.
+    pub solver_iterations: u32,
+    /// Friction coefficient of the blocks. Default 0.6.
+    pub object_friction: f32,
+    /// Friction coefficient of the table. Default 0.5.
+    pub table_friction: f32,
+    /// Density of the blocks in kg/m³ (wood-like). Default 700.
+    pub object_density: f32,
+}
+
+impl Default for PhysicsConfig {
+    fn default() -> Self {
+        Self {
+            timestep_hz: 240.0,
+            length_unit: 0.05,
+            solver_iterations: 4,
+            object_friction: 0.6,
+            table_friction: 0.5,
+            object_density: 700.0,
+        }
+    }
+}
+
+/// Settle detection: the scene is at rest when every object is asleep or slower than the
+/// thresholds for `quiet_steps` consecutive steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SettleConfig {
+    /// Linear speed below which an object counts as still, m/s. Default 0.005.
+    pub linear_speed: f32,
+    /// Angular speed below which an object counts as still, rad/s. Default 0.05.
+    pub angular_speed: f32,
+    /// Consecutive still steps required. Default 6.
+    pub quiet_steps: u32,
+    /// Give up waiting after this much simulated time, s. Default 3.0.
+    pub max_seconds: f32,
+}
+
+impl Default for SettleConfig {
+    fn default() -> Self {
+        Self {
+            linear_speed: 0.005,
+            angular_speed: 0.05,
+            quiet_steps: 6,
+            max_seconds: 3.0,
+        }
+    }
+}
+
+/// Random scenes: objects are dropped one by one and each is let settle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DropConfig {
+    /// Drop positions are drawn inside the workspace shrunk by this margin, m. Default 0.1.
+    pub margin: f32,
+    /// Height of the dropped object's centre, m. Default 0.15.
+    pub height: f32,
+    /// Longest wait for one dropped object to come to rest, s. Default 1.0.
+    pub max_seconds_per_object: f32,
+}
+
+impl Default for DropConfig {
+    fn default() -> Self {
+        Self {
+            margin: 0.1,
+            height: 0.15,
+            max_seconds_per_object: 1.0,
+        }
+    }
+}
+
+/// The fixed RGB-D camera: pinhole intrinsics and a look-at pose in world coordinates.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraConfig {
+    /// Image width in pixels. Default 640.
+    pub width: u32,
+    /// Image height in pixels. Default 480.
+    pub height: u32,
+    /// Focal length along x in pixels. Default 618.62.
+    pub fx: f32,
+    /// Focal length along y in pixels. Default 618.62.
+    pub fy: f32,
+    /// Principal point x in pixels. Default 320.
+    pub cx: f32,
+    /// Principal point y in pixels. Default 240.
+    pub cy: f32,
+    /// Camera centre in world coordinates, m. Default [-0.5, 0.0, 0.65]: straight above the
+    /// workspace centre, high enough that the 480-pixel side sees the whole 0.448 m workspace.
+    pub eye: [f32; 3],
+    /// The point the optical axis passes through, m. Default [-0.5, 0.0, 0.0].
+    pub look_at: [f32; 3],
+    /// World direction that appears as "up" in the image. Default [1.0, 0.0, 0.0].
+    pub up: [f32; 3],
+    /// Farthest depth the sensor reports, m; beyond it depth is 0 (no return). Default 2.0.
+    pub max_depth: f32,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            width: 640,
+            height: 480,
+            fx: 618.62,
+            fy: 618.62,
+            cx: 320.0,
+            cy: 240.0,
+            eye: [-0.5, 0.0, 0.65],
+            look_at: [-0.5, 0.0, 0.0],
+            up: [1.0, 0.0, 0.0],
+            max_depth: 2.0,
+        }
+    }
+}
+
+/// The orthographic heightmap over the workspace.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeightmapConfig {
+    /// Cell size in metres; the workspace is 0.448 m square, so 0.002 gives 224 × 224. Default 0.002.
+    pub resolution: f32,
+}
+
+impl Default for HeightmapConfig {
+    fn default() -> Self {
+        Self { resolution: 0.002 }
+    }
+}
+
+/// The push primitive: a closed gripper tip lowered next to the chosen pixel and moved along θ.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PushConfig {
+    /// Push length along the rotation angle, m. Default 0.10.
+    pub length: f32,
+    /// The tip starts this far above the local surface, m. Default 0.10.
+    pub approach_height: f32,
+    /// Width of the closed fingertip (square footprint side), m. Default 0.02.
+    pub tip_width: f32,
+    /// Height of the fingertip, m. Default 0.05.
+    pub tip_height: f32,
+    /// Gap kept between the tip and the surface below it, m. Default 0.003.
+    pub clearance: f32,
+    /// Tip speed while pushing, m/s. Default 0.25.
+    pub speed: f32,
+}
+
+impl Default for PushConfig {
+    fn default() -> Self {
+        Self {
+            length: 0.10,
+            approach_height: 0.10,
+            tip_width: 0.02,
+            tip_height: 0.05,
+            clearance: 0.003,
+            speed: 0.25,
+        }
+    }
+}
+
+/// The grasp primitive: an RG2-like parallel-jaw gripper.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraspConfig {
+    /// Distance between the open finger pads, m. Default 0.085.
+    pub opening: f32,
+    /// Finger width across the closing axis, m. Default 0.02.
+    pub finger_width: f32,
+    /// Finger thickness along the closing axis, m. Default 0.008.
+    pub finger_thickness: f32,
+    /// Finger length (vertical), m. Default 0.05.
+    pub finger_length: f32,
+    /// The gripper starts this far above the local surface, m. Default 0.15.
+    pub approach_height: f32,
+    /// Fingertips go this far below the local surface height, m. Default 0.04.
+    pub depth_below_surface: f32,
+    /// ... but never lower than this above the table, m. Default 0.02.
+    pub min_tip_height: f32,
+    /// Closing force limit of each finger motor, N. Default 40.
+    pub max_force: f32,
+    /// Finger closing speed, m/s. Default 0.25.
+    pub close_speed: f32,
+    /// Friction coefficient of the finger pads. Default 2.0.
+    pub finger_friction: f32,
+    /// How far the gripper lifts after closing, m. Default 0.15.
+    pub lift_height: f32,
+    /// Lift speed, m/s. Default 0.5.
+    pub lift_speed: f32,
+    /// Seconds held at the top before the outcome is read. Default 0.1.
+    pub hold_seconds: f32,
+}
+
+impl Default for GraspConfig {
+    fn default() -> Self {
+        Self {
+            opening: 0.085,
+            finger_width: 0.02,
+            finger_thickness: 0.008,
+            finger_length: 0.05,
+            approach_height: 0.15,
+            depth_below_surface: 0.04,
+            min_tip_height: 0.02,
+            max_force: 40.0,
+            close_speed: 0.25,
+            finger_friction: 2.0,
+            lift_height: 0.15,
+            lift_speed: 0.5,
+            hold_seconds: 0.1,
+        }
+    }
+}
+
+impl Config {
+    /// The embedded default profile, parsed and validated.
+    pub fn embedded_default() -> Self {
+        Self::from_toml_str(DEFAULT_CONFIG_TOML, "configs/default.toml (embedded)")
+            .expect("the embedded default config is valid (checked by a test)")
+    }
+
+    /// Parses and validates a TOML document; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        config.validate().map_err(|e| e.with_origin(origin))?;
+        Ok(config)
+    }
+
+    /// Reads, parses and validates a TOML file.
+    pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// The configuration as TOML, as `--print-config` shows it.
+    pub fn to_toml_string(&self) -> String {
+        let mut value = toml::Value::try_from(self).expect("the config schema serialises to TOML");
+        shortest_f32_floats(&mut value);
+        toml::to_string_pretty(&value).expect("a TOML value prints")
+    }
+
+    /// Checks every rule serde cannot express. The error names the field and the rule.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let mut v = Validator::default();
+        if self.run.name.trim().is_empty() {
+            v.fail("run.name", "must not be empty");
+        }
+        let s = &self.sim;
+        for (name, range) in [
+            ("sim.workspace.x", s.workspace.x),
+            ("sim.workspace.y", s.workspace.y),
+            ("sim.workspace.z", s.workspace.z),
+        ] {
+            v.finite(name, &range);
+            if range[0] >= range[1] || range.iter().any(|x| x.is_nan()) {
+                v.fail(name, "must be [min, max] with min < max");
+            }
+        }
+        if (s.workspace.x[1] - s.workspace.x[0] - (s.workspace.y[1] - s.workspace.y[0])).abs()
+            > 1e-4
+        {
+            v.fail(
+                "sim.workspace",
+                "x and y extents must be equal (the heightmap is square)",
+            );
+        }
+        v.positive("sim.physics.timestep_hz", s.physics.timestep_hz);
+        v.positive("sim.physics.length_unit", s.physics.length_unit);
+        if s.physics.solver_iterations == 0 {
+            v.fail("sim.physics.solver_iterations", "must be at least 1");
+        }
+        v.non_negative("sim.physics.object_friction", s.physics.object_friction);
+        v.non_negative("sim.physics.table_friction", s.physics.table_friction);
+        v.positive("sim.physics.object_density", s.physics.object_density);
+        v.positive("sim.settle.linear_speed", s.settle.linear_speed);
+        v.positive("sim.settle.angular_speed", s.settle.angular_speed);
+        if s.settle.quiet_steps == 0 {
+            v.fail("sim.settle.quiet_steps", "must be at least 1");
+        }
+        v.positive("sim.settle.max_seconds", s.settle.max_seconds);
+        v.non_negative("sim.drop.margin", s.drop.margin);
+        let half_x = (s.workspace.x[1] - s.workspace.x[0]) / 2.0;
+        if s.drop.margin >= half_x {
+            v.fail(
+                "sim.drop.margin",
+                "must be smaller than half the workspace width",
+            );
+        }
+        v.positive("sim.drop.height", s.drop.height);
+        v.positive(
+            "sim.drop.max_seconds_per_object",
+            s.drop.max_seconds_per_object,
+        );
+        let c = &s.camera;
+        if c.width == 0 || c.width > 8192 {
+            v.fail("sim.camera.width", "must be in 1..=8192");
+        }
+        if c.height == 0 || c.height > 8192 {
+            v.fail("sim.camera.height", "must be in 1..=8192");
+        }
+        v.positive("sim.camera.fx", c.fx);
+        v.positive("sim.camera.fy", c.fy);
+        v.finite("sim.camera.cx", &[c.cx]);
+        v.finite("sim.camera.cy", &[c.cy]);
+        v.finite("sim.camera.eye", &c.eye);
+        v.finite("sim.camera.look_at", &c.look_at);
+        v.finite("sim.camera.up", &c.up);
+        v.positive("sim.camera.max_depth", c.max_depth);
+        let view = sub(c.look_at, c.eye);
+        if norm(view) < 1e-6 {
+            v.fail("sim.camera.look_at", "must differ from sim.camera.eye");
+        } else if norm(cross(view, c.up)) < 1e-6 * norm(view) * norm(c.up).max(1e-12) {
+            v.fail(
+                "sim.camera.up",
+                "must not be parallel to the viewing direction",
+            );
+        }
+        v.positive("sim.heightmap.resolution", s.heightmap.resolution);
+        let cells = (s.workspace.x[1] - s.workspace.x[0]) / s.heightmap.resolution;
+        if s.heightmap.resolution > 0.0 && !(1.0..=4096.0).contains(&cells) {
+            v.fail(
+                "sim.heightmap.resolution",
+                "must give between 1 and 4096 cells across the workspace",
+            );
+        }
+        let p = &s.push;
+        v.positive("sim.push.length", p.length);
+        v.positive("sim.push.approach_height", p.approach_height);
+        v.positive("sim.push.tip_width", p.tip_width);
+        v.positive("sim.push.tip_height", p.tip_height);
+        v.non_negative("sim.push.clearance", p.clearance);
+        v.positive("sim.push.speed", p.speed);
+        let g = &s.grasp;
+        v.positive("sim.grasp.opening", g.opening);
+        v.positive("sim.grasp.finger_width", g.finger_width);
+        v.positive("sim.grasp.finger_thickness", g.finger_thickness);
+        v.positive("sim.grasp.finger_length", g.finger_length);
+        v.positive("sim.grasp.approach_height", g.approach_height);
+        v.non_negative("sim.grasp.depth_below_surface", g.depth_below_surface);
+        v.non_negative("sim.grasp.min_tip_height", g.min_tip_height);
+        v.positive("sim.grasp.max_force", g.max_force);
+        v.positive("sim.grasp.close_speed", g.close_speed);
+        v.non_negative("sim.grasp.finger_friction", g.finger_friction);
+        v.positive("sim.grasp.lift_height", g.lift_height);
+        v.positive("sim.grasp.lift_speed", g.lift_speed);
+        v.non_negative("sim.grasp.hold_seconds", g.hold_seconds);
+        v.finish()
+    }
+}
+
+/// Collects the first broken rule; later checks are skipped once one failed.
+#[derive(Default)]
+struct Validator {
+    first: Option<ConfigError>,
+}
+
+impl Validator {
+    fn fail(&mut self, field: &str, rule: &str) {
+        if self.first.is_none() {
+            self.first = Some(ConfigError::Invalid {
+                origin: String::new(),
+                field: field.to_string(),
+                rule: rule.to_string(),
+            });
+        }
+    }
+    fn finite(&mut self, field: &str, values: &[f32]) {
+        if values.iter().any(|x| !x.is_finite()) {
+            self.fail(field, "must be finite");
+        }
+    }
+    fn positive(&mut self, field: &str, value: f32) {
+        if !(value.is_finite() && value > 0.0) {
+            self.fail(field, "must be a finite number > 0");
+        }
+    }
+    fn non_negative(&mut self, field: &str, value: f32) {
+        if !(value.is_finite() && value >= 0.0) {
+            self.fail(field, "must be a finite number >= 0");
+        }
+    }
+    fn finish(self) -> Result<(), ConfigError> {
+        self.first.map_or(Ok(()), Err)
+    }
+}
+
+/// Every float of the schema is an `f32`; serde widens it to `f64` (618.62 would print as
+/// 618.6199951171875). Re-reading each through `f32`'s shortest decimal form prints what the
+/// user wrote.
+fn shortest_f32_floats(value: &mut toml::Value) {
+    match value {
+        toml::Value::Float(x) => {
+            *x = (*x as f32)
+                .to_string()
+                .parse()
+                .expect("an f32 prints as a parseable decimal");
+        }
+        toml::Value::Array(items) => items.iter_mut().for_each(shortest_f32_floats),
+        toml::Value::Table(table) => table.iter_mut().for_each(|(_, v)| shortest_f32_floats(v)),
+        _ => {}
+    }
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+fn norm(a: [f32; 3]) -> f32 {
+    (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn embedded_default_mirrors_the_code_defaults() {
+        let parsed = Config::from_toml_str(DEFAULT_CONFIG_TOML, "default.toml").unwrap();
+        assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn print_config_round_trips() {
+        let c = Config::default();
+        let printed = c.to_toml_string();
+        let again = Config::from_toml_str(&printed, "printed").unwrap();
+        assert_eq!(again, c);
+        assert!(printed.contains("fx = 618.62\n"), "{printed}");
+    }
+
+    #[test]
+    fn unknown_field_is_named() {
+        let err = Config::from_toml_str("[sim.camera]\nfocal = 3.0\n", "bad.toml").unwrap_err();
+        let msg = err.to_string();
+        assert!(msg.contains("bad.toml") && msg.contains("focal"), "{msg}");
+    }
+
+    #[test]
+    fn broken_rule_names_field_and_rule() {
+        let err = Config::from_toml_str("[sim.camera]\nfx = -1.0\n", "bad.toml").unwrap_err();
+        match &err {
+            ConfigError::Invalid {
+                field,
+                rule,
+                origin,
+            } => {
+                assert_eq!(field, "sim.camera.fx");
+                assert!(rule.contains("> 0"));
+                assert_eq!(origin, "bad.toml");
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        let err =
+            Config::from_toml_str("[sim.workspace]\nx = [0.1, -0.1]\n", "w.toml").unwrap_err();
+        assert!(err.to_string().contains("sim.workspace.x"), "{err}");
+    }
+
+    #[test]
+    fn partial_file_takes_defaults_for_the_rest() {
+        let c = Config::from_toml_str("[run]\nseed = 7\n", "partial.toml").unwrap();
+        assert_eq!(c.run.seed, 7);
+        assert_eq!(c.sim, SimConfig::default());
+    }
+
+    #[test]
+    fn wrong_type_is_a_parse_error_naming_the_key() {
+        let err = Config::from_toml_str("[sim.camera]\nwidth = \"wide\"\n", "t.toml").unwrap_err();
+        assert!(matches!(err, ConfigError::Parse { .. }));
+        assert!(err.to_string().contains("width"), "{err}");
+    }
+}

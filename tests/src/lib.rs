@@ -1,0 +1,32 @@
+//! # opg-integration-tests
+//!
+//! Tests that run the OPG binaries as separate processes, the way a user or `opg-launch` does.
+//! The binaries are found beside the test executable in the cargo target directory, so
+//! `scripts/test.sh` builds them (`cargo build --workspace --bins`) before running the tests.
+//!
+//! # Layout
+//! - [`binary`]: locating a built binary.
+
+use std::path::PathBuf;
+
+/// Path of a workspace binary built in the same profile as the running test.
+pub fn binary(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> → target/<profile>/<name>
+    let dir = exe
+        .parent()
+        .and_then(|d| d.parent())
+        .expect("target/<profile>");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} is not built; run `cargo build --workspace --bins` in the same profile first (scripts/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+/// The repository's `data/` folder.
+pub fn data_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data")
+}

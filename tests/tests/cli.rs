@@ -1,0 +1,327 @@
+//! The binaries as a user runs them: opg-sim render/step on every shipped case, bad input
+//! exiting 2 with a message naming what is wrong, and the config flags of every binary.
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use opg_integration_tests::{binary, data_dir};
+use serde_json::Value;
+
+fn run(bin: &str, args: &[&str]) -> Output {
+    Command::new(binary(bin))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+fn read_json(path: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+const RENDER_FILES: [&str; 8] = [
+    "rgb.png",
+    "depth.png",
+    "visible.png",
+    "amodal.png",
+    "hm_color.png",
+    "hm_depth.png",
+    "hm_amodal.png",
+    "scene.json",
+];
+
+#[test]
+fn render_random_30_most_occluded_writes_every_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("render");
+    let o = run(
+        "opg-sim",
+        &[
+            "render",
+            "--objects",
+            "30",
+            "--seed",
+            "11",
+            "--target",
+            "most-occluded",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    for f in RENDER_FILES {
+        assert!(out.join(f).metadata().unwrap().len() > 0, "{f} missing");
+    }
+    let scene = read_json(&out.join("scene.json"));
+    let occ = scene["occlusion_ratio"].as_f64().unwrap();
+    assert!(occ > 0.0 && occ < 1.0, "occlusion {occ}");
+    assert!(scene["amodal_pixels"].as_u64().unwrap() >= scene["visible_pixels"].as_u64().unwrap());
+    assert!(
+        scene["heightmap"]["amodal_pixels"].as_u64().unwrap()
+            >= scene["heightmap"]["visible_pixels"].as_u64().unwrap()
+    );
+    let objects = scene["objects"].as_array().unwrap();
+    assert_eq!(objects.len(), 30);
+    assert!(objects[0]["mesh"].as_str().unwrap().ends_with(".obj"));
+    assert_eq!(objects[0]["pose"]["position"].as_array().unwrap().len(), 3);
+    // Most occluded: no other partly visible object is more occluded than the target.
+    let target = scene["target"].as_u64().unwrap() as usize;
+    for s in scene["occlusion"].as_array().unwrap() {
+        if s["visible_pixels"].as_u64().unwrap() > 0 {
+            assert!(
+                s["occlusion_ratio"].as_f64().unwrap() <= occ + 1e-6,
+                "object {} is more occluded than target {target}",
+                s["index"]
+            );
+        }
+    }
+}
+
+#[test]
+fn render_works_on_every_shipped_case() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut count = 0;
+    for sub in ["gti/preset", "vpg/test-cases"] {
+        for entry in std::fs::read_dir(data_dir().join(sub)).unwrap() {
+            let path = entry.unwrap().path();
+            let out = dir.path().join(path.file_stem().unwrap());
+            let o = run(
+                "opg-sim",
+                &[
+                    "render",
+                    "--case",
+                    path.to_str().unwrap(),
+                    "--out",
+                    out.to_str().unwrap(),
+                ],
+            );
+            assert!(o.status.success(), "{}: {}", path.display(), stderr(&o));
+            let scene = read_json(&out.join("scene.json"));
+            assert!(
+                scene["amodal_pixels"].as_u64().unwrap()
+                    >= scene["visible_pixels"].as_u64().unwrap()
+            );
+            if sub == "gti/preset" {
+                // A GTI preset's target is its one non-block object.
+                let t = scene["target"].as_u64().unwrap() as usize;
+                assert_ne!(scene["objects"][t]["label"], "block", "{}", path.display());
+            }
+            count += 1;
+        }
+    }
+    assert_eq!(count, 23);
+}
+
+#[test]
+fn step_grasps_an_isolated_cube_and_reports_the_outcome() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = dir.path().join("one-cube.txt");
+    std::fs::write(&case, "red 4.obj -0.5 0.0 0.0255 0 0 0\n").unwrap();
+    let out = dir.path().join("step");
+    // x = -0.5 → column 112; y = 0 → row 112.
+    let o = run(
+        "opg-sim",
+        &[
+            "step",
+            "--case",
+            case.to_str().unwrap(),
+            "--action",
+            "grasp",
+            "--pixel",
+            "112,112",
+            "--rotation",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let outcome = read_json(&out.join("outcome.json"));
+    assert_eq!(outcome["grasped"], 0);
+    assert_eq!(outcome["target_grasped"], true);
+    for f in RENDER_FILES {
+        assert!(out.join(f).exists(), "{f} missing after step");
+    }
+    let scene = read_json(&out.join("scene.json"));
+    assert_eq!(scene["in_scene"], 0);
+    assert_eq!(scene["objects"][0]["status"], "grasped");
+}
+
+#[test]
+fn malformed_case_file_exits_2_naming_file_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = dir.path().join("bad-case.txt");
+    std::fs::write(
+        &case,
+        "block 4.obj -0.5 0.0 0.0255 0 0 0\nred 4.obj -0.5 zero 0.0255 0 0 0\n",
+    )
+    .unwrap();
+    let o = run(
+        "opg-sim",
+        &[
+            "render",
+            "--case",
+            case.to_str().unwrap(),
+            "--out",
+            dir.path().join("o").to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    let msg = stderr(&o);
+    assert!(
+        msg.contains("bad-case.txt:2") && msg.contains("`y`"),
+        "{msg}"
+    );
+
+    let missing = run(
+        "opg-sim",
+        &["render", "--case", "/nonexistent/case.txt", "--out", "x"],
+    );
+    assert_eq!(missing.status.code(), Some(2), "{}", stderr(&missing));
+}
+
+#[test]
+fn malformed_flags_exit_2() {
+    for args in [
+        vec!["render", "--objects", "30", "--case", "x.txt", "--out", "o"], // both sources
+        vec!["render", "--out", "o"],                                       // no source
+        vec!["render", "--objects", "zero", "--out", "o"],
+        vec![
+            "step",
+            "--objects",
+            "3",
+            "--action",
+            "poke",
+            "--pixel",
+            "1,1",
+            "--rotation",
+            "0",
+            "--out",
+            "o",
+        ],
+        vec![
+            "step",
+            "--objects",
+            "3",
+            "--action",
+            "push",
+            "--pixel",
+            "1;1",
+            "--rotation",
+            "0",
+            "--out",
+            "o",
+        ],
+        vec![
+            "step",
+            "--objects",
+            "3",
+            "--action",
+            "push",
+            "--pixel",
+            "1,1",
+            "--rotation",
+            "16",
+            "--out",
+            "o",
+        ],
+        vec![
+            "render",
+            "--objects",
+            "3",
+            "--target",
+            "biggest",
+            "--out",
+            "o",
+        ],
+    ] {
+        let o = run("opg-sim", &args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+    }
+    // A pixel outside the heightmap is caught after parsing, still as bad input.
+    let dir = tempfile::tempdir().unwrap();
+    let o = run(
+        "opg-sim",
+        &[
+            "step",
+            "--objects",
+            "3",
+            "--action",
+            "push",
+            "--pixel",
+            "224,5",
+            "--rotation",
+            "0",
+            "--out",
+            dir.path().to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("(224, 5)"), "{}", stderr(&o));
+}
+
+#[test]
+fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[sim.camera]\nfx = -3.0\n").unwrap();
+    let unknown = dir.path().join("unknown.toml");
+    std::fs::write(&unknown, "[sim]\nfriction = 1.0\n").unwrap();
+    for bin in ["opg-sim", "opg-learner", "opg-launch"] {
+        let o = run(bin, &["--print-config"]);
+        assert!(o.status.success(), "{bin}: {}", stderr(&o));
+        let printed = String::from_utf8(o.stdout).unwrap();
+        assert!(
+            printed.contains("[sim.camera]") && printed.contains("fx = 618.62"),
+            "{bin}: {printed}"
+        );
+
+        let o = run(bin, &["--config", bad.to_str().unwrap(), "--print-config"]);
+        assert_eq!(o.status.code(), Some(2), "{bin}");
+        assert!(
+            stderr(&o).contains("sim.camera.fx"),
+            "{bin}: {}",
+            stderr(&o)
+        );
+
+        let o = run(
+            bin,
+            &["--config", unknown.to_str().unwrap(), "--print-config"],
+        );
+        assert_eq!(o.status.code(), Some(2), "{bin}");
+        assert!(stderr(&o).contains("friction"), "{bin}: {}", stderr(&o));
+    }
+    // A printed config is a valid config.
+    let printed = run("opg-sim", &["--print-config"]).stdout;
+    let file = dir.path().join("printed.toml");
+    std::fs::write(&file, printed).unwrap();
+    let o = run(
+        "opg-sim",
+        &["--config", file.to_str().unwrap(), "--print-config"],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn learner_links_libtorch_without_a_library_path() {
+    let o = Command::new(binary("opg-learner"))
+        .arg("info")
+        .env_remove("LD_LIBRARY_PATH")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(report["check_sum"], 64.0);
+}
+
+#[test]
+fn launch_explains_that_training_is_not_built_yet() {
+    let o = run("opg-launch", &["--actors", "2"]);
+    assert_eq!(o.status.code(), Some(3));
+    assert!(stderr(&o).contains("2 actor(s)"), "{}", stderr(&o));
+    let o = run("opg-launch", &["--actors", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+}
