@@ -63,6 +63,8 @@ opg_env() {
     # binaries' run path, so no LD_LIBRARY_PATH is needed to run them.
     export LIBTORCH="$torch_dir"
     unset LIBTORCH_USE_PYTORCH
-    # Deps compiled once per machine and shared by clones (clone-local crates still rebuild).
-    export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$OPG_CACHE/cargo-target}"
+    # The build stays in the clone's own target/ (override with CARGO_TARGET_DIR). A target
+    # folder shared by clones was tried and dropped: cargo fingerprints workspace crates by
+    # relative path, so one clone would reuse artifacts that carry another clone's paths.
+    export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$PWD/target}"
 }

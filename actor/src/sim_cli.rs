@@ -24,7 +24,7 @@ use crate::sim::mesh::MeshLibrary;
 use crate::sim::primitives::rotation_angle;
 use crate::sim::{
     load_case, Action, Observation, Palette, Perception, Primitive, SimError, Simulator,
-    TargetSelection, NO_OBJECT, ROTATIONS,
+    TargetSelection, ROTATIONS,
 };
 
 /// `opg-sim`: the OPG clutter simulator from the command line.
@@ -390,7 +390,6 @@ fn write_scene(
         }
         Err(e) => return Err(e.into()),
     }
-    scene["visible_ids_in_view"] = json!(f.ids.iter().filter(|&&i| i != NO_OBJECT).count());
     write_json(&out.join("scene.json"), &scene)
 }
 
@@ -464,7 +463,7 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
         }
         let target = visible[rng.random_range(0..visible.len())];
         let t = Instant::now();
-        let m = perception.masks(&sim, &obs, target)?;
+        perception.masks(&sim, &obs, target)?;
         masks.push(ms_since(t));
         let p = sim.pose(target)?.position;
         let rotation = rng.random_range(0..ROTATIONS);
@@ -488,7 +487,6 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
                 y.clamp(ws.y[0] + eps, ws.y[1] - eps),
             )
             .expect("clamped into the workspace");
-        let _ = m;
         let action = Action {
             primitive: primitive_kind,
             row,

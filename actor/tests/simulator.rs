@@ -15,8 +15,10 @@ fn config() -> SimConfig {
     opg_common::Config::embedded_default().sim
 }
 
+/// Read at run time so the test never carries the path of the checkout that compiled it.
 fn data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data")
+    PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo"))
+        .join("../data")
 }
 
 fn spec(mesh: &str, position: [f32; 3], rotation: Quat) -> ObjectSpec {
@@ -29,6 +31,11 @@ fn spec(mesh: &str, position: [f32; 3], rotation: Quat) -> ObjectSpec {
             rotation,
         },
     }
+}
+
+/// A 5 cm cube resting at the workspace centre.
+fn cube_at_centre() -> ObjectSpec {
+    spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)
 }
 
 fn settled_scene(specs: &[ObjectSpec]) -> (Simulator, Perception, Observation) {
@@ -68,8 +75,7 @@ fn act(
 
 #[test]
 fn grasp_centred_on_an_isolated_cube_across_it_succeeds() {
-    let (mut sim, perception, obs) =
-        settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
     let out = act(
         &mut sim,
         &perception,
@@ -96,8 +102,7 @@ fn rotation_along(v: Vec3) -> usize {
 
 #[test]
 fn grasp_on_empty_table_fails() {
-    let (mut sim, perception, obs) =
-        settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
     let out = act(
         &mut sim,
         &perception,
@@ -156,8 +161,7 @@ fn arch_grasp_fails_along_its_length_and_succeeds_across_it() {
 #[test]
 fn push_into_a_cube_moves_it_along_the_push() {
     for rotation in [0usize, 4, 6] {
-        let (mut sim, perception, obs) =
-            settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+        let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
         let theta = opg_actor::sim::primitives::rotation_angle(rotation);
         let dir = Vec3::new(theta.cos(), theta.sin(), 0.0);
         let before = sim.pose(0).unwrap().position;
@@ -189,8 +193,7 @@ fn push_into_a_cube_moves_it_along_the_push() {
 
 #[test]
 fn push_through_empty_space_moves_nothing() {
-    let (mut sim, perception, obs) =
-        settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
     let out = act(
         &mut sim,
         &perception,
@@ -209,7 +212,7 @@ fn push_through_empty_space_moves_nothing() {
 
 #[test]
 fn one_cube_heightmap_has_the_right_footprint_and_height() {
-    let (_, _, obs) = settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+    let (_, _, obs) = settled_scene(&[cube_at_centre()]);
     let hm = &obs.heightmap;
     let n = hm.size;
     assert_eq!(n, 224);
@@ -248,8 +251,7 @@ fn one_cube_heightmap_has_the_right_footprint_and_height() {
 
 #[test]
 fn isolated_object_is_not_occluded_and_amodal_contains_visible() {
-    let (sim, perception, obs) =
-        settled_scene(&[spec("4.obj", [-0.5, 0.0, 0.0251], Quat::IDENTITY)]);
+    let (sim, perception, obs) = settled_scene(&[cube_at_centre()]);
     let m = perception.masks(&sim, &obs, 0).unwrap();
     assert!(m.occlusion_ratio < 0.01, "{}", m.occlusion_ratio);
     assert!(m.visible_camera.count() > 1000);

@@ -26,7 +26,9 @@ pub fn binary(name: &str) -> PathBuf {
     path
 }
 
-/// The repository's `data/` folder.
+/// The repository's `data/` folder. Read at run time (cargo sets the variable when it runs
+/// tests) so a test binary never carries the path of the checkout that compiled it.
 pub fn data_dir() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../data")
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
+    PathBuf::from(manifest).join("../data")
 }

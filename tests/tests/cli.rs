@@ -186,58 +186,16 @@ fn malformed_case_file_exits_2_naming_file_line_and_field() {
 #[test]
 fn malformed_flags_exit_2() {
     for args in [
-        vec!["render", "--objects", "30", "--case", "x.txt", "--out", "o"], // both sources
-        vec!["render", "--out", "o"],                                       // no source
-        vec!["render", "--objects", "zero", "--out", "o"],
-        vec![
-            "step",
-            "--objects",
-            "3",
-            "--action",
-            "poke",
-            "--pixel",
-            "1,1",
-            "--rotation",
-            "0",
-            "--out",
-            "o",
-        ],
-        vec![
-            "step",
-            "--objects",
-            "3",
-            "--action",
-            "push",
-            "--pixel",
-            "1;1",
-            "--rotation",
-            "0",
-            "--out",
-            "o",
-        ],
-        vec![
-            "step",
-            "--objects",
-            "3",
-            "--action",
-            "push",
-            "--pixel",
-            "1,1",
-            "--rotation",
-            "16",
-            "--out",
-            "o",
-        ],
-        vec![
-            "render",
-            "--objects",
-            "3",
-            "--target",
-            "biggest",
-            "--out",
-            "o",
-        ],
+        "render --objects 30 --case x.txt --out o", // both scene sources
+        "render --out o",                           // no scene source
+        "render --objects zero --out o",
+        "step --objects 3 --action poke --pixel 1,1 --rotation 0 --out o",
+        "step --objects 3 --action push --pixel 1;1 --rotation 0 --out o",
+        "step --objects 3 --action push --pixel 1,1 --rotation 16 --out o",
+        "render --objects 3 --target biggest --out o",
+        "", // no subcommand
     ] {
+        let args: Vec<&str> = args.split_whitespace().collect();
         let o = run("opg-sim", &args);
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
     }
