@@ -165,8 +165,9 @@ fn push_into_a_cube_moves_it_along_the_push() {
         let theta = opg_actor::sim::primitives::rotation_angle(rotation);
         let dir = Vec3::new(theta.cos(), theta.sin(), 0.0);
         let before = sim.pose(0).unwrap().position;
-        // Start 5 cm before the cube centre (2.5 cm before its face), push 10 cm through it.
-        let start = before - dir * 0.05;
+        // Start 6 cm before the cube centre (2.5 cm before its face when square on, 1.5 cm
+        // before its edge on the diagonal), push 10 cm through it.
+        let start = before - dir * 0.06;
         let out = act(
             &mut sim,
             &perception,
@@ -437,4 +438,67 @@ fn objects_pushed_out_of_the_workspace_leave_the_scene() {
     assert_eq!(out.left_workspace, vec![0], "{out:?}");
     assert_eq!(sim.in_scene().count(), 0);
     assert!(sim.pose(0).is_err());
+}
+
+/// Centroid (world x, y) and the rotation index across the narrow side of an object's
+/// footprint in the heightmap (principal axes of its visible cells).
+fn footprint_grasp(perception: &Perception, obs: &Observation, index: usize) -> ([f32; 2], usize) {
+    let hm = &obs.heightmap;
+    let cells: Vec<(f32, f32)> = (0..hm.size * hm.size)
+        .filter(|&k| hm.ids[k] == index as u16)
+        .map(|k| {
+            let (x, y) = perception
+                .projector
+                .cell_center(k / hm.size, k % hm.size)
+                .unwrap();
+            (x, y)
+        })
+        .collect();
+    assert!(!cells.is_empty(), "object {index} is not visible");
+    let n = cells.len() as f32;
+    let (mx, my) = cells
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / n, b + y / n));
+    let (mut sxx, mut syy, mut sxy) = (0f32, 0f32, 0f32);
+    for (x, y) in &cells {
+        sxx += (x - mx) * (x - mx);
+        syy += (y - my) * (y - my);
+        sxy += (x - mx) * (y - my);
+    }
+    // Major axis angle; the grasp closes across it.
+    let major = 0.5 * (2.0 * sxy).atan2(sxx - syy);
+    let minor = major + std::f32::consts::FRAC_PI_2;
+    (
+        [mx, my],
+        rotation_along(Vec3::new(minor.cos(), minor.sin(), 0.0)),
+    )
+}
+
+#[test]
+fn every_block_lying_alone_can_be_grasped_across_its_narrow_side() {
+    let cfg = config();
+    let lib = MeshLibrary::get();
+    let mut failures = Vec::new();
+    for m in 0..lib.len() {
+        for seed in 0..3u64 {
+            // Drop the block alone with a seeded orientation and let it come to rest.
+            let mut sim = Simulator::random(&cfg, 1, Palette::Vpg, seed).unwrap();
+            let mut spec = sim.objects()[0].spec.clone();
+            spec.mesh = opg_actor::sim::mesh::MeshId(m as u8);
+            spec.pose.position = Vec3::new(-0.5, 0.0, 0.1);
+            sim = Simulator::from_specs(&cfg, &[spec]).unwrap();
+            sim.settle();
+            let perception = Perception::new(&cfg);
+            let obs = perception.observe(&sim);
+            let (xy, rotation) = footprint_grasp(&perception, &obs, 0);
+            let out = act(&mut sim, &perception, &obs, Primitive::Grasp, xy, rotation);
+            if out.grasped != Some(0) {
+                failures.push(format!(
+                    "{} seed {seed}: {out:?}",
+                    lib.mesh(opg_actor::sim::mesh::MeshId(m as u8)).name
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
 }

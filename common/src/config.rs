@@ -97,6 +97,9 @@ pub struct PhysicsConfig {
     pub length_unit: f32,
     /// Solver iterations per step. Default 4.
     pub solver_iterations: u32,
+    /// Natural frequency of rapier's contact constraints, Hz. rapier's default (30) lets a
+    /// 40 N gripper squeeze its fingers through a 2.5 cm block; 60 holds. Default 60.
+    pub contact_natural_frequency: f32,
     /// Friction coefficient of the blocks. Default 0.6.
     pub object_friction: f32,
     /// Friction coefficient of the table. Default 0.5.
@@ -111,6 +114,7 @@ impl Default for PhysicsConfig {
             timestep_hz: 240.0,
             length_unit: 0.05,
             solver_iterations: 4,
+            contact_natural_frequency: 60.0,
             object_friction: 0.6,
             table_friction: 0.5,
             object_density: 700.0,
@@ -269,10 +273,13 @@ pub struct GraspConfig {
     pub finger_length: f32,
     /// The gripper starts this far above the local surface, m. Default 0.15.
     pub approach_height: f32,
-    /// Fingertips go this far below the local surface height, m. Default 0.04.
+    /// The grasp point (the middle of the finger pads, VPG's grasp position) goes this far
+    /// below the local surface height, m. Default 0.04.
     pub depth_below_surface: f32,
     /// ... but never lower than this above the table, m. Default 0.02.
-    pub min_tip_height: f32,
+    pub min_grasp_height: f32,
+    /// The fingertips reach this far below the grasp point, m. Default 0.015.
+    pub tip_below_grasp_point: f32,
     /// Closing force limit of each finger motor, N. Default 40.
     pub max_force: f32,
     /// Finger closing speed, m/s. Default 0.25.
@@ -296,7 +303,8 @@ impl Default for GraspConfig {
             finger_length: 0.05,
             approach_height: 0.15,
             depth_below_surface: 0.04,
-            min_tip_height: 0.02,
+            min_grasp_height: 0.02,
+            tip_below_grasp_point: 0.015,
             max_force: 40.0,
             close_speed: 0.25,
             finger_friction: 2.0,
@@ -370,6 +378,10 @@ impl Config {
         if s.physics.solver_iterations == 0 {
             v.fail("sim.physics.solver_iterations", "must be at least 1");
         }
+        v.positive(
+            "sim.physics.contact_natural_frequency",
+            s.physics.contact_natural_frequency,
+        );
         v.non_negative("sim.physics.object_friction", s.physics.object_friction);
         v.non_negative("sim.physics.table_friction", s.physics.table_friction);
         v.positive("sim.physics.object_density", s.physics.object_density);
@@ -438,7 +450,14 @@ impl Config {
         v.positive("sim.grasp.finger_length", g.finger_length);
         v.positive("sim.grasp.approach_height", g.approach_height);
         v.non_negative("sim.grasp.depth_below_surface", g.depth_below_surface);
-        v.non_negative("sim.grasp.min_tip_height", g.min_tip_height);
+        v.non_negative("sim.grasp.min_grasp_height", g.min_grasp_height);
+        v.non_negative("sim.grasp.tip_below_grasp_point", g.tip_below_grasp_point);
+        if g.tip_below_grasp_point >= g.finger_length {
+            v.fail(
+                "sim.grasp.tip_below_grasp_point",
+                "must be shorter than sim.grasp.finger_length",
+            );
+        }
         v.positive("sim.grasp.max_force", g.max_force);
         v.positive("sim.grasp.close_speed", g.close_speed);
         v.non_negative("sim.grasp.finger_friction", g.finger_friction);

@@ -7,9 +7,10 @@
 //!   and moved `length` along θ (end clipped to the workspace) as a kinematic body; objects
 //!   move by contact physics.
 //! - **Grasp**: an RG2-like gripper centred on the pixel with its closing axis along θ. The
-//!   open fingers are swept down from `approach_height` above the local surface towards
-//!   `local height − depth_below_surface` (not below `min_tip_height`); if they meet an object
-//!   first they stop there (landed on a neighbour). Then a kinematic palm holds two dynamic
+//!   open fingers are swept down from `approach_height` above the local surface until the grasp
+//!   point (the middle of the pads, `tip_below_grasp_point` above the tips) reaches
+//!   `local height − depth_below_surface`, not below `min_grasp_height` (VPG's rule); if they
+//!   meet an object first they stop there (landed on a neighbour). Then a kinematic palm holds two dynamic
 //!   fingers on motorised prismatic joints (force-limited), which close and are lifted.
 //!   The grasp succeeds when an object is still held between the fingers after the lift and a
 //!   short hold; that object is removed from the scene.
@@ -267,7 +268,8 @@ impl Simulator {
                 SharedShape::cuboid(finger_half.x, finger_half.y, finger_half.z),
             ),
         ]);
-        let target_bottom = table + (local - cfg.depth_below_surface).max(cfg.min_tip_height);
+        let grasp_point = (local - cfg.depth_below_surface).max(cfg.min_grasp_height);
+        let target_bottom = table + grasp_point - cfg.tip_below_grasp_point;
         let start_bottom = table + local + cfg.approach_height;
         let fall = start_bottom - target_bottom;
         let travelled = self

@@ -82,6 +82,7 @@ impl Simulator {
         params.dt = 1.0 / config.physics.timestep_hz;
         params.length_unit = config.physics.length_unit;
         params.num_solver_iterations = config.physics.solver_iterations as usize;
+        params.contact_softness.natural_frequency = config.physics.contact_natural_frequency;
         let ws = &config.workspace;
         // A table far larger than the workspace: objects pushed out stay on it until removed.
         let table = ColliderBuilder::cuboid(1.0, 1.0, 0.05)
