@@ -360,3 +360,70 @@ fn render_items(sim: &Simulator, only: Option<usize>) -> Vec<RenderItem<'_>> {
         })
         .collect()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn look_at_point_projects_to_the_principal_point_and_back() {
+        let config = CameraConfig::default();
+        let camera = Camera::new(&config);
+        let target = Vector3::from(config.look_at);
+        let (u, v, depth) = camera.project(target).unwrap();
+        assert!(
+            (u - config.cx).abs() < 1e-3 && (v - config.cy).abs() < 1e-3,
+            "({u}, {v})"
+        );
+        assert!((depth - (Vector3::from(config.eye) - target).norm()).abs() < 1e-5);
+        // Back-projecting the pixel through its centre at that depth returns to the point
+        // within half a pixel's footprint.
+        let (col, row) = (u.floor() as usize, v.floor() as usize);
+        let p = camera.back_project(row * camera.width + col, depth);
+        assert!((p - target).norm() < 0.5 * depth / config.fx * 2.0, "{p:?}");
+    }
+
+    #[test]
+    fn image_up_is_the_configured_world_direction() {
+        // Default: straight down with world +x up in the image; +x appears at smaller rows.
+        let camera = Camera::new(&CameraConfig::default());
+        let (_, v_far, _) = camera.project(Vector3::new(-0.4, 0.0, 0.0)).unwrap();
+        let (_, v_near, _) = camera.project(Vector3::new(-0.6, 0.0, 0.0)).unwrap();
+        assert!(v_far < v_near);
+        assert!(
+            camera.project(Vector3::new(-0.5, 0.0, 1.0)).is_none(),
+            "points behind the camera"
+        );
+    }
+
+    #[test]
+    fn table_fills_the_background_and_blocks_win_the_depth_test() {
+        let config = CameraConfig::default();
+        let camera = Camera::new(&config);
+        let empty = camera.rasterize(&[], true);
+        let centre = (config.cy as usize) * camera.width + config.cx as usize;
+        assert!(
+            (empty.depth[centre] - 0.65).abs() < 1e-4,
+            "table depth {}",
+            empty.depth[centre]
+        );
+        assert_eq!(empty.ids[centre], NO_OBJECT);
+        let lib = MeshLibrary::get();
+        let cube = RenderItem {
+            id: 3,
+            mesh: lib.mesh(lib.find("4.obj").unwrap()),
+            pose: Pose {
+                position: rapier3d::math::Vector::new(-0.5, 0.0, 0.025),
+                rotation: Default::default(),
+            },
+            color: [10, 200, 10],
+        };
+        let frame = camera.rasterize(&[cube], true);
+        assert_eq!(frame.ids[centre], 3);
+        assert!(
+            (frame.depth[centre] - 0.60).abs() < 1e-3,
+            "cube top depth {}",
+            frame.depth[centre]
+        );
+    }
+}

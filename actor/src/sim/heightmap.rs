@@ -165,3 +165,27 @@ impl Heightmap {
         best
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cells_follow_the_design_convention() {
+        let p = HeightmapProjector::new(&WorkspaceConfig::default(), &HeightmapConfig::default());
+        assert_eq!(p.size(), 224);
+        // (row, col) = (⌊(y − y_min)/res⌋, ⌊(x − x_min)/res⌋)
+        assert_eq!(p.cell_of(-0.724, -0.224), Some((0, 0)));
+        assert_eq!(p.cell_of(-0.7235, -0.2205), Some((1, 0)));
+        assert_eq!(p.cell_of(-0.5, 0.0), Some((112, 111)));
+        assert_eq!(p.cell_of(-0.2761, 0.2239), Some((223, 223)));
+        assert_eq!(p.cell_of(-0.2759, 0.0), None);
+        assert_eq!(p.cell_of(-0.8, 0.0), None);
+        let (x, y) = p.cell_center(112, 111).unwrap();
+        assert!(
+            (x + 0.501).abs() < 1e-6 && (y - 0.001).abs() < 1e-6,
+            "({x}, {y})"
+        );
+        assert!(p.cell_center(224, 0).is_err());
+    }
+}

@@ -103,6 +103,13 @@ const MOVED_DEGREES: f32 = 1.0;
 const FINGER_DENSITY: f32 = 20_000.0;
 /// Extra solver iterations for the fingers' island (joint motor against contacts).
 const FINGER_EXTRA_ITERATIONS: usize = 8;
+/// Pads closer than this after the lift closed on nothing, m.
+const MIN_HELD_GAP: f32 = 0.002;
+/// A held object's centre lies within the pads' gap plus this, and at most this below the
+/// fingertips, m.
+const HELD_MARGIN: f32 = 0.01;
+/// ... and within this of the closing axis along the pads (half the longest block, 10 cm), m.
+const HELD_REACH: f32 = 0.06;
 
 impl Simulator {
     /// Executes a primitive chosen on `heightmap` (the observation the decision was made on;
@@ -337,7 +344,8 @@ impl Simulator {
             self.world.bodies[palm].set_next_kinematic_translation(palm_end);
             self.step();
         }
-        // Held: lifted at least half the lift height, between the finger pads.
+        // Held: lifted at least half the lift height, between the finger pads. Fingers that closed
+        // onto each other hold nothing, whatever rose with them.
         let palm_pose = RPose::from_parts(palm_end, rotation);
         let pads: Vec<f32> = fingers
             .iter()
@@ -349,17 +357,17 @@ impl Simulator {
             .collect();
         let gap = (pads[0] - pads[1]) - cfg.finger_thickness;
         let mut held: Option<(usize, f32)> = None;
-        if gap > 0.002 {
+        if gap > MIN_HELD_GAP {
             for (i, z0) in heights_before {
                 let p = self.pose(i).expect("in scene").position;
                 if p.z - z0 < cfg.lift_height * 0.5 {
                     continue;
                 }
                 let local = palm_pose.inverse_transform_point(p);
-                let between = local.x.abs() < gap / 2.0 + 0.01
-                    && local.y.abs() < 0.06
+                let between = local.x.abs() < gap / 2.0 + HELD_MARGIN
+                    && local.y.abs() < HELD_REACH
                     && local.z < 0.0
-                    && local.z > -cfg.finger_length - 0.05;
+                    && local.z > -cfg.finger_length - HELD_MARGIN;
                 let off_axis = local.x.hypot(local.y);
                 if between && held.is_none_or(|(_, best)| off_axis < best) {
                     held = Some((i, off_axis));
