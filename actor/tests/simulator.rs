@@ -507,14 +507,32 @@ fn every_block_lying_alone_can_be_grasped_across_its_narrow_side() {
 fn grasp_whose_finger_lands_on_a_neighbour_fails() {
     // A second cube 6 cm along the closing axis sits where the +x finger comes down
     // (fingers open to ±4.65 cm from the centre).
-    let (mut sim, perception, obs) =
-        settled_scene(&[cube_at_centre(), spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY)]);
-    let out = act(&mut sim, &perception, &obs, Primitive::Grasp, [-0.5, 0.0], 0);
+    let (mut sim, perception, obs) = settled_scene(&[
+        cube_at_centre(),
+        spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY),
+    ]);
+    let out = act(
+        &mut sim,
+        &perception,
+        &obs,
+        Primitive::Grasp,
+        [-0.5, 0.0],
+        0,
+    );
     assert!(out.blocked_on_descent, "{out:?}");
     assert_eq!(out.grasped, None, "{out:?}");
     // Across the other axis the fingers clear the neighbour and the grasp works.
-    let (mut sim, perception, obs) =
-        settled_scene(&[cube_at_centre(), spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY)]);
-    let out = act(&mut sim, &perception, &obs, Primitive::Grasp, [-0.5, 0.0], 4);
+    let (mut sim, perception, obs) = settled_scene(&[
+        cube_at_centre(),
+        spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY),
+    ]);
+    let out = act(
+        &mut sim,
+        &perception,
+        &obs,
+        Primitive::Grasp,
+        [-0.5, 0.0],
+        4,
+    );
     assert_eq!(out.grasped, Some(0), "{out:?}");
 }
