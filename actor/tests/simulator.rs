@@ -536,3 +536,34 @@ fn grasp_whose_finger_lands_on_a_neighbour_fails() {
     );
     assert_eq!(out.grasped, Some(0), "{out:?}");
 }
+
+#[test]
+fn real_heightmaps_compress_at_least_threefold_on_the_wire() {
+    use opg_common::wire::{self, Heightmaps};
+    let cfg = config();
+    let sim = Simulator::random(&cfg, 30, Palette::Vpg, 11).unwrap();
+    let perception = Perception::new(&cfg);
+    let obs = perception.observe(&sim);
+    let target = sim.in_scene().next().unwrap();
+    let m = perception.masks(&sim, &obs, target).unwrap();
+    let hm = &obs.heightmap;
+    let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
+    let planes = Heightmaps::from_parts(
+        hm.size as u16,
+        color,
+        &hm.height,
+        &m.amodal_heightmap.bits,
+        &m.visible_heightmap.bits,
+    );
+    let mut t = wire::fixtures::transition(hm.size as u16, 1, false);
+    t.state = planes.clone();
+    t.next_state = Some(planes);
+    let bytes = wire::encode_transition(&t).unwrap();
+    let ratio = 2.0 * Heightmaps::raw_len(hm.size as u16) as f64 / bytes.len() as f64;
+    eprintln!(
+        "wire bytes {} for two 224x224 states, compression {ratio:.2}x",
+        bytes.len()
+    );
+    assert!(ratio >= 3.0, "compression {ratio}");
+    assert_eq!(wire::decode_transition(&bytes).unwrap(), t);
+}
