@@ -1,12 +1,19 @@
 //! # opg-replay — owns the experience
 //!
-//! The replay service (issue #3) takes transitions from many actor processes over an iceoryx2
-//! pub-sub service, stores them compressed with byte and item capacities and FIFO eviction,
-//! samples prioritised (sum-tree) or uniform batches per primitive for the learner, takes
-//! priority updates back, rate-limits sampling against inserts, snapshots to the run directory
-//! and restores on start.
+//! The replay service takes transitions from many actor processes over an iceoryx2 pub-sub
+//! service, stores them compressed with byte and item capacities and FIFO eviction, samples
+//! prioritised (sum-tree) or uniform batches per primitive for the learner, takes priority
+//! updates back, rate-limits sampling against inserts, snapshots to the run directory and
+//! restores on start.
 //!
-//! Depends on `opg-common` only; must link neither tch nor rapier.
+//! Depends on `opg-common` (wire format, configuration) and iceoryx2; must link neither tch
+//! nor rapier.
 //!
 //! # Layout
-//! Empty until issue #3 lands: this crate is laid now so the workspace has its final shape.
+//! - [`sum_tree`]: the prefix-sum tree behind proportional sampling.
+//! - [`store`]: the ring of compressed items, samplers, priority updates.
+//! - [`rate_limiter`]: Reverb's sample-to-insert ratio.
+
+pub mod rate_limiter;
+pub mod store;
+pub mod sum_tree;

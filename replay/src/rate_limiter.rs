@@ -1,0 +1,164 @@
+//! Reverb's sample-to-insert ratio limiter: keeps the number of samples per inserted item near
+//! a target so the learner neither overfits a small buffer nor falls behind the actors.
+//!
+//! With ratio r, minimum size m and error buffer e, let diff = inserts · r − samples. Sampling
+//! waits until `inserts ≥ m` and while diff − n < r·m − e (the learner is ahead); inserting
+//! waits while diff + r > r·m + e (the actors are ahead). A ratio of 0 only enforces the
+//! minimum size.
+
+/// Whether an operation may go ahead now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Admission {
+    /// Go ahead.
+    Go,
+    /// Wait: too few items stored yet.
+    WaitForMinSize,
+    /// Wait: the other side must catch up.
+    WaitForRatio,
+}
+
+/// The limiter's state: counts of inserts and samples.
+#[derive(Debug, Clone)]
+pub struct RateLimiter {
+    min_size: u64,
+    ratio: f64,
+    error_buffer: f64,
+    inserts: u64,
+    samples: u64,
+}
+
+impl RateLimiter {
+    /// A limiter with minimum size `min_size`, target `ratio` samples per insert and tolerance
+    /// `error_buffer` samples.
+    pub fn new(min_size: u64, ratio: f64, error_buffer: f64) -> Self {
+        RateLimiter {
+            min_size,
+            ratio,
+            error_buffer,
+            inserts: 0,
+            samples: 0,
+        }
+    }
+
+    fn diff(&self) -> f64 {
+        self.inserts as f64 * self.ratio - self.samples as f64
+    }
+
+    /// May one item be inserted now?
+    pub fn can_insert(&self) -> Admission {
+        if self.ratio <= 0.0 || self.inserts < self.min_size {
+            return Admission::Go;
+        }
+        let max_diff = self.ratio * self.min_size as f64 + self.error_buffer;
+        if self.diff() + self.ratio > max_diff {
+            Admission::WaitForRatio
+        } else {
+            Admission::Go
+        }
+    }
+
+    /// May `n` items be sampled now?
+    pub fn can_sample(&self, n: u64) -> Admission {
+        if self.inserts < self.min_size {
+            return Admission::WaitForMinSize;
+        }
+        if self.ratio <= 0.0 {
+            return Admission::Go;
+        }
+        let min_diff = self.ratio * self.min_size as f64 - self.error_buffer;
+        if self.diff() - n as f64 >= min_diff {
+            Admission::Go
+        } else {
+            Admission::WaitForRatio
+        }
+    }
+
+    /// Records an insert.
+    pub fn inserted(&mut self) {
+        self.inserts += 1;
+    }
+
+    /// Records `n` sampled items.
+    pub fn sampled(&mut self, n: u64) {
+        self.samples += n;
+    }
+
+    /// Restores the counts (after a snapshot restore, inserts = items restored).
+    pub fn set_counts(&mut self, inserts: u64, samples: u64) {
+        self.inserts = inserts;
+        self.samples = samples;
+    }
+
+    /// Inserts and samples so far.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.inserts, self.samples)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_waits_for_the_minimum_size() {
+        let mut r = RateLimiter::new(10, 0.0, 1.0);
+        for _ in 0..9 {
+            r.inserted();
+        }
+        assert_eq!(r.can_sample(1), Admission::WaitForMinSize);
+        r.inserted();
+        assert_eq!(
+            r.can_sample(1000),
+            Admission::Go,
+            "ratio 0 only enforces the minimum"
+        );
+        assert_eq!(r.can_insert(), Admission::Go);
+    }
+
+    #[test]
+    fn ratio_holds_within_the_error_buffer() {
+        // 4 samples per insert, min size 10, tolerance 8 samples.
+        let mut r = RateLimiter::new(10, 4.0, 8.0);
+        for _ in 0..10 {
+            assert_eq!(r.can_insert(), Admission::Go);
+            r.inserted();
+        }
+        // diff = 40; min_diff = 32: a batch of 8 may go, the next may not.
+        assert_eq!(r.can_sample(8), Admission::Go);
+        r.sampled(8);
+        assert_eq!(r.can_sample(1), Admission::WaitForRatio);
+        // One more insert lifts diff by 4: a batch of 4 may go.
+        r.inserted();
+        assert_eq!(r.can_sample(4), Admission::Go);
+        assert_eq!(r.can_sample(5), Admission::WaitForRatio);
+        // Inserting far ahead of sampling blocks inserts: max_diff = 48.
+        let mut r = RateLimiter::new(10, 4.0, 8.0);
+        let mut inserted = 0;
+        while r.can_insert() == Admission::Go && inserted < 100 {
+            r.inserted();
+            inserted += 1;
+        }
+        assert_eq!(inserted, 12, "diff 48 reached after 12 inserts");
+        r.sampled(4);
+        assert_eq!(r.can_insert(), Admission::Go);
+    }
+
+    #[test]
+    fn sustained_alternation_keeps_the_ratio() {
+        let mut r = RateLimiter::new(5, 2.0, 16.0);
+        let (mut inserts, mut samples) = (0u64, 0u64);
+        for _ in 0..10_000 {
+            if r.can_sample(4) == Admission::Go {
+                r.sampled(4);
+                samples += 4;
+            } else if r.can_insert() == Admission::Go {
+                r.inserted();
+                inserts += 1;
+            } else {
+                panic!("deadlock at inserts {inserts}, samples {samples}");
+            }
+        }
+        let ratio = samples as f64 / inserts as f64;
+        assert!((ratio - 2.0).abs() < 0.05, "{ratio}");
+    }
+}
