@@ -13,7 +13,9 @@
 //! - [`sum_tree`]: the prefix-sum tree behind proportional sampling.
 //! - [`store`]: the ring of compressed items, samplers, priority updates.
 //! - [`rate_limiter`]: Reverb's sample-to-insert ratio.
+//! - [`snapshot`]: crash-consistent snapshots and their restore.
 
 pub mod rate_limiter;
+pub mod snapshot;
 pub mod store;
 pub mod sum_tree;

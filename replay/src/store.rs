@@ -5,6 +5,8 @@
 //! (inserts always take the next ring slot), so a priority update finds its item in O(1) and
 //! recognises one for an evicted item by the key stored in the slot.
 
+use std::sync::Arc;
+
 use opg_common::config::{ReplayConfig, SamplerKind};
 use opg_common::wire::{PrimitiveKind, TransitionMeta};
 use rand::Rng;
@@ -18,8 +20,9 @@ pub struct StoredItem {
     pub key: u64,
     /// Decoded metadata (read by replay for routing; the learner decodes the message).
     pub meta: TransitionMeta,
-    /// The message as it arrived: header, metadata, compressed heightmaps.
-    pub message: Vec<u8>,
+    /// The message as it arrived: header, metadata, compressed heightmaps. Shared, so that
+    /// sampling and snapshots do not copy it.
+    pub message: Arc<[u8]>,
     /// Its priority p (before the α exponent).
     pub priority: f64,
 }
@@ -30,7 +33,7 @@ pub struct SampledItem {
     /// Key for priority updates.
     pub key: u64,
     /// The stored message.
-    pub message: Vec<u8>,
+    pub message: Arc<[u8]>,
     /// Probability with which it was drawn from its pool.
     pub probability: f64,
     /// Importance weight (N·P)^−β normalised by the largest in the batch; 1 for uniform.
@@ -144,17 +147,16 @@ impl ReplayStore {
 
     /// Inserts a message (already validated by the codec) at the current maximum priority,
     /// evicting the oldest items while either capacity would be exceeded. Returns its key.
-    pub fn insert(&mut self, meta: TransitionMeta, message: Vec<u8>, raw_len: u64) -> u64 {
+    pub fn insert(&mut self, meta: TransitionMeta, message: Arc<[u8]>) -> u64 {
         let priority = self.max_priority;
-        self.insert_with_priority(meta, message, raw_len, priority)
+        self.insert_with_priority(meta, message, priority)
     }
 
     /// Inserts with a given priority (used when restoring a snapshot).
     pub fn insert_with_priority(
         &mut self,
         meta: TransitionMeta,
-        message: Vec<u8>,
-        raw_len: u64,
+        message: Arc<[u8]>,
         priority: f64,
     ) -> u64 {
         let size = message.len() as u64;
@@ -171,7 +173,7 @@ impl ReplayStore {
         self.count[p].set(slot, 1.0);
         self.max_priority = self.max_priority.max(priority);
         self.bytes += size;
-        self.raw_bytes += raw_len;
+        self.raw_bytes += raw_len_of(&meta);
         self.slots[slot] = Some(StoredItem {
             key,
             meta,
@@ -190,7 +192,7 @@ impl ReplayStore {
             self.priority[p].set(slot, 0.0);
             self.count[p].set(slot, 0.0);
             self.bytes -= item.message.len() as u64;
-            self.raw_bytes -= raw_len_of(&item);
+            self.raw_bytes -= raw_len_of(&item.meta);
         }
         self.head += 1;
         self.counters.evictions += 1;
@@ -304,9 +306,9 @@ impl ReplayStore {
     }
 }
 
-fn raw_len_of(item: &StoredItem) -> u64 {
-    opg_common::wire::Heightmaps::raw_len(item.meta.side) as u64
-        * (1 + item.meta.has_next_state as u64)
+/// Uncompressed heightmap bytes a message stands for.
+fn raw_len_of(meta: &TransitionMeta) -> u64 {
+    opg_common::wire::Heightmaps::raw_len(meta.side) as u64 * (1 + meta.has_next_state as u64)
 }
 
 #[cfg(test)]
@@ -326,10 +328,10 @@ mod tests {
         }
     }
 
-    fn item(seed: u64, kind: PrimitiveKind) -> (TransitionMeta, Vec<u8>) {
+    fn item(seed: u64, kind: PrimitiveKind) -> (TransitionMeta, Arc<[u8]>) {
         let mut t = fixtures::transition(16, seed, false);
         t.meta.action.primitive = kind;
-        (t.meta, encode_transition(&t).unwrap())
+        (t.meta, encode_transition(&t).unwrap().into())
     }
 
     #[test]
@@ -338,7 +340,7 @@ mod tests {
         let keys: Vec<u64> = (0..5)
             .map(|i| {
                 let (m, b) = item(i, PrimitiveKind::Push);
-                s.insert(m, b, 0)
+                s.insert(m, b)
             })
             .collect();
         assert_eq!(s.len(), 3);
@@ -348,13 +350,15 @@ mod tests {
         );
         assert_eq!(s.counters().evictions, 2);
         assert!(s.get(keys[0]).is_none());
+        let raw_one = 2 * opg_common::wire::Heightmaps::raw_len(16) as u64;
+        assert_eq!(s.raw_bytes(), 3 * raw_one, "raw bytes follow evictions");
 
         // Same-size items; the byte capacity holds two and a half.
         let size = item(0, PrimitiveKind::Grasp).1.len() as u64;
         let mut s = ReplayStore::new(&config(100, 2 * size + size / 2));
         for _ in 0..4 {
             let (m, b) = item(0, PrimitiveKind::Grasp);
-            s.insert(m, b, 0);
+            s.insert(m, b);
         }
         assert_eq!(s.len(), 2, "byte capacity holds two items");
         assert_eq!(s.bytes(), 2 * size);
@@ -368,7 +372,7 @@ mod tests {
         let keys: Vec<u64> = (0..4)
             .map(|i| {
                 let (m, b) = item(i, PrimitiveKind::Push);
-                s.insert(m, b, 0)
+                s.insert(m, b)
             })
             .collect();
         // Priorities 1, 2, 3, 4 (ε is 1e-3, α = 1).
@@ -402,11 +406,11 @@ mod tests {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
         let a = {
             let (m, b) = item(0, PrimitiveKind::Push);
-            s.insert(m, b, 0)
+            s.insert(m, b)
         };
         let b = {
             let (m, b) = item(1, PrimitiveKind::Push);
-            s.insert(m, b, 0)
+            s.insert(m, b)
         };
         s.update_priorities(&[(a, 1.0 - 1e-3), (b, 3.0 - 1e-3)]);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
@@ -425,12 +429,12 @@ mod tests {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
         let a = {
             let (m, b) = item(0, PrimitiveKind::Grasp);
-            s.insert(m, b, 0)
+            s.insert(m, b)
         };
         s.update_priorities(&[(a, 5.0)]);
         let b = {
             let (m, b) = item(1, PrimitiveKind::Grasp);
-            s.insert(m, b, 0)
+            s.insert(m, b)
         };
         assert!((s.get(b).unwrap().priority - 5.001).abs() < 1e-9);
     }
@@ -445,7 +449,7 @@ mod tests {
                 PrimitiveKind::Push
             };
             let (m, b) = item(i, kind);
-            s.insert(m, b, 0);
+            s.insert(m, b);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for kind in [PrimitiveKind::Push, PrimitiveKind::Grasp] {
@@ -464,7 +468,7 @@ mod tests {
         let keys: Vec<u64> = (0..3)
             .map(|i| {
                 let (m, b) = item(i, PrimitiveKind::Push);
-                s.insert(m, b, 0)
+                s.insert(m, b)
             })
             .collect();
         s.update_priorities(&[(keys[0], 9.0), (keys[1], f64::NAN), (99, 1.0)]);
@@ -480,7 +484,7 @@ mod tests {
         let keys: Vec<u64> = (0..4)
             .map(|i| {
                 let (m, b) = item(i, PrimitiveKind::Push);
-                s.insert(m, b, 0)
+                s.insert(m, b)
             })
             .collect();
         s.update_priorities(&[(keys[3], 100.0)]);
@@ -502,7 +506,7 @@ mod tests {
         let mut s = ReplayStore::new(&config(2, 1 << 30));
         for i in 0..10 {
             let (m, b) = item(i, PrimitiveKind::Push);
-            s.insert(m, b, 0);
+            s.insert(m, b);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for it in s.sample(100, None, &mut rng) {

@@ -1,0 +1,373 @@
+//! Crash-consistent snapshots of the store in the run directory.
+//!
+//! A snapshot is written to `<dir>/replay.snapshot.tmp`, synced, renamed over
+//! `<dir>/replay.snapshot` and the directory synced: a crash at any moment leaves either the old
+//! snapshot or the new one, never a torn file. On start the snapshot is read back with every
+//! length bounded and the CRC-32 over the whole file checked, and each message is re-validated
+//! by the wire codec. A snapshot that fails any check is renamed aside
+//! (`replay.snapshot.corrupt-<unix seconds>`), reported, and the service starts empty.
+//!
+//! ```text
+//! "OPGS" | version u16 | reserved u16 | items u64 | inserts u64 | samples u64
+//! then per item, oldest first: priority f64 | length u32 | message
+//! then CRC-32 (u32) of everything before it
+//! ```
+
+use std::fs::{self, File};
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use opg_common::wire::{decode_meta, TransitionMeta};
+
+use crate::store::ReplayStore;
+
+const MAGIC: [u8; 4] = *b"OPGS";
+const VERSION: u16 = 1;
+const HEADER_LEN: usize = 4 + 2 + 2 + 8 + 8 + 8;
+/// File name of the live snapshot inside the run directory.
+pub const SNAPSHOT_FILE: &str = "replay.snapshot";
+
+/// Why a snapshot could not be written or read.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum SnapshotError {
+    /// File system trouble.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file or directory.
+        path: String,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// The file is not a valid snapshot.
+    #[error("{path}: corrupt snapshot: {reason}")]
+    Corrupt {
+        /// The file.
+        path: String,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// Counts restored with a snapshot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct RestoredCounts {
+    /// Items restored.
+    pub items: u64,
+    /// Rate-limiter inserts at snapshot time.
+    pub inserts: u64,
+    /// Rate-limiter samples at snapshot time.
+    pub samples: u64,
+}
+
+/// What [`restore`] found.
+#[derive(Debug)]
+pub enum RestoreOutcome {
+    /// No snapshot in the directory: start empty.
+    Missing,
+    /// Restored this many items.
+    Restored(RestoredCounts),
+    /// The snapshot was corrupt; it was moved to `set_aside` and the store left empty.
+    SetAside {
+        /// What was wrong.
+        error: SnapshotError,
+        /// Where the bad file now is.
+        set_aside: PathBuf,
+    },
+}
+
+fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> SnapshotError + '_ {
+    move |source| SnapshotError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// A writer that keeps the CRC of everything written through it.
+struct CrcWriter<W: Write> {
+    inner: W,
+    crc: crc32fast::Hasher,
+}
+
+impl<W: Write> Write for CrcWriter<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.crc.update(&buf[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
+}
+
+/// The items a snapshot holds: (priority, message), oldest first. Taken from the store under
+/// its lock (cheap: messages are shared), written without it.
+pub type SnapshotItems = Vec<(f64, Arc<[u8]>)>;
+
+/// Copies what a snapshot needs out of the store.
+pub fn capture(store: &ReplayStore) -> SnapshotItems {
+    store
+        .iter()
+        .map(|it| (it.priority, it.message.clone()))
+        .collect()
+}
+
+/// Writes a snapshot atomically into `dir`; returns the bytes written.
+pub fn write(
+    dir: &Path,
+    items: &SnapshotItems,
+    inserts: u64,
+    samples: u64,
+) -> Result<u64, SnapshotError> {
+    fs::create_dir_all(dir).map_err(io_err(dir))?;
+    let tmp = dir.join(format!("{SNAPSHOT_FILE}.tmp"));
+    let live = dir.join(SNAPSHOT_FILE);
+    let file = File::create(&tmp).map_err(io_err(&tmp))?;
+    let mut w = CrcWriter {
+        inner: BufWriter::with_capacity(1 << 20, file),
+        crc: crc32fast::Hasher::new(),
+    };
+    let mut header = Vec::with_capacity(HEADER_LEN);
+    header.extend_from_slice(&MAGIC);
+    header.extend_from_slice(&VERSION.to_le_bytes());
+    header.extend_from_slice(&0u16.to_le_bytes());
+    header.extend_from_slice(&(items.len() as u64).to_le_bytes());
+    header.extend_from_slice(&inserts.to_le_bytes());
+    header.extend_from_slice(&samples.to_le_bytes());
+    w.write_all(&header).map_err(io_err(&tmp))?;
+    let mut written = HEADER_LEN as u64;
+    for (priority, message) in items {
+        w.write_all(&priority.to_le_bytes()).map_err(io_err(&tmp))?;
+        w.write_all(&(message.len() as u32).to_le_bytes())
+            .map_err(io_err(&tmp))?;
+        w.write_all(message).map_err(io_err(&tmp))?;
+        written += 12 + message.len() as u64;
+    }
+    let crc = w.crc.clone().finalize();
+    let mut inner = w.inner;
+    inner.write_all(&crc.to_le_bytes()).map_err(io_err(&tmp))?;
+    let file = inner
+        .into_inner()
+        .map_err(|e| io_err(&tmp)(e.into_error()))?;
+    file.sync_all().map_err(io_err(&tmp))?;
+    drop(file);
+    fs::rename(&tmp, &live).map_err(io_err(&live))?;
+    // Make the rename itself durable.
+    File::open(dir)
+        .and_then(|d| d.sync_all())
+        .map_err(io_err(dir))?;
+    Ok(written + 4)
+}
+
+/// Reads the snapshot in `dir` (if any) into `store`, which must be empty. A corrupt snapshot
+/// is set aside and reported; it never stops the service.
+pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOutcome {
+    let live = dir.join(SNAPSHOT_FILE);
+    if !live.exists() {
+        return RestoreOutcome::Missing;
+    }
+    match read(&live, max_bytes) {
+        Ok((counts, items)) => {
+            for (priority, meta, message) in items {
+                store.insert_with_priority(meta, message, priority);
+            }
+            RestoreOutcome::Restored(counts)
+        }
+        Err(error) => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            let set_aside = dir.join(format!("{SNAPSHOT_FILE}.corrupt-{stamp}"));
+            if let Err(e) = fs::rename(&live, &set_aside) {
+                return RestoreOutcome::SetAside {
+                    error: SnapshotError::Corrupt {
+                        path: live.display().to_string(),
+                        reason: format!("{error}; and it could not be moved aside: {e}"),
+                    },
+                    set_aside: live,
+                };
+            }
+            RestoreOutcome::SetAside { error, set_aside }
+        }
+    }
+}
+
+type ReadItems = Vec<(f64, TransitionMeta, Arc<[u8]>)>;
+
+fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), SnapshotError> {
+    let corrupt = |reason: String| SnapshotError::Corrupt {
+        path: path.display().to_string(),
+        reason,
+    };
+    let len = fs::metadata(path).map_err(io_err(path))?.len();
+    if len > max_bytes {
+        return Err(corrupt(format!(
+            "{len} bytes is more than the {max_bytes}-byte limit"
+        )));
+    }
+    let mut bytes = Vec::with_capacity(len as usize);
+    File::open(path)
+        .and_then(|mut f| f.read_to_end(&mut bytes))
+        .map_err(io_err(path))?;
+    if bytes.len() < HEADER_LEN + 4 {
+        return Err(corrupt(format!(
+            "{} bytes is shorter than a snapshot header",
+            bytes.len()
+        )));
+    }
+    let (body, tail) = bytes.split_at(bytes.len() - 4);
+    let crc = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
+    if crc32fast::hash(body) != crc {
+        return Err(corrupt("CRC-32 mismatch (truncated or damaged)".into()));
+    }
+    if body[0..4] != MAGIC {
+        return Err(corrupt("not a snapshot (bad magic)".into()));
+    }
+    let version = u16::from_le_bytes([body[4], body[5]]);
+    if version != VERSION {
+        return Err(corrupt(format!(
+            "snapshot version {version}, this build reads {VERSION}"
+        )));
+    }
+    let u64_at = |at: usize| u64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes"));
+    let counts = RestoredCounts {
+        items: u64_at(8),
+        inserts: u64_at(16),
+        samples: u64_at(24),
+    };
+    let mut at = HEADER_LEN;
+    let mut items = Vec::new();
+    for i in 0..counts.items {
+        if body.len() < at + 12 {
+            return Err(corrupt(format!("item {i} header runs past the end")));
+        }
+        let priority = f64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes"));
+        let n = u32::from_le_bytes(body[at + 8..at + 12].try_into().expect("4 bytes")) as usize;
+        at += 12;
+        if body.len() < at + n {
+            return Err(corrupt(format!("item {i} claims {n} bytes past the end")));
+        }
+        if !(priority.is_finite() && priority > 0.0) {
+            return Err(corrupt(format!("item {i} has priority {priority}")));
+        }
+        let message = &body[at..at + n];
+        let (_, meta) = decode_meta(message).map_err(|e| corrupt(format!("item {i}: {e}")))?;
+        items.push((priority, meta, Arc::from(message)));
+        at += n;
+    }
+    if at != body.len() {
+        return Err(corrupt(format!(
+            "{} bytes after the last item",
+            body.len() - at
+        )));
+    }
+    Ok((counts, items))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opg_common::config::ReplayConfig;
+    use opg_common::wire::{encode_transition, fixtures};
+
+    fn filled(n: u64) -> ReplayStore {
+        let mut s = ReplayStore::new(&ReplayConfig {
+            capacity_items: 64,
+            ..ReplayConfig::default()
+        });
+        for i in 0..n {
+            let t = fixtures::transition(16, i, i % 4 == 3);
+            let key = s.insert(t.meta, encode_transition(&t).unwrap().into());
+            s.update_priorities(&[(key, i as f64 * 0.5)]);
+        }
+        s
+    }
+
+    #[test]
+    fn round_trip_keeps_contents_priorities_and_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = filled(10);
+        write(dir.path(), &capture(&store), 10, 77).unwrap();
+        let mut back = ReplayStore::new(&ReplayConfig {
+            capacity_items: 64,
+            ..ReplayConfig::default()
+        });
+        match restore(dir.path(), &mut back, 1 << 30) {
+            RestoreOutcome::Restored(c) => assert_eq!(
+                c,
+                RestoredCounts {
+                    items: 10,
+                    inserts: 10,
+                    samples: 77
+                }
+            ),
+            other => panic!("{other:?}"),
+        }
+        let a: Vec<_> = store
+            .iter()
+            .map(|i| (i.priority, i.message.clone()))
+            .collect();
+        let b: Vec<_> = back
+            .iter()
+            .map(|i| (i.priority, i.message.clone()))
+            .collect();
+        assert_eq!(a, b);
+        assert_eq!(back.max_priority(), store.max_priority());
+        assert!(!dir.path().join(format!("{SNAPSHOT_FILE}.tmp")).exists());
+    }
+
+    #[test]
+    fn missing_snapshot_starts_empty() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut s = filled(0);
+        assert!(matches!(
+            restore(dir.path(), &mut s, 1 << 30),
+            RestoreOutcome::Missing
+        ));
+    }
+
+    #[test]
+    fn corrupt_snapshots_are_set_aside_and_the_store_starts_empty() {
+        let store = filled(5);
+        let damage: [(&str, fn(&mut Vec<u8>)); 4] = [
+            ("truncated", |b| b.truncate(b.len() / 2)),
+            ("bit flip", |b| b[40] ^= 1),
+            ("empty", |b| b.clear()),
+            ("garbage", |b| b.iter_mut().for_each(|x| *x = 0xAB)),
+        ];
+        for (what, f) in damage {
+            let dir = tempfile::tempdir().unwrap();
+            write(dir.path(), &capture(&store), 5, 0).unwrap();
+            let path = dir.path().join(SNAPSHOT_FILE);
+            let mut bytes = fs::read(&path).unwrap();
+            f(&mut bytes);
+            fs::write(&path, &bytes).unwrap();
+            let mut back = filled(0);
+            match restore(dir.path(), &mut back, 1 << 30) {
+                RestoreOutcome::SetAside { set_aside, error } => {
+                    assert!(set_aside.exists(), "{what}: {set_aside:?}");
+                    assert!(
+                        !path.exists(),
+                        "{what}: the bad file must not be read again"
+                    );
+                    assert!(error.to_string().contains("corrupt"), "{what}: {error}");
+                }
+                other => panic!("{what}: {other:?}"),
+            }
+            assert!(back.is_empty(), "{what}");
+        }
+    }
+
+    #[test]
+    fn oversized_snapshot_is_refused_before_reading() {
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), &capture(&filled(3)), 3, 0).unwrap();
+        let mut back = filled(0);
+        assert!(matches!(
+            restore(dir.path(), &mut back, 100),
+            RestoreOutcome::SetAside { .. }
+        ));
+    }
+}
