@@ -331,7 +331,8 @@ mod tests {
     #[test]
     fn corrupt_snapshots_are_set_aside_and_the_store_starts_empty() {
         let store = filled(5);
-        let damage: [(&str, fn(&mut Vec<u8>)); 4] = [
+        type Damage = fn(&mut Vec<u8>);
+        let damage: [(&str, Damage); 4] = [
             ("truncated", |b| b.truncate(b.len() / 2)),
             ("bit flip", |b| b[40] ^= 1),
             ("empty", |b| b.clear()),
