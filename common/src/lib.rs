@@ -12,11 +12,13 @@
 //! - [`config`]: the schema, defaults, parsing and validation.
 //! - [`cli`]: `--config` / `--print-config`, exit codes, tracing set-up.
 //! - [`error`]: the error type, [`ConfigError`].
+//! - [`metrics`]: the Prometheus `/metrics` endpoint every process serves.
 //! - [`wire`]: the transition wire format and its bounded codec.
 
 pub mod cli;
 pub mod config;
 pub mod error;
+pub mod metrics;
 pub mod wire;
 
 pub use config::Config;
