@@ -22,8 +22,30 @@ pub struct Config {
     pub run: RunConfig,
     /// The clutter simulator (DESIGN §4).
     pub sim: SimConfig,
+    /// Local inter-process communication (iceoryx2).
+    pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
     pub replay: ReplayConfig,
+}
+
+/// Local inter-process communication.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// Namespace of this run's iceoryx2 services and files; processes of one run share it and
+    /// runs side by side must differ. Letters, digits, `_` and `-`, at most 32. Default "opg".
+    pub namespace: String,
+    /// iceoryx2 root directory for its file-based parts; unset: iceoryx2's default.
+    pub root: Option<String>,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self {
+            namespace: "opg".into(),
+            root: None,
+        }
+    }
 }
 
 /// Which sampler serves batches.
@@ -537,6 +559,29 @@ impl Config {
         v.positive("sim.grasp.lift_height", g.lift_height);
         v.positive("sim.grasp.lift_speed", g.lift_speed);
         v.non_negative("sim.grasp.hold_seconds", g.hold_seconds);
+        let ns = &self.ipc.namespace;
+        if ns.is_empty()
+            || ns.len() > 32
+            || !ns
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            v.fail(
+                "ipc.namespace",
+                "must be 1 to 32 letters, digits, `_` or `-`",
+            );
+        }
+        if self
+            .ipc
+            .root
+            .as_ref()
+            .is_some_and(|r| r.is_empty() || r.len() > 40)
+        {
+            v.fail(
+                "ipc.root",
+                "must be a path of 1 to 40 bytes (iceoryx2 socket paths are short)",
+            );
+        }
         let r = &self.replay;
         if r.capacity_items == 0 || r.capacity_items > 1 << 26 {
             v.fail("replay.capacity_items", "must be in 1..=67108864");

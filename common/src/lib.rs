@@ -12,13 +12,17 @@
 //! - [`config`]: the schema, defaults, parsing and validation.
 //! - [`cli`]: `--config` / `--print-config`, exit codes, tracing set-up.
 //! - [`error`]: the error type, [`ConfigError`].
+//! - [`ipc`]: iceoryx2 service names, QoS, namespaces, stale-resource cleanup.
+//! - [`replay_protocol`]: sample requests, batches, priority updates.
 //! - [`metrics`]: the Prometheus `/metrics` endpoint every process serves.
 //! - [`wire`]: the transition wire format and its bounded codec.
 
 pub mod cli;
 pub mod config;
 pub mod error;
+pub mod ipc;
 pub mod metrics;
+pub mod replay_protocol;
 pub mod wire;
 
 pub use config::Config;

@@ -186,6 +186,9 @@ pub struct TransitionMeta {
     pub global_iteration: u64,
     /// Weight version the action was chosen with.
     pub policy_version: u64,
+    /// When the actor published it, ns since the Unix epoch (replay measures its
+    /// publish → sampleable latency from it; one host, one clock).
+    pub sent_at_ns: u64,
     /// What was done.
     pub action: ActionRecord,
     /// The Q the policy predicted at the executed action.
@@ -551,6 +554,7 @@ pub mod fixtures {
             step: (seed % 5) as u32,
             global_iteration: seed,
             policy_version: seed / 50,
+            sent_at_ns: 0,
             action: ActionRecord {
                 primitive: if seed % 2 == 0 {
                     PrimitiveKind::Push
