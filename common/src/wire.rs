@@ -339,6 +339,11 @@ fn bincode_config() -> impl bincode::config::Config {
 
 /// Encodes a transition into one message.
 pub fn encode_transition(t: &Transition) -> Result<Vec<u8>, String> {
+    encode_transition_sent_at(t, t.meta.sent_at_ns)
+}
+
+/// Encodes a transition stamped with its publish time (ns since the Unix epoch).
+pub fn encode_transition_sent_at(t: &Transition, sent_at_ns: u64) -> Result<Vec<u8>, String> {
     t.state.check()?;
     if t.state.side != t.meta.side {
         return Err(format!(
@@ -358,8 +363,11 @@ pub fn encode_transition(t: &Transition) -> Result<Vec<u8>, String> {
         }
         next.append_raw(&mut raw);
     }
-    let meta =
-        bincode::serde::encode_to_vec(t.meta, bincode_config()).map_err(|e| e.to_string())?;
+    let meta = TransitionMeta {
+        sent_at_ns,
+        ..t.meta
+    };
+    let meta = bincode::serde::encode_to_vec(meta, bincode_config()).map_err(|e| e.to_string())?;
     let blob = zstd::bulk::compress(&raw, ZSTD_LEVEL).map_err(|e| e.to_string())?;
     let mut out = Vec::with_capacity(HEADER_LEN + meta.len() + blob.len());
     out.extend_from_slice(&MAGIC);

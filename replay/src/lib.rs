@@ -13,9 +13,17 @@
 //! - [`sum_tree`]: the prefix-sum tree behind proportional sampling.
 //! - [`store`]: the ring of compressed items, samplers, priority updates.
 //! - [`rate_limiter`]: Reverb's sample-to-insert ratio.
+//! - [`bench`]: `opg-replay bench` and its writer and sampler processes.
+//! - [`client`]: the actor's adder and the learner's sampler.
+//! - [`service`]: the service loop over iceoryx2.
+//! - [`metrics`]: its Prometheus metrics.
 //! - [`snapshot`]: crash-consistent snapshots and their restore.
 
+pub mod bench;
+pub mod client;
+pub mod metrics;
 pub mod rate_limiter;
+pub mod service;
 pub mod snapshot;
 pub mod store;
 pub mod sum_tree;

@@ -1,0 +1,305 @@
+//! `opg-replay bench`: the service under load from separate processes, as in a real run —
+//! two writer processes publishing 224 × 224 transitions and one sampler process drawing
+//! batches of 16, all against an `opg-replay` child process, on the same cores.
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use serde_json::{json, Value};
+
+use opg_common::config::Config;
+use opg_common::wire::{self, fixtures};
+
+use crate::client::{ReplayAdder, ReplaySampler, SampleResult};
+
+/// CPU seconds (user + system) this process has used, from /proc/self/stat.
+pub fn cpu_seconds() -> f64 {
+    let Ok(stat) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    // Fields after the parenthesised command name; utime and stime are the 14th and 15th.
+    let Some(rest) = stat.rsplit(')').next() else {
+        return 0.0;
+    };
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| {
+        fields
+            .get(i)
+            .and_then(|f| f.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Peak resident memory of a process, MB (VmHWM).
+pub fn peak_rss_mb(pid: &str) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb: f64 = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some(kb / 1024.0)
+}
+
+/// One writer process: publishes freshly encoded transitions for `seconds` (or until `items`).
+pub fn writer(config: &Config, id: u32, seconds: f64, items: u64, side: u16) -> Result<Value> {
+    let mut adder = ReplayAdder::connect(
+        config,
+        &format!("bench-writer-{id}"),
+        Duration::from_secs(30),
+    )?;
+    // A pool of distinct transitions, so compression sees varied content.
+    let pool: Vec<wire::Transition> = (0..32)
+        .map(|k| fixtures::transition(side, id as u64 * 1000 + k, k % 9 == 8))
+        .collect();
+    let start = Instant::now();
+    let cpu0 = cpu_seconds();
+    let (mut sent, mut encode_s, mut bytes) = (0u64, 0.0f64, 0u64);
+    while start.elapsed().as_secs_f64() < seconds && sent < items {
+        let mut t = pool[(sent % pool.len() as u64) as usize].clone();
+        t.meta.actor_id = id;
+        t.meta.global_iteration = sent;
+        let e = Instant::now();
+        let now_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .as_nanos() as u64;
+        let msg = wire::encode_transition_sent_at(&t, now_ns).map_err(anyhow::Error::msg)?;
+        encode_s += e.elapsed().as_secs_f64();
+        bytes += msg.len() as u64;
+        adder.add_encoded(&msg)?;
+        sent += 1;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok(
+        json!({"role": "writer", "id": id, "sent": sent, "wall_s": wall, "bytes": bytes,
+              "cpu_s": cpu_seconds() - cpu0, "encode_compress_cpu_s": encode_s}),
+    )
+}
+
+/// The sampler process: requests batches as fast as replay answers, decodes every item.
+pub fn sampler(config: &Config, seconds: f64, batch: u32) -> Result<Value> {
+    let mut s = ReplaySampler::connect(config, 1)?;
+    let start = Instant::now();
+    let cpu0 = cpu_seconds();
+    let (mut batches, mut items, mut not_ready, mut decode_s) = (0u64, 0u64, 0u64, 0.0f64);
+    while start.elapsed().as_secs_f64() < seconds {
+        match s.sample(batch, None, Duration::from_millis(200))? {
+            SampleResult::Batch(b) => {
+                let d = Instant::now();
+                let mut updates = Vec::with_capacity(b.items.len());
+                for it in &b.items {
+                    let t = wire::decode_transition(&it.message)?;
+                    updates.push((it.key, (t.meta.predicted_q as f64 - 0.5).abs()));
+                }
+                decode_s += d.elapsed().as_secs_f64();
+                s.update_priorities(&updates)?;
+                batches += 1;
+                items += b.items.len() as u64;
+            }
+            SampleResult::NotReady(_) => not_ready += 1,
+        }
+    }
+    let wall = start.elapsed().as_secs_f64();
+    Ok(
+        json!({"role": "sampler", "batches": batches, "items": items, "not_ready": not_ready, "wall_s": wall,
+              "cpu_s": cpu_seconds() - cpu0, "decode_cpu_s": decode_s}),
+    )
+}
+
+/// Bytes per second of a plain memcpy on this machine (64 MiB buffers).
+pub fn memcpy_bytes_per_s() -> f64 {
+    let src = vec![7u8; 64 << 20];
+    let mut dst = vec![0u8; 64 << 20];
+    let start = Instant::now();
+    let mut copied = 0u64;
+    while start.elapsed() < Duration::from_millis(300) {
+        dst.copy_from_slice(&src);
+        copied += src.len() as u64;
+        std::hint::black_box(&dst);
+    }
+    copied as f64 / start.elapsed().as_secs_f64()
+}
+
+fn spawn(exe: &Path, args: &[String]) -> Result<Child> {
+    Command::new(exe)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))
+}
+
+fn last_json_line(child: Child) -> Result<Value> {
+    let out = child.wait_with_output()?;
+    if !out.status.success() {
+        bail!("bench child exited with {}", out.status);
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .context("child printed no JSON")?;
+    Ok(serde_json::from_str(line)?)
+}
+
+/// Runs the whole benchmark; `config_path` is a file the children can read.
+pub fn run(config_path: &Path, run_dir: &Path, seconds: f64, items: u64) -> Result<Value> {
+    let exe = std::env::current_exe()?;
+    let cfg = config_path.display().to_string();
+    let replay = spawn(
+        &exe,
+        &[
+            "--config".into(),
+            cfg.clone(),
+            "serve".into(),
+            "--run-dir".into(),
+            run_dir.display().to_string(),
+        ],
+    )?;
+    let replay_pid = replay.id().to_string();
+    // Whatever goes wrong below, the service child does not outlive the bench.
+    let mut replay = KillOnDrop(replay);
+    let replay = &mut replay.0;
+    // The service prints one "ready" JSON line once its ports are open.
+    let mut lines = BufReader::new(replay.stdout.take().context("replay stdout")?).lines();
+    let ready: Value = loop {
+        let line = lines
+            .next()
+            .context("replay exited before it was ready")??;
+        if line.starts_with('{') {
+            break serde_json::from_str(&line)?;
+        }
+    };
+    let metrics_addr: std::net::SocketAddr = ready["metrics_addr"]
+        .as_str()
+        .context("metrics address")?
+        .parse()?;
+    let side = "224".to_string();
+    let secs = seconds.to_string();
+    let per_writer = items.div_ceil(2).to_string();
+    let writers: Vec<Child> = (0..2)
+        .map(|i| {
+            spawn(
+                &exe,
+                &[
+                    "--config".into(),
+                    cfg.clone(),
+                    "bench-writer".into(),
+                    "--id".into(),
+                    i.to_string(),
+                    "--seconds".into(),
+                    secs.clone(),
+                    "--items".into(),
+                    per_writer.clone(),
+                    "--side".into(),
+                    side.clone(),
+                ],
+            )
+        })
+        .collect::<Result<_>>()?;
+    let sampler = spawn(
+        &exe,
+        &[
+            "--config".into(),
+            cfg.clone(),
+            "bench-sampler".into(),
+            "--seconds".into(),
+            secs.clone(),
+        ],
+    )?;
+    let writer_reports: Vec<Value> = writers
+        .into_iter()
+        .map(last_json_line)
+        .collect::<Result<_>>()?;
+    let sampler_report = last_json_line(sampler)?;
+    let scrape = opg_common::metrics::http_get(metrics_addr, "/metrics")?;
+    let replay_rss = peak_rss_mb(&replay_pid);
+    let replay_cpu = proc_cpu_seconds(&replay_pid);
+    // Stop the service; it prints its summary (with exact latency quantiles) and snapshots.
+    std::process::Command::new("kill")
+        .args(["-TERM", &replay_pid])
+        .status()?;
+    let mut summary = Value::Null;
+    for line in lines {
+        let line = line?;
+        if line.starts_with('{') {
+            summary = serde_json::from_str(&line)?;
+        }
+    }
+    replay.wait()?;
+    let metric = |name: &str| -> f64 {
+        scrape
+            .lines()
+            .find(|l| l.starts_with(name) && l[name.len()..].starts_with(' '))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0.0)
+    };
+    let inserted: f64 = writer_reports
+        .iter()
+        .map(|w| w["sent"].as_f64().unwrap_or(0.0))
+        .sum();
+    let wall = writer_reports
+        .iter()
+        .map(|w| w["wall_s"].as_f64().unwrap_or(0.0))
+        .fold(0.0, f64::max);
+    let written_bytes: f64 = writer_reports
+        .iter()
+        .map(|w| w["bytes"].as_f64().unwrap_or(0.0))
+        .sum();
+    let stored = metric("opg_replay_stored_bytes");
+    let raw = metric("opg_replay_raw_bytes");
+    let stored_items = metric("opg_replay_items");
+    let sampler_wall = sampler_report["wall_s"].as_f64().unwrap_or(1.0);
+    Ok(json!({
+        "writers": 2,
+        "batch_size": 16,
+        "heightmap_side": 224,
+        "seconds": wall,
+        "inserts_per_s": inserted / wall,
+        "batches_per_s": sampler_report["batches"].as_f64().unwrap_or(0.0) / sampler_wall,
+        "p50_ms": summary["insert_latency_p50_ms"],
+        "p99_ms": summary["insert_latency_p99_ms"],
+        "compression_ratio": if stored > 0.0 { raw / stored } else { 0.0 },
+        "stored_bytes_per_transition": if stored_items > 0.0 { stored / stored_items } else { 0.0 },
+        "bytes_per_s": written_bytes / wall,
+        "memcpy_bytes_per_s": memcpy_bytes_per_s(),
+        "replay_items": stored_items,
+        "replay_peak_rss_mb": replay_rss,
+        "cpu_s": {
+            "writers_total": writer_reports.iter().map(|w| w["cpu_s"].as_f64().unwrap_or(0.0)).sum::<f64>(),
+            "writers_encode_compress": writer_reports.iter().map(|w| w["encode_compress_cpu_s"].as_f64().unwrap_or(0.0)).sum::<f64>(),
+            "service": replay_cpu,
+            "sampler_total": sampler_report["cpu_s"],
+            "sampler_decode": sampler_report["decode_cpu_s"],
+        },
+        "sampler": sampler_report,
+        "service_summary": summary,
+    }))
+}
+
+/// Kills (SIGKILL) and reaps a child when dropped, unless it already exited.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Ok(None) = self.0.try_wait() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+fn proc_cpu_seconds(pid: &str) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit(')').next()?;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    Some((f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?) / 100.0)
+}

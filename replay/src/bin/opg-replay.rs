@@ -1,0 +1,110 @@
+//! `opg-replay`: the replay service, and its benchmark.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "opg-replay",
+    version,
+    about = "OPG replay service: stores transitions, serves prioritised batches"
+)]
+struct Cli {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Run the service (the default): prints a "ready" JSON line, then a summary at exit.
+    Serve {
+        /// Run directory: snapshots go here.
+        #[arg(long, default_value = "runs/replay")]
+        run_dir: PathBuf,
+    },
+    /// Two writer processes and one sampler against a replay process; prints one JSON object.
+    Bench {
+        /// How long the writers and the sampler run, seconds.
+        #[arg(long, default_value_t = 10.0)]
+        seconds: f64,
+        /// Stop the writers after this many transitions in all (e.g. 50000 for the memory figure).
+        #[arg(long, default_value_t = u64::MAX)]
+        items: u64,
+    },
+    #[command(hide = true)]
+    BenchWriter {
+        #[arg(long)]
+        id: u32,
+        #[arg(long)]
+        seconds: f64,
+        #[arg(long)]
+        items: u64,
+        #[arg(long)]
+        side: u16,
+    },
+    #[command(hide = true)]
+    BenchSampler {
+        #[arg(long)]
+        seconds: f64,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse();
+    init_tracing();
+    let config = cli.config.load_or_exit("opg-replay");
+    let result = match cli.command.unwrap_or(Command::Serve {
+        run_dir: PathBuf::from("runs/replay"),
+    }) {
+        Command::Serve { run_dir } => serve(&config, run_dir),
+        Command::Bench { seconds, items } => bench(&config, seconds, items),
+        Command::BenchWriter {
+            id,
+            seconds,
+            items,
+            side,
+        } => opg_replay::bench::writer(&config, id, seconds, items, side).map(|v| println!("{v}")),
+        Command::BenchSampler { seconds } => {
+            opg_replay::bench::sampler(&config, seconds, 16).map(|v| println!("{v}"))
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("opg-replay: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn serve(config: &opg_common::Config, run_dir: PathBuf) -> anyhow::Result<()> {
+    let shutdown = shutdown_on_signals();
+    use std::io::Write;
+    let summary = opg_replay::service::run(config, &run_dir, shutdown, |info| {
+        let line = serde_json::json!({"ready": true, "metrics_addr": info.metrics_addr.to_string(),
+                                      "restored": info.restored, "cleaned_nodes": info.cleaned_nodes});
+        // Whoever started us may have gone; the service runs on regardless.
+        let _ = writeln!(std::io::stdout(), "{line}");
+        let _ = std::io::stdout().flush();
+    })?;
+    let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+fn bench(config: &opg_common::Config, seconds: f64, items: u64) -> anyhow::Result<()> {
+    let dir = tempfile::tempdir().context("temporary directory")?;
+    let mut c = config.clone();
+    // Own namespace; no periodic snapshots; throughput without the sample-to-insert ratio
+    // (which would pace the writers to the sampler — a policy, not a capacity).
+    c.ipc.namespace = format!("bench{}", std::process::id());
+    c.replay.snapshot_interval_s = 0;
+    c.replay.samples_per_insert = 0.0;
+    c.replay.min_size_to_sample = 16;
+    let path = dir.path().join("bench.toml");
+    std::fs::write(&path, c.to_toml_string())?;
+    let report = opg_replay::bench::run(&path, &dir.path().join("run"), seconds, items)?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}

@@ -1,0 +1,294 @@
+//! The client side of replay: [`ReplayAdder`] for actors (the only path from an actor to
+//! replay) and [`ReplaySampler`] for the learner. Both own their iceoryx2 ports, so each lives
+//! in the thread that created it.
+//!
+//! Delivery: an adder keeps a transition until replay has taken it. While replay is down or
+//! restarting (its subscriber is gone), a send reaches nobody; the adder retries until
+//! `delivery_timeout` and only then reports [`ClientError::ReplayUnavailable`], so a replay
+//! restart loses nothing an actor was sending.
+
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
+use iceoryx2::prelude::*;
+
+use opg_common::config::Config;
+use opg_common::ipc::{self, IpcError, ServiceNames};
+use opg_common::replay_protocol::{
+    Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest,
+};
+use opg_common::wire::{encode_transition_sent_at, PrimitiveKind, Transition};
+
+use crate::service::{batches_qos, learner_qos, publish, transitions_qos};
+
+/// How long one blocked send waits on a full replay buffer before the adder re-checks.
+const SEND_BLOCK: Duration = Duration::from_millis(500);
+/// Pause between attempts while replay is not there.
+const RETRY_PAUSE: Duration = Duration::from_millis(10);
+
+/// Errors of the replay clients.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ClientError {
+    /// iceoryx2 failure.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// The transition could not be encoded.
+    #[error("cannot encode transition: {0}")]
+    Encode(String),
+    /// Replay did not take the message within the timeout.
+    #[error("replay did not take the message within {0:?} (is opg-replay running?)")]
+    ReplayUnavailable(Duration),
+    /// Replay answered with a malformed batch.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+}
+
+fn now_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+macro_rules! ipc_try {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| IpcError {
+            what: $what.to_string(),
+            detail: format!("{e:?}"),
+        })?
+    };
+}
+
+/// The actor's handle on replay.
+pub struct ReplayAdder {
+    _node: Node<ipc::Ipc>,
+    publisher: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Ipc>,
+    delivery_timeout: Duration,
+    sent: u64,
+}
+
+impl std::fmt::Debug for ReplayAdder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReplayAdder")
+            .field("sent", &self.sent)
+            .finish()
+    }
+}
+
+impl ReplayAdder {
+    /// Opens the transitions service of the configured namespace.
+    pub fn connect(
+        config: &Config,
+        name: &str,
+        delivery_timeout: Duration,
+    ) -> Result<Self, ClientError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, name)?;
+        let stream = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
+        let publisher = ipc_try!(
+            stream
+                .publisher_builder()
+                .initial_max_slice_len(64 << 10)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(|info: &BackpressureInfo| {
+                    if info.elapsed_time > SEND_BLOCK {
+                        BackpressureAction::DiscardDataAndFail
+                    } else {
+                        BackpressureAction::Retry
+                    }
+                })
+                .create(),
+            "transitions publisher"
+        );
+        let event = ipc::open_event(&node, &names.transitions_ready)?;
+        let notifier = ipc_try!(event.notifier_builder().create(), "transitions notifier");
+        Ok(ReplayAdder {
+            _node: node,
+            publisher,
+            notifier,
+            delivery_timeout,
+            sent: 0,
+        })
+    }
+
+    /// Encodes, stamps and delivers a transition.
+    pub fn add(&mut self, transition: &Transition) -> Result<(), ClientError> {
+        let bytes = encode_transition_sent_at(transition, now_ns()).map_err(ClientError::Encode)?;
+        self.add_encoded(&bytes)
+    }
+
+    /// Delivers an already encoded message (retrying while replay is away).
+    pub fn add_encoded(&mut self, bytes: &[u8]) -> Result<(), ClientError> {
+        let start = Instant::now();
+        loop {
+            match publish(&self.publisher, bytes) {
+                Ok(n) if n > 0 => {
+                    let _ = self.notifier.notify();
+                    self.sent += 1;
+                    return Ok(());
+                }
+                // Nobody took it (replay down or not yet connected), or replay's buffer stayed full.
+                Ok(_) | Err(_) => {}
+            }
+            if start.elapsed() > self.delivery_timeout {
+                return Err(ClientError::ReplayUnavailable(self.delivery_timeout));
+            }
+            let _ = self.notifier.notify();
+            std::thread::sleep(RETRY_PAUSE);
+            let _ = self.publisher.update_connections();
+        }
+    }
+
+    /// Transitions delivered so far.
+    pub fn sent(&self) -> u64 {
+        self.sent
+    }
+}
+
+/// What a sample call got.
+#[derive(Debug)]
+pub enum SampleResult {
+    /// A batch of items.
+    Batch(Batch),
+    /// Replay refused for now (not enough data, rate limited, nothing of that primitive).
+    NotReady(BatchStatus),
+}
+
+/// The learner's handle on replay.
+pub struct ReplaySampler {
+    _node: Node<ipc::Ipc>,
+    requests: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
+    priorities: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
+    learner_notifier: iceoryx2::port::notifier::Notifier<ipc::Ipc>,
+    batches: iceoryx2::port::subscriber::Subscriber<ipc::Ipc, ipc::Bytes, ()>,
+    batch_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    sampler_id: u32,
+    next_request: u64,
+}
+
+impl std::fmt::Debug for ReplaySampler {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ReplaySampler")
+            .field("sampler_id", &self.sampler_id)
+            .finish()
+    }
+}
+
+impl ReplaySampler {
+    /// Opens the learner-side services of the configured namespace.
+    pub fn connect(config: &Config, sampler_id: u32) -> Result<Self, ClientError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, &format!("opg-sampler-{sampler_id}"))?;
+        let req_stream = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
+        let requests = ipc_try!(
+            req_stream
+                .publisher_builder()
+                .initial_max_slice_len(256)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create(),
+            "requests publisher"
+        );
+        let pri_stream = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
+        let priorities = ipc_try!(
+            pri_stream
+                .publisher_builder()
+                .initial_max_slice_len(16 << 10)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create(),
+            "priorities publisher"
+        );
+        let learner_event = ipc::open_event(&node, &names.learner_ready)?;
+        let learner_notifier = ipc_try!(
+            learner_event.notifier_builder().create(),
+            "learner notifier"
+        );
+        let batch_stream = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
+        let batches = ipc_try!(
+            batch_stream.subscriber_builder().create(),
+            "batches subscriber"
+        );
+        ipc_try!(batches.update_connections(), "connecting to replay");
+        let batch_event = ipc::open_event(&node, &names.batches_ready)?;
+        let batch_listener = ipc_try!(batch_event.listener_builder().create(), "batches listener");
+        Ok(ReplaySampler {
+            _node: node,
+            requests,
+            priorities,
+            learner_notifier,
+            batches,
+            batch_listener,
+            sampler_id,
+            next_request: 0,
+        })
+    }
+
+    /// Asks for a batch and waits for the answer. `hold` is how long replay may hold the
+    /// request for the rate limiter; the call gives up `hold + 2 s` after sending.
+    pub fn sample(
+        &mut self,
+        batch_size: u32,
+        primitive: Option<PrimitiveKind>,
+        hold: Duration,
+    ) -> Result<SampleResult, ClientError> {
+        self.next_request += 1;
+        let request = SampleRequest {
+            sampler_id: self.sampler_id,
+            request_id: self.next_request,
+            batch_size,
+            primitive,
+            timeout_ms: hold.as_millis().min(u32::MAX as u128) as u32,
+        }
+        .encode();
+        let give_up = hold + Duration::from_secs(2);
+        let start = Instant::now();
+        let _ = self.batches.update_connections();
+        // Until replay's subscriber is attached a request reaches nobody: resend until it lands.
+        loop {
+            if publish(&self.requests, &request)? > 0 {
+                let _ = self.learner_notifier.notify();
+                break;
+            }
+            if start.elapsed() > give_up {
+                return Err(ClientError::ReplayUnavailable(give_up));
+            }
+            std::thread::sleep(RETRY_PAUSE);
+            let _ = self.requests.update_connections();
+        }
+        loop {
+            while let Some(sample) = ipc_try!(self.batches.receive(), "receiving batches") {
+                let batch = Batch::decode(sample.payload())?;
+                if batch.sampler_id != self.sampler_id || batch.request_id != self.next_request {
+                    continue; // another learner's, or an answer to a request we gave up on
+                }
+                return Ok(match batch.status {
+                    BatchStatus::Ok => SampleResult::Batch(batch),
+                    other => SampleResult::NotReady(other),
+                });
+            }
+            let left = give_up.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                return Err(ClientError::ReplayUnavailable(give_up));
+            }
+            let _ = self
+                .batch_listener
+                .timed_wait(|_| {}, left.min(Duration::from_millis(50)));
+        }
+    }
+
+    /// Sends new priorities (|δ| per key).
+    pub fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<(), ClientError> {
+        for chunk in updates.chunks(opg_common::replay_protocol::MAX_ITEMS) {
+            let bytes = PriorityUpdate {
+                updates: chunk.to_vec(),
+            }
+            .encode();
+            publish(&self.priorities, &bytes)?;
+        }
+        let _ = self.learner_notifier.notify();
+        Ok(())
+    }
+}
