@@ -49,6 +49,25 @@ enum Command {
     Step(StepArgs),
     /// Time scene building, rendering, heightmaps, masks and primitives; print one JSON object.
     Bench(BenchArgs),
+    /// Write real-simulator transitions in the wire format (length-prefixed), for replay
+    /// benchmarks and tests that must not link the simulator.
+    ExportWire(ExportArgs),
+}
+
+#[derive(Debug, Args)]
+struct ExportArgs {
+    /// Transitions to write.
+    #[arg(long, default_value_t = 32)]
+    count: usize,
+    /// Objects per scene.
+    #[arg(long, default_value_t = 30)]
+    objects: u16,
+    /// Seed of the scenes and actions.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output file.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, Args)]
@@ -224,6 +243,10 @@ fn run(command: Command, config: &Config) -> Result<()> {
         Command::Bench(args) => {
             let report = bench(config, args.objects as usize, args.steps, args.seed)?;
             println!("{}", serde_json::to_string_pretty(&report)?);
+        }
+        Command::ExportWire(args) => {
+            let n = export_wire(config, &args)?;
+            println!("{n} transitions written to {}", args.out.display());
         }
     }
     Ok(())
@@ -535,4 +558,115 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
         "grasp_success_rate": if grasps > 0 { round3(grasp_successes as f64 / grasps as f64) } else { 0.0 },
         "peak_rss_mb": peak_rss_mb().map(|m| (m * 10.0).round() / 10.0),
     }))
+}
+
+/// The heightmap planes of an observation with one object's masks, as the wire carries them.
+fn wire_planes(
+    obs: &Observation,
+    masks: Option<&crate::sim::ObjectMasks>,
+) -> opg_common::wire::Heightmaps {
+    let hm = &obs.heightmap;
+    let n = hm.size * hm.size;
+    let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
+    let none = vec![false; n];
+    let (amodal, visible) = masks.map_or((&none, &none), |m| {
+        (&m.amodal_heightmap.bits, &m.visible_heightmap.bits)
+    });
+    opg_common::wire::Heightmaps::from_parts(hm.size as u16, color, &hm.height, amodal, visible)
+}
+
+/// Real transitions: a random scene, a random visible target, a primitive aimed at it, and
+/// the observation before and after; the Q values and ids are placeholders (no policy yet).
+fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
+    use opg_common::wire::{
+        encode_transition, fixtures, ActionRecord, OutcomeFacts, PrimitiveKind,
+    };
+    let perception = Perception::new(&config.sim);
+    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
+    let mut out = Vec::new();
+    let mut written = 0;
+    let mut scene_seed = args.seed;
+    let mut sim = Simulator::random(&config.sim, args.objects as usize, Palette::Vpg, scene_seed)?;
+    while written < args.count {
+        let obs = perception.observe(&sim);
+        let visible: Vec<usize> = sim
+            .in_scene()
+            .filter(|&i| obs.heightmap.ids.contains(&(i as u16)))
+            .collect();
+        if visible.len() * 2 < args.objects as usize || visible.is_empty() {
+            scene_seed += 1;
+            sim = Simulator::random(&config.sim, args.objects as usize, Palette::Vpg, scene_seed)?;
+            continue;
+        }
+        let target = visible[rng.random_range(0..visible.len())];
+        let before = perception.masks(&sim, &obs, target)?;
+        let p = sim.pose(target)?.position;
+        let grasp = rng.random_bool(0.5);
+        let rotation = rng.random_range(0..ROTATIONS);
+        let th = rotation_angle(rotation);
+        let (x, y) = if grasp {
+            (p.x, p.y)
+        } else {
+            (p.x - 0.05 * th.cos(), p.y - 0.05 * th.sin())
+        };
+        let ws = &config.sim.workspace;
+        let (row, col) = perception
+            .projector
+            .cell_of(
+                x.clamp(ws.x[0] + 1e-4, ws.x[1] - 1e-4),
+                y.clamp(ws.y[0] + 1e-4, ws.y[1] - 1e-4),
+            )
+            .expect("clamped into the workspace");
+        let primitive = if grasp {
+            Primitive::Grasp
+        } else {
+            Primitive::Push
+        };
+        let outcome = sim.execute(
+            Action {
+                primitive,
+                row,
+                col,
+                rotation,
+            },
+            &obs.heightmap,
+        )?;
+        let after = perception.observe(&sim);
+        let target_grasped = outcome.grasped == Some(target);
+        let after_masks = perception.masks(&sim, &after, target).ok();
+        let mut t = fixtures::transition(obs.heightmap.size as u16, written as u64, target_grasped);
+        t.meta.action = ActionRecord {
+            primitive: if grasp {
+                PrimitiveKind::Grasp
+            } else {
+                PrimitiveKind::Push
+            },
+            rotation: rotation as u8,
+            row: row as u16,
+            col: col as u16,
+        };
+        t.meta.outcome = if grasp {
+            OutcomeFacts::Grasp {
+                target_grasped,
+                inside_amodal: before.amodal_heightmap.bits[row * obs.heightmap.size + col],
+            }
+        } else {
+            OutcomeFacts::Push {
+                occlusion_before: before.occlusion_ratio,
+                occlusion_after: after_masks.as_ref().map_or(1.0, |m| m.occlusion_ratio),
+            }
+        };
+        t.state = wire_planes(&obs, Some(&before));
+        t.next_state = (!target_grasped).then(|| wire_planes(&after, after_masks.as_ref()));
+        let bytes = encode_transition(&t).map_err(anyhow::Error::msg)?;
+        out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+        out.extend_from_slice(&bytes);
+        written += 1;
+        if sim.in_scene().count() * 2 < args.objects as usize {
+            scene_seed += 1;
+            sim = Simulator::random(&config.sim, args.objects as usize, Palette::Vpg, scene_seed)?;
+        }
+    }
+    std::fs::write(&args.out, out).with_context(|| format!("writing {}", args.out.display()))?;
+    Ok(written)
 }

@@ -36,7 +36,7 @@ pub const MAX_BLOB_BYTES: usize = 32 << 20;
 /// Heights travel as unsigned tenths of a millimetre: 0.1 mm resolution up to 6.55 m.
 pub const HEIGHT_QUANTUM_M: f32 = 1e-4;
 /// zstd level for heightmaps: level 3 is zstd's default balance of speed and ratio.
-pub const ZSTD_LEVEL: i32 = 3;
+pub const ZSTD_LEVEL: i32 = 1;
 
 const KIND_TRANSITION: u16 = 1;
 

@@ -47,22 +47,66 @@ pub fn peak_rss_mb(pid: &str) -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-/// One writer process: publishes freshly encoded transitions for `seconds` (or until `items`).
-pub fn writer(config: &Config, id: u32, seconds: f64, items: u64, side: u16) -> Result<Value> {
+/// Reads a file of length-prefixed wire messages (as `opg-sim export-wire` writes), decoding
+/// and so validating each.
+pub fn load_messages(path: &Path) -> Result<Vec<wire::Transition>> {
+    let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
+    let (mut at, mut out) = (0usize, Vec::new());
+    while at < bytes.len() {
+        let len_bytes = bytes
+            .get(at..at + 4)
+            .with_context(|| format!("{}: truncated length at byte {at}", path.display()))?;
+        let n = u32::from_le_bytes(len_bytes.try_into().expect("4 bytes")) as usize;
+        let msg = bytes.get(at + 4..at + 4 + n).with_context(|| {
+            format!("{}: message at byte {at} runs past the end", path.display())
+        })?;
+        out.push(
+            wire::decode_transition(msg)
+                .with_context(|| format!("{}: message at byte {at}", path.display()))?,
+        );
+        at += 4 + n;
+    }
+    if out.is_empty() {
+        bail!("{}: no messages", path.display());
+    }
+    Ok(out)
+}
+
+/// One writer process: publishes freshly encoded transitions for `seconds` (or until `items`),
+/// at most `rate` per second (0: as fast as it can). The transitions come from `messages`
+/// (real simulator output) or are synthetic.
+pub fn writer(
+    config: &Config,
+    id: u32,
+    seconds: f64,
+    items: u64,
+    rate: f64,
+    messages: Option<&Path>,
+) -> Result<Value> {
     let mut adder = ReplayAdder::connect(
         config,
         &format!("bench-writer-{id}"),
         Duration::from_secs(30),
     )?;
     // A pool of distinct transitions, so compression sees varied content.
-    let pool: Vec<wire::Transition> = (0..32)
-        .map(|k| fixtures::transition(side, id as u64 * 1000 + k, k % 9 == 8))
-        .collect();
+    let pool: Vec<wire::Transition> = match messages {
+        Some(path) => load_messages(path)?,
+        None => (0..32)
+            .map(|k| fixtures::transition(224, id as u64 * 1000 + k, k % 9 == 8))
+            .collect(),
+    };
     let start = Instant::now();
     let cpu0 = cpu_seconds();
     let (mut sent, mut encode_s, mut bytes) = (0u64, 0.0f64, 0u64);
     while start.elapsed().as_secs_f64() < seconds && sent < items {
-        let mut t = pool[(sent % pool.len() as u64) as usize].clone();
+        if rate > 0.0 {
+            // Paced: the k-th send is due at k / rate.
+            let due = Duration::from_secs_f64(sent as f64 / rate);
+            if let Some(wait) = due.checked_sub(start.elapsed()) {
+                std::thread::sleep(wait);
+            }
+        }
+        let mut t = pool[(sent as usize + id as usize * 7) % pool.len()].clone();
         t.meta.actor_id = id;
         t.meta.global_iteration = sent;
         let e = Instant::now();
@@ -78,7 +122,7 @@ pub fn writer(config: &Config, id: u32, seconds: f64, items: u64, side: u16) -> 
     let wall = start.elapsed().as_secs_f64();
     Ok(
         json!({"role": "writer", "id": id, "sent": sent, "wall_s": wall, "bytes": bytes,
-              "cpu_s": cpu_seconds() - cpu0, "encode_compress_cpu_s": encode_s}),
+              "cpu_s": cpu_seconds() - cpu0, "encode_compress_s": encode_s}),
     )
 }
 
@@ -108,7 +152,7 @@ pub fn sampler(config: &Config, seconds: f64, batch: u32) -> Result<Value> {
     let wall = start.elapsed().as_secs_f64();
     Ok(
         json!({"role": "sampler", "batches": batches, "items": items, "not_ready": not_ready, "wall_s": wall,
-              "cpu_s": cpu_seconds() - cpu0, "decode_cpu_s": decode_s}),
+              "cpu_s": cpu_seconds() - cpu0, "decode_s": decode_s}),
     )
 }
 
@@ -149,8 +193,22 @@ fn last_json_line(child: Child) -> Result<Value> {
     Ok(serde_json::from_str(line)?)
 }
 
+/// What the benchmark runs.
+#[derive(Debug, Clone)]
+pub struct BenchPlan {
+    /// How long writers and sampler run, s.
+    pub seconds: f64,
+    /// Stop after this many inserts in all.
+    pub items: u64,
+    /// Total insert rate of the two writers, per second (0: unpaced).
+    pub insert_rate: f64,
+    /// Real transitions to publish (from `opg-sim export-wire`), or synthetic ones.
+    pub messages: Option<std::path::PathBuf>,
+}
+
 /// Runs the whole benchmark; `config_path` is a file the children can read.
-pub fn run(config_path: &Path, run_dir: &Path, seconds: f64, items: u64) -> Result<Value> {
+pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value> {
+    let (seconds, items) = (plan.seconds, plan.items);
     let exe = std::env::current_exe()?;
     let cfg = config_path.display().to_string();
     let replay = spawn(
@@ -181,27 +239,27 @@ pub fn run(config_path: &Path, run_dir: &Path, seconds: f64, items: u64) -> Resu
         .as_str()
         .context("metrics address")?
         .parse()?;
-    let side = "224".to_string();
     let secs = seconds.to_string();
     let per_writer = items.div_ceil(2).to_string();
     let writers: Vec<Child> = (0..2)
         .map(|i| {
-            spawn(
-                &exe,
-                &[
-                    "--config".into(),
-                    cfg.clone(),
-                    "bench-writer".into(),
-                    "--id".into(),
-                    i.to_string(),
-                    "--seconds".into(),
-                    secs.clone(),
-                    "--items".into(),
-                    per_writer.clone(),
-                    "--side".into(),
-                    side.clone(),
-                ],
-            )
+            let mut args: Vec<String> = vec![
+                "--config".into(),
+                cfg.clone(),
+                "bench-writer".into(),
+                "--id".into(),
+                i.to_string(),
+                "--seconds".into(),
+                secs.clone(),
+                "--items".into(),
+                per_writer.clone(),
+                "--rate".into(),
+                (plan.insert_rate / 2.0).to_string(),
+            ];
+            if let Some(m) = &plan.messages {
+                args.extend(["--messages".into(), m.display().to_string()]);
+            }
+            spawn(&exe, &args)
         })
         .collect::<Result<_>>()?;
     let sampler = spawn(
@@ -260,6 +318,8 @@ pub fn run(config_path: &Path, run_dir: &Path, seconds: f64, items: u64) -> Resu
     let sampler_wall = sampler_report["wall_s"].as_f64().unwrap_or(1.0);
     Ok(json!({
         "writers": 2,
+        "insert_rate_target": plan.insert_rate,
+        "data": if plan.messages.is_some() { "simulator (opg-sim export-wire)" } else { "synthetic" },
         "batch_size": 16,
         "heightmap_side": 224,
         "seconds": wall,
@@ -275,10 +335,10 @@ pub fn run(config_path: &Path, run_dir: &Path, seconds: f64, items: u64) -> Resu
         "replay_peak_rss_mb": replay_rss,
         "cpu_s": {
             "writers_total": writer_reports.iter().map(|w| w["cpu_s"].as_f64().unwrap_or(0.0)).sum::<f64>(),
-            "writers_encode_compress": writer_reports.iter().map(|w| w["encode_compress_cpu_s"].as_f64().unwrap_or(0.0)).sum::<f64>(),
+            "writers_in_encode_compress_s": writer_reports.iter().map(|w| w["encode_compress_s"].as_f64().unwrap_or(0.0)).sum::<f64>(),
             "service": replay_cpu,
             "sampler_total": sampler_report["cpu_s"],
-            "sampler_decode": sampler_report["decode_cpu_s"],
+            "sampler_in_decode_s": sampler_report["decode_s"],
         },
         "sampler": sampler_report,
         "service_summary": summary,

@@ -35,6 +35,12 @@ enum Command {
         /// Stop the writers after this many transitions in all (e.g. 50000 for the memory figure).
         #[arg(long, default_value_t = u64::MAX)]
         items: u64,
+        /// Total insert rate of the two writers, per second; 0 publishes as fast as they can.
+        #[arg(long, default_value_t = 1000.0)]
+        insert_rate: f64,
+        /// Publish these real transitions (`opg-sim export-wire --out FILE`) instead of synthetic.
+        #[arg(long)]
+        messages: Option<PathBuf>,
     },
     #[command(hide = true)]
     BenchWriter {
@@ -45,7 +51,9 @@ enum Command {
         #[arg(long)]
         items: u64,
         #[arg(long)]
-        side: u16,
+        rate: f64,
+        #[arg(long)]
+        messages: Option<PathBuf>,
     },
     #[command(hide = true)]
     BenchSampler {
@@ -62,13 +70,28 @@ fn main() {
         run_dir: PathBuf::from("runs/replay"),
     }) {
         Command::Serve { run_dir } => serve(&config, run_dir),
-        Command::Bench { seconds, items } => bench(&config, seconds, items),
+        Command::Bench {
+            seconds,
+            items,
+            insert_rate,
+            messages,
+        } => bench(
+            &config,
+            opg_replay::bench::BenchPlan {
+                seconds,
+                items,
+                insert_rate,
+                messages,
+            },
+        ),
         Command::BenchWriter {
             id,
             seconds,
             items,
-            side,
-        } => opg_replay::bench::writer(&config, id, seconds, items, side).map(|v| println!("{v}")),
+            rate,
+            messages,
+        } => opg_replay::bench::writer(&config, id, seconds, items, rate, messages.as_deref())
+            .map(|v| println!("{v}")),
         Command::BenchSampler { seconds } => {
             opg_replay::bench::sampler(&config, seconds, 16).map(|v| println!("{v}"))
         }
@@ -93,7 +116,7 @@ fn serve(config: &opg_common::Config, run_dir: PathBuf) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn bench(config: &opg_common::Config, seconds: f64, items: u64) -> anyhow::Result<()> {
+fn bench(config: &opg_common::Config, plan: opg_replay::bench::BenchPlan) -> anyhow::Result<()> {
     let dir = tempfile::tempdir().context("temporary directory")?;
     let mut c = config.clone();
     // Own namespace; no periodic snapshots; throughput without the sample-to-insert ratio
@@ -104,7 +127,10 @@ fn bench(config: &opg_common::Config, seconds: f64, items: u64) -> anyhow::Resul
     c.replay.min_size_to_sample = 16;
     let path = dir.path().join("bench.toml");
     std::fs::write(&path, c.to_toml_string())?;
-    let report = opg_replay::bench::run(&path, &dir.path().join("run"), seconds, items)?;
+    if let Some(m) = &plan.messages {
+        opg_replay::bench::load_messages(m)?; // a bad file fails here, before any process starts
+    }
+    let report = opg_replay::bench::run(&path, &dir.path().join("run"), &plan)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
