@@ -284,3 +284,31 @@ fn sigkill_under_load_then_restart_restores_the_snapshot_and_writers_reconnect()
         "{summary}"
     );
 }
+
+#[test]
+fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("replay.snapshot"), b"OPGS this is not a snapshot").unwrap();
+    let (config, path) = isolated_config(dir.path(), "corrupt", "");
+    let replay = Replay::start(&path, &run);
+    assert_eq!(replay.ready["restored"], 0);
+    let set_aside: Vec<_> = std::fs::read_dir(&run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .filter(|n| n.starts_with("replay.snapshot.corrupt-"))
+        .collect();
+    assert_eq!(
+        set_aside.len(),
+        1,
+        "the bad file is kept aside for inspection"
+    );
+    // And it works.
+    let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
+    adder.add(&fixtures::transition(32, 1, false)).unwrap();
+    wait_for("an insert", Duration::from_secs(10), || {
+        replay.metric("opg_replay_inserts_total") == 1.0
+    });
+    assert_eq!(replay.stop()["items"], 1);
+}
