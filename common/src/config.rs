@@ -586,6 +586,12 @@ impl Config {
         if r.capacity_items == 0 || r.capacity_items > 1 << 26 {
             v.fail("replay.capacity_items", "must be in 1..=67108864");
         }
+        if (r.capacity_items as u64) < r.min_size_to_sample {
+            v.fail(
+                "replay.min_size_to_sample",
+                "must not exceed replay.capacity_items",
+            );
+        }
         if r.capacity_bytes < 1 << 20 {
             v.fail("replay.capacity_bytes", "must be at least 1 MiB");
         }

@@ -170,3 +170,22 @@ pub fn dead_nodes(cfg: &IpcConfig) -> Result<usize, IpcError> {
     .map_err(ctx!("listing nodes"))?;
     Ok(dead)
 }
+
+/// Removes the shared-memory files of a namespace (`/dev/shm/<prefix>*`) once nothing of it
+/// runs: what iceoryx2 leaves after the last node (a small management file) or after crashes.
+/// Returns how many were removed. For tests, benchmarks and the launcher at the end of a run.
+pub fn remove_namespace_files(cfg: &IpcConfig) -> usize {
+    let prefix = format!("iox2_{}_", cfg.namespace);
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return 0;
+    };
+    entries
+        .filter_map(Result::ok)
+        .filter(|e| {
+            e.file_name()
+                .to_str()
+                .is_some_and(|n| n.starts_with(&prefix))
+        })
+        .filter(|e| std::fs::remove_file(e.path()).is_ok())
+        .count()
+}

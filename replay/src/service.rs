@@ -243,10 +243,8 @@ pub fn run(
     let restored = match snapshot::restore(&snapshot_dir, &mut store, max_snapshot) {
         RestoreOutcome::Missing => 0,
         RestoreOutcome::Restored(c) => {
-            limiter.set_counts(
-                store.len() as u64,
-                c.samples.min(c.inserts.saturating_mul(1 << 20)),
-            );
+            // The limiter continues where it stopped, as Reverb restores it with a checkpoint.
+            limiter.set_counts(c.inserts.max(store.len() as u64), c.samples);
             tracing::info!(items = store.len(), "restored replay snapshot");
             store.len() as u64
         }

@@ -228,7 +228,7 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
     std::fs::write(&bad, "[sim.camera]\nfx = -3.0\n").unwrap();
     let unknown = dir.path().join("unknown.toml");
     std::fs::write(&unknown, "[sim]\nfriction = 1.0\n").unwrap();
-    for bin in ["opg-sim", "opg-learner", "opg-launch"] {
+    for bin in ["opg-sim", "opg-learner", "opg-launch", "opg-replay"] {
         let o = run(bin, &["--print-config"]);
         assert!(o.status.success(), "{bin}: {}", stderr(&o));
         let printed = String::from_utf8(o.stdout).unwrap();

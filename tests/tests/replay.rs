@@ -117,6 +117,15 @@ impl Drop for Replay {
     }
 }
 
+/// Removes the namespace's shared-memory files when the test ends (declare it first).
+struct ShmCleanup(opg_common::config::IpcConfig);
+
+impl Drop for ShmCleanup {
+    fn drop(&mut self) {
+        opg_common::ipc::remove_namespace_files(&self.0);
+    }
+}
+
 fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
@@ -129,6 +138,7 @@ fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
 fn serves_batches_takes_priorities_and_counts_rejects() {
     let dir = tempfile::tempdir().unwrap();
     let (config, path) = isolated_config(dir.path(), "serve", "");
+    let _shm = ShmCleanup(config.ipc.clone());
     let replay = Replay::start(&path, &dir.path().join("run"));
     let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
     for i in 0..40 {
@@ -182,6 +192,7 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
 fn sampling_waits_for_the_minimum_size() {
     let dir = tempfile::tempdir().unwrap();
     let (config, path) = isolated_config(dir.path(), "minsize", "");
+    let _shm = ShmCleanup(config.ipc.clone());
     let replay = Replay::start(&path, &dir.path().join("run"));
     let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
     for i in 0..3 {
@@ -210,6 +221,7 @@ fn sigkill_under_load_then_restart_restores_the_snapshot_and_writers_reconnect()
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let (config, path) = isolated_config(dir.path(), "kill", "snapshot_interval_s = 1\n");
+    let _shm = ShmCleanup(config.ipc.clone());
     let replay = Replay::start(&path, &run);
     // Two writers keep publishing through the kill and the restart.
     let stop = Arc::new(AtomicBool::new(false));
@@ -292,6 +304,7 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("replay.snapshot"), b"OPGS this is not a snapshot").unwrap();
     let (config, path) = isolated_config(dir.path(), "corrupt", "");
+    let _shm = ShmCleanup(config.ipc.clone());
     let replay = Replay::start(&path, &run);
     assert_eq!(replay.ready["restored"], 0);
     let set_aside: Vec<_> = std::fs::read_dir(&run)

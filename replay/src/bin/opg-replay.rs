@@ -130,7 +130,9 @@ fn bench(config: &opg_common::Config, plan: opg_replay::bench::BenchPlan) -> any
     if let Some(m) = &plan.messages {
         opg_replay::bench::load_messages(m)?; // a bad file fails here, before any process starts
     }
-    let report = opg_replay::bench::run(&path, &dir.path().join("run"), &plan)?;
+    let report = opg_replay::bench::run(&path, &dir.path().join("run"), &plan);
+    opg_common::ipc::remove_namespace_files(&c.ipc);
+    let report = report?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
 }
