@@ -9,7 +9,9 @@
 //!
 //! ```text
 //! "OPGS" | version u16 | reserved u16 | items u64 | inserts u64 | samples u64
-//! then per item, oldest first: priority f64 | length u32 | message
+//! then per item, oldest first: key u64 | priority f64 | length u32 | message
+//! (keys are consecutive; restored items keep them, so priority updates a learner sends
+//! across a replay restart still reach their items)
 //! then CRC-32 (u32) of everything before it
 //! ```
 
@@ -23,7 +25,7 @@ use opg_common::wire::{decode_meta, TransitionMeta};
 use crate::store::ReplayStore;
 
 const MAGIC: [u8; 4] = *b"OPGS";
-const VERSION: u16 = 1;
+const VERSION: u16 = 2;
 const HEADER_LEN: usize = 4 + 2 + 2 + 8 + 8 + 8;
 /// File name of the live snapshot inside the run directory.
 pub const SNAPSHOT_FILE: &str = "replay.snapshot";
@@ -101,15 +103,15 @@ impl<W: Write> Write for CrcWriter<W> {
     }
 }
 
-/// The items a snapshot holds: (priority, message), oldest first. Taken from the store under
-/// its lock (cheap: messages are shared), written without it.
-pub type SnapshotItems = Vec<(f64, Arc<[u8]>)>;
+/// The items a snapshot holds: (key, priority, message), oldest first. Taken by the service
+/// loop (cheap: messages are shared) and written by another thread.
+pub type SnapshotItems = Vec<(u64, f64, Arc<[u8]>)>;
 
 /// Copies what a snapshot needs out of the store.
 pub fn capture(store: &ReplayStore) -> SnapshotItems {
     store
         .iter()
-        .map(|it| (it.priority, it.message.clone()))
+        .map(|it| (it.key, it.priority, it.message.clone()))
         .collect()
 }
 
@@ -137,12 +139,13 @@ pub fn write(
     header.extend_from_slice(&samples.to_le_bytes());
     w.write_all(&header).map_err(io_err(&tmp))?;
     let mut written = HEADER_LEN as u64;
-    for (priority, message) in items {
+    for (key, priority, message) in items {
+        w.write_all(&key.to_le_bytes()).map_err(io_err(&tmp))?;
         w.write_all(&priority.to_le_bytes()).map_err(io_err(&tmp))?;
         w.write_all(&(message.len() as u32).to_le_bytes())
             .map_err(io_err(&tmp))?;
         w.write_all(message).map_err(io_err(&tmp))?;
-        written += 12 + message.len() as u64;
+        written += 20 + message.len() as u64;
     }
     let crc = w.crc.clone().finalize();
     let mut inner = w.inner;
@@ -169,7 +172,10 @@ pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOu
     }
     match read(&live, max_bytes) {
         Ok((counts, items)) => {
-            for (priority, meta, message) in items {
+            if let Some((first, ..)) = items.first() {
+                store.start_keys_at(*first);
+            }
+            for (_, priority, meta, message) in items {
                 store.insert_with_priority(meta, message, priority);
             }
             RestoreOutcome::Restored(counts)
@@ -194,7 +200,7 @@ pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOu
     }
 }
 
-type ReadItems = Vec<(f64, TransitionMeta, Arc<[u8]>)>;
+type ReadItems = Vec<(u64, f64, TransitionMeta, Arc<[u8]>)>;
 
 fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), SnapshotError> {
     let corrupt = |reason: String| SnapshotError::Corrupt {
@@ -238,14 +244,23 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
         samples: u64_at(24),
     };
     let mut at = HEADER_LEN;
-    let mut items = Vec::new();
+    let mut items: ReadItems = Vec::new();
     for i in 0..counts.items {
-        if body.len() < at + 12 {
+        if body.len() < at + 20 {
             return Err(corrupt(format!("item {i} header runs past the end")));
         }
-        let priority = f64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes"));
-        let n = u32::from_le_bytes(body[at + 8..at + 12].try_into().expect("4 bytes")) as usize;
-        at += 12;
+        let key = u64_at(at);
+        let priority = f64::from_le_bytes(body[at + 8..at + 16].try_into().expect("8 bytes"));
+        let n = u32::from_le_bytes(body[at + 16..at + 20].try_into().expect("4 bytes")) as usize;
+        at += 20;
+        if let Some((first, ..)) = items.first() {
+            if key != first + i {
+                return Err(corrupt(format!(
+                    "item {i} has key {key}, expected {}",
+                    first + i
+                )));
+            }
+        }
         if body.len() < at + n {
             return Err(corrupt(format!("item {i} claims {n} bytes past the end")));
         }
@@ -254,7 +269,7 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
         }
         let message = &body[at..at + n];
         let (_, meta) = decode_meta(message).map_err(|e| corrupt(format!("item {i}: {e}")))?;
-        items.push((priority, meta, Arc::from(message)));
+        items.push((key, priority, meta, Arc::from(message)));
         at += n;
     }
     if at != body.len() {
@@ -307,15 +322,48 @@ mod tests {
         }
         let a: Vec<_> = store
             .iter()
-            .map(|i| (i.priority, i.message.clone()))
+            .map(|i| (i.key, i.priority, i.message.clone()))
             .collect();
         let b: Vec<_> = back
             .iter()
-            .map(|i| (i.priority, i.message.clone()))
+            .map(|i| (i.key, i.priority, i.message.clone()))
             .collect();
         assert_eq!(a, b);
         assert_eq!(back.max_priority(), store.max_priority());
         assert!(!dir.path().join(format!("{SNAPSHOT_FILE}.tmp")).exists());
+    }
+
+    #[test]
+    fn restored_items_keep_their_keys_for_priority_updates_across_a_restart() {
+        let cfg = ReplayConfig {
+            capacity_items: 4,
+            ..ReplayConfig::default()
+        };
+        let mut store = ReplayStore::new(&cfg);
+        for i in 0..10 {
+            let t = fixtures::transition(16, i, false);
+            store.insert(t.meta, encode_transition(&t).unwrap().into());
+        }
+        let keys: Vec<u64> = store.iter().map(|i| i.key).collect();
+        assert_eq!(keys, vec![6, 7, 8, 9]);
+        let dir = tempfile::tempdir().unwrap();
+        write(dir.path(), &capture(&store), 10, 0).unwrap();
+        let mut back = ReplayStore::new(&cfg);
+        assert!(matches!(
+            restore(dir.path(), &mut back, 1 << 30),
+            RestoreOutcome::Restored(_)
+        ));
+        assert_eq!(back.iter().map(|i| i.key).collect::<Vec<_>>(), keys);
+        // An update the learner computed before the restart lands on the same transition.
+        back.update_priorities(&[(7, 4.0)]);
+        assert_eq!(back.get(7).unwrap().message, store.get(7).unwrap().message);
+        assert!((back.get(7).unwrap().priority - 4.001).abs() < 1e-9);
+        // New items continue the numbering.
+        let t = fixtures::transition(16, 99, false);
+        assert_eq!(
+            back.insert(t.meta, encode_transition(&t).unwrap().into()),
+            10
+        );
     }
 
     #[test]

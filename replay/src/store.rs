@@ -152,6 +152,17 @@ impl ReplayStore {
         self.insert_with_priority(meta, message, priority)
     }
 
+    /// Continues key numbering at `key`; only on an empty store (before restoring a snapshot,
+    /// whose items keep their keys).
+    pub fn start_keys_at(&mut self, key: u64) {
+        assert!(
+            self.is_empty(),
+            "keys can only be renumbered on an empty store"
+        );
+        self.head = key;
+        self.next_key = key;
+    }
+
     /// Inserts with a given priority (used when restoring a snapshot).
     pub fn insert_with_priority(
         &mut self,
