@@ -20,7 +20,7 @@ use rand_chacha::ChaCha8Rng;
 use opg_common::config::Config;
 use opg_common::ipc::{self, IpcError, ServiceNames, StreamQos};
 use opg_common::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
-use opg_common::wire::{decode_meta, PrimitiveKind};
+use opg_common::wire::{decode_meta, PrimitiveKind, RejectReason};
 
 use crate::metrics::ReplayMetrics;
 use crate::rate_limiter::{Admission, RateLimiter};
@@ -377,6 +377,18 @@ pub fn run(
                 break;
             };
             let bytes = sample.payload();
+            if bytes.len() > r.max_message_bytes {
+                tracing::debug!(
+                    "rejected a {}-byte message (limit {})",
+                    bytes.len(),
+                    r.max_message_bytes
+                );
+                metrics
+                    .rejects
+                    .with_label_values(&[RejectReason::Oversized.label()])
+                    .inc();
+                continue;
+            }
             match decode_meta(bytes) {
                 Ok((_, meta)) => {
                     store.insert(meta, Arc::from(bytes));

@@ -191,7 +191,7 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
 #[test]
 fn sampling_waits_for_the_minimum_size() {
     let dir = tempfile::tempdir().unwrap();
-    let (config, path) = isolated_config(dir.path(), "minsize", "");
+    let (config, path) = isolated_config(dir.path(), "minsize", "max_message_bytes = 4096\n");
     let _shm = ShmCleanup(config.ipc.clone());
     let replay = Replay::start(&path, &dir.path().join("run"));
     let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
@@ -199,6 +199,11 @@ fn sampling_waits_for_the_minimum_size() {
         adder.add(&fixtures::transition(32, i, false)).unwrap();
     }
     let mut sampler = ReplaySampler::connect(&config, 1).unwrap();
+    // Larger than replay.max_message_bytes: refused as oversized before any decoding.
+    adder.add_encoded(&vec![0u8; 5000]).unwrap();
+    wait_for("the oversized reject", Duration::from_secs(10), || {
+        replay.metric("opg_replay_rejects_total{reason=\"oversized\"}") == 1.0
+    });
     match sampler.sample(4, None, Duration::from_millis(300)).unwrap() {
         SampleResult::NotReady(status) => assert_eq!(
             status,
