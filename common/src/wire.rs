@@ -35,8 +35,11 @@ pub const MAX_HEIGHTMAP_SIDE: u16 = 1024;
 pub const MAX_BLOB_BYTES: usize = 32 << 20;
 /// Heights travel as unsigned tenths of a millimetre: 0.1 mm resolution up to 6.55 m.
 pub const HEIGHT_QUANTUM_M: f32 = 1e-4;
-/// zstd level for heightmaps: level 3 is zstd's default balance of speed and ratio.
-pub const ZSTD_LEVEL: i32 = 1;
+/// zstd level for heightmaps. Measured on real simulator transitions (`opg-replay bench
+/// --messages`): level 3 gives 22× but costs the CPU that decoding needs on two cores (90
+/// batches/s); level 1 gives 21× (≈ 85–106 batches/s); fast level −4 gives 15.5× and 110
+/// batches/s with p99 2 ms. Memory is the cheaper resource here: 50,000 items stay far below 4 GB.
+pub const ZSTD_LEVEL: i32 = -4;
 
 const KIND_TRANSITION: u16 = 1;
 
