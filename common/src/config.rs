@@ -22,10 +22,57 @@ pub struct Config {
     pub run: RunConfig,
     /// The clutter simulator (DESIGN §4).
     pub sim: SimConfig,
+    /// The method's constants (DESIGN §5, paper §III): one visible block.
+    pub method: MethodConfig,
     /// Local inter-process communication (iceoryx2).
     pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
     pub replay: ReplayConfig,
+}
+
+/// The constants of OPG-Policy. The paper fixes γ, β, the reward values and the 0.1 occlusion
+/// drop; the initial T_g, the strip width and the occupancy height are this platform's choices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MethodConfig {
+    /// Discount γ of the TD target. Paper: 0.5.
+    pub gamma: f32,
+    /// Smoothing β of the adaptive push threshold: T_g ← β·T_g + (1 − β)·Q_g. Paper: 0.95.
+    pub t_g_beta: f32,
+    /// T_g before the first push (the paper leaves it open). Default 0.5.
+    pub t_g_initial: f32,
+    /// Grasp reward when the target is grasped. Paper: 1.
+    pub reward_grasp_target: f32,
+    /// Grasp reward when the grasp point lies inside the target's amodal mask. Paper: 0.25.
+    pub reward_grasp_inside_amodal: f32,
+    /// Push reward when the next best grasp Q exceeds T_g. Paper: 1.
+    pub reward_push_enables_grasp: f32,
+    /// Push reward when the occlusion ratio fell by at least `occlusion_drop`. Paper: 0.5.
+    pub reward_push_reveals: f32,
+    /// Occlusion drop that earns `reward_push_reveals`. Paper: 0.1.
+    pub occlusion_drop: f32,
+    /// Width of the strip m_b around the amodal mask, heightmap cells. DESIGN: 10.
+    pub boundary_strip_px: usize,
+    /// A strip cell higher than this above the table is occupied by another object, m.
+    /// Default 0.005.
+    pub occupied_height_m: f32,
+}
+
+impl Default for MethodConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.5,
+            t_g_beta: 0.95,
+            t_g_initial: 0.5,
+            reward_grasp_target: 1.0,
+            reward_grasp_inside_amodal: 0.25,
+            reward_push_enables_grasp: 1.0,
+            reward_push_reveals: 0.5,
+            occlusion_drop: 0.1,
+            boundary_strip_px: 10,
+            occupied_height_m: 0.005,
+        }
+    }
 }
 
 /// Local inter-process communication.
@@ -559,6 +606,32 @@ impl Config {
         v.positive("sim.grasp.lift_height", g.lift_height);
         v.positive("sim.grasp.lift_speed", g.lift_speed);
         v.non_negative("sim.grasp.hold_seconds", g.hold_seconds);
+        let m = &self.method;
+        for (name, value) in [("method.gamma", m.gamma), ("method.t_g_beta", m.t_g_beta)] {
+            if !(value.is_finite() && (0.0..1.0).contains(&value)) {
+                v.fail(name, "must be in [0, 1)");
+            }
+        }
+        for (name, value) in [
+            ("method.t_g_initial", m.t_g_initial),
+            ("method.reward_grasp_target", m.reward_grasp_target),
+            (
+                "method.reward_grasp_inside_amodal",
+                m.reward_grasp_inside_amodal,
+            ),
+            (
+                "method.reward_push_enables_grasp",
+                m.reward_push_enables_grasp,
+            ),
+            ("method.reward_push_reveals", m.reward_push_reveals),
+            ("method.occlusion_drop", m.occlusion_drop),
+            ("method.occupied_height_m", m.occupied_height_m),
+        ] {
+            v.non_negative(name, value);
+        }
+        if m.boundary_strip_px == 0 || m.boundary_strip_px > 64 {
+            v.fail("method.boundary_strip_px", "must be in 1..=64");
+        }
         let ns = &self.ipc.namespace;
         if ns.is_empty()
             || ns.len() > 32

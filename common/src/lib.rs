@@ -10,6 +10,7 @@
 //!
 //! # Layout
 //! - [`config`]: the schema, defaults, parsing and validation.
+//! - [`coordinator`]: the coordinator's features, shared by actors and learner.
 //! - [`cli`]: `--config` / `--print-config`, exit codes, tracing set-up.
 //! - [`error`]: the error type, [`ConfigError`].
 //! - [`ipc`]: iceoryx2 service names, QoS, namespaces, stale-resource cleanup.
@@ -19,6 +20,7 @@
 
 pub mod cli;
 pub mod config;
+pub mod coordinator;
 pub mod error;
 pub mod ipc;
 pub mod metrics;

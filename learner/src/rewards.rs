@@ -1,0 +1,147 @@
+//! Rewards, the adaptive push threshold T_g and the TD target (DESIGN §5, paper §III-D/E).
+//!
+//! The learner computes rewards from the outcome facts with its *current* T_g, so a
+//! transition's reward follows the threshold as it adapts rather than freezing the value the
+//! actor saw.
+
+use opg_common::config::MethodConfig;
+use opg_common::wire::OutcomeFacts;
+
+/// The reward of a transition.
+/// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
+///   if the grasp point lay inside its amodal mask, else 0.
+/// - Push: `reward_push_enables_grasp` if the next best grasp Q exceeds T_g, else
+///   `reward_push_reveals` if the occlusion ratio fell by at least `occlusion_drop`, else 0.
+pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &MethodConfig) -> f32 {
+    match *facts {
+        OutcomeFacts::Grasp {
+            target_grasped: true,
+            ..
+        } => m.reward_grasp_target,
+        OutcomeFacts::Grasp {
+            inside_amodal: true,
+            ..
+        } => m.reward_grasp_inside_amodal,
+        OutcomeFacts::Grasp { .. } => 0.0,
+        OutcomeFacts::Push { .. } if next_best_grasp_q > t_g => m.reward_push_enables_grasp,
+        // A small tolerance so a drop of exactly `occlusion_drop` counts despite rounding.
+        OutcomeFacts::Push {
+            occlusion_before,
+            occlusion_after,
+        } if occlusion_before - occlusion_after >= m.occlusion_drop - 1e-6 => m.reward_push_reveals,
+        OutcomeFacts::Push { .. } => 0.0,
+    }
+}
+
+/// The adaptive push threshold T_g.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspThreshold {
+    value: f32,
+    beta: f32,
+}
+
+impl GraspThreshold {
+    /// Starts at `t_g_initial` with smoothing `t_g_beta`.
+    pub fn new(m: &MethodConfig) -> Self {
+        GraspThreshold {
+            value: m.t_g_initial,
+            beta: m.t_g_beta,
+        }
+    }
+
+    /// Restores a saved value (checkpoints).
+    pub fn with_value(m: &MethodConfig, value: f32) -> Self {
+        GraspThreshold {
+            value,
+            beta: m.t_g_beta,
+        }
+    }
+
+    /// The current T_g.
+    pub fn value(&self) -> f32 {
+        self.value
+    }
+
+    /// After a push whose next best grasp Q is `q_g`: T_g ← β·T_g + (1 − β)·Q_g.
+    pub fn update_after_push(&mut self, q_g: f32) -> f32 {
+        if q_g.is_finite() {
+            self.value = self.beta * self.value + (1.0 - self.beta) * q_g;
+        }
+        self.value
+    }
+}
+
+/// The TD target R + γ · max over both heads of Q(s′); no future term when the target was
+/// grasped (terminal).
+pub fn td_target(reward: f32, next_best_q: f32, terminal: bool, gamma: f32) -> f32 {
+    if terminal {
+        reward
+    } else {
+        reward + gamma * next_best_q
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m() -> MethodConfig {
+        MethodConfig::default()
+    }
+
+    #[test]
+    fn every_grasp_reward_case() {
+        let g = |target_grasped, inside_amodal| OutcomeFacts::Grasp {
+            target_grasped,
+            inside_amodal,
+        };
+        assert_eq!(reward(&g(true, true), 0.0, 0.5, &m()), 1.0);
+        assert_eq!(
+            reward(&g(true, false), 0.0, 0.5, &m()),
+            1.0,
+            "grasped counts even outside the mask"
+        );
+        assert_eq!(reward(&g(false, true), 0.9, 0.5, &m()), 0.25);
+        assert_eq!(reward(&g(false, false), 0.9, 0.5, &m()), 0.0);
+    }
+
+    #[test]
+    fn every_push_reward_case() {
+        let p = |before, after| OutcomeFacts::Push {
+            occlusion_before: before,
+            occlusion_after: after,
+        };
+        // Next best grasp Q above T_g wins regardless of occlusion.
+        assert_eq!(reward(&p(0.5, 0.5), 0.61, 0.6, &m()), 1.0);
+        // Equal to T_g is not above it.
+        assert_eq!(reward(&p(0.5, 0.5), 0.6, 0.6, &m()), 0.0);
+        // Occlusion fell by exactly 0.1, and by more.
+        assert_eq!(reward(&p(0.5, 0.4), 0.1, 0.6, &m()), 0.5);
+        assert_eq!(reward(&p(0.9, 0.2), 0.1, 0.6, &m()), 0.5);
+        // Fell by less, or rose.
+        assert_eq!(reward(&p(0.5, 0.45), 0.1, 0.6, &m()), 0.0);
+        assert_eq!(reward(&p(0.3, 0.6), 0.1, 0.6, &m()), 0.0);
+    }
+
+    #[test]
+    fn t_g_follows_the_hand_computed_sequence() {
+        // β = 0.95 from 0.5: 0.95·0.5 + 0.05·1.0 = 0.525; then 0.95·0.525 + 0.05·0.0 = 0.49875;
+        // then 0.95·0.49875 + 0.05·0.8 = 0.5138125.
+        let mut t = GraspThreshold::new(&m());
+        assert!((t.update_after_push(1.0) - 0.525).abs() < 1e-6);
+        assert!((t.update_after_push(0.0) - 0.49875).abs() < 1e-6);
+        assert!((t.update_after_push(0.8) - 0.513_812_5).abs() < 1e-6);
+        assert!(
+            (t.update_after_push(f32::NAN) - 0.513_812_5).abs() < 1e-6,
+            "a NaN Q does not poison T_g"
+        );
+        assert_eq!(GraspThreshold::with_value(&m(), 0.3).value(), 0.3);
+    }
+
+    #[test]
+    fn terminal_transitions_carry_no_future_term() {
+        assert_eq!(td_target(1.0, 5.0, true, 0.5), 1.0);
+        assert_eq!(td_target(0.25, 0.8, false, 0.5), 0.65);
+        assert_eq!(td_target(0.0, 0.8, false, 0.0), 0.0);
+    }
+}
