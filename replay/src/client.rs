@@ -10,7 +10,6 @@
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 
 use opg_common::config::Config;
@@ -20,7 +19,7 @@ use opg_common::replay_protocol::{
 };
 use opg_common::wire::{encode_transition_sent_at, PrimitiveKind, Transition};
 
-use crate::service::{batches_qos, learner_qos, publish, transitions_qos};
+use crate::service::{batches_qos, bounded_publisher, learner_qos, publish, transitions_qos};
 
 /// How long one blocked send waits on a full replay buffer before the adder re-checks.
 const SEND_BLOCK: Duration = Duration::from_millis(500);
@@ -52,15 +51,6 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
-macro_rules! ipc_try {
-    ($e:expr, $what:expr) => {
-        $e.map_err(|e| IpcError {
-            what: $what.to_string(),
-            detail: format!("{e:?}"),
-        })?
-    };
-}
-
 /// The actor's handle on replay.
 pub struct ReplayAdder {
     _node: Node<ipc::Ipc>,
@@ -88,22 +78,7 @@ impl ReplayAdder {
         let names = ServiceNames::new(&config.ipc.namespace);
         let node = ipc::node(&config.ipc, name)?;
         let stream = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
-        let publisher = ipc_try!(
-            stream
-                .publisher_builder()
-                .initial_max_slice_len(64 << 10)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-                .set_backpressure_handler(|info: &BackpressureInfo| {
-                    if info.elapsed_time > SEND_BLOCK {
-                        BackpressureAction::DiscardDataAndFail
-                    } else {
-                        BackpressureAction::Retry
-                    }
-                })
-                .create(),
-            "transitions publisher"
-        );
+        let publisher = bounded_publisher(&stream, 64 << 10, SEND_BLOCK, "transitions publisher")?;
         let event = ipc::open_event(&node, &names.transitions_ready)?;
         let notifier = ipc_try!(event.notifier_builder().create(), "transitions notifier");
         Ok(ReplayAdder {

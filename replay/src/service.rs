@@ -91,15 +91,6 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
-macro_rules! ipc_try {
-    ($e:expr, $what:expr) => {
-        $e.map_err(|e| IpcError {
-            what: $what.to_string(),
-            detail: format!("{e:?}"),
-        })?
-    };
-}
-
 /// A request waiting for the rate limiter.
 struct Pending {
     request: SampleRequest,
@@ -203,23 +194,8 @@ pub fn run(
         "learner listener"
     );
     let batches = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
-    let batch_pub = ipc_try!(
-        batches
-            .publisher_builder()
-            .initial_max_slice_len(1 << 20)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            // A learner that stopped reading must not stall the actors' replay.
-            .set_backpressure_handler(|info: &BackpressureInfo| {
-                if info.elapsed_time > BATCH_SEND_TIMEOUT {
-                    BackpressureAction::DiscardDataAndFail
-                } else {
-                    BackpressureAction::Retry
-                }
-            })
-            .create(),
-        "batches publisher"
-    );
+    // A learner that stopped reading must not stall the actors' replay.
+    let batch_pub = bounded_publisher(&batches, 1 << 20, BATCH_SEND_TIMEOUT, "batches publisher")?;
     let batches_ready = ipc::open_event(&node, &names.batches_ready)?;
     let batch_notifier = ipc_try!(
         batches_ready.notifier_builder().create(),
@@ -501,6 +477,33 @@ pub fn run(
         insert_latency_p50_ms: latencies.quantile(0.5),
         insert_latency_p99_ms: latencies.quantile(0.99),
     })
+}
+
+/// A byte-stream publisher whose slices grow as needed (from `initial_len` bytes) and whose
+/// sends wait at most `block` on a full subscriber before failing, so a stalled or dead reader
+/// cannot stall the writer.
+pub fn bounded_publisher(
+    stream: &ipc::Stream,
+    initial_len: usize,
+    block: Duration,
+    what: &str,
+) -> Result<iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>, IpcError> {
+    Ok(ipc_try!(
+        stream
+            .publisher_builder()
+            .initial_max_slice_len(initial_len)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                if info.elapsed_time > block {
+                    BackpressureAction::DiscardDataAndFail
+                } else {
+                    BackpressureAction::Retry
+                }
+            })
+            .create(),
+        what
+    ))
 }
 
 /// Publishes bytes on a stream.
