@@ -560,21 +560,6 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
     }))
 }
 
-/// The heightmap planes of an observation with one object's masks, as the wire carries them.
-fn wire_planes(
-    obs: &Observation,
-    masks: Option<&crate::sim::ObjectMasks>,
-) -> opg_common::wire::Heightmaps {
-    let hm = &obs.heightmap;
-    let n = hm.size * hm.size;
-    let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
-    let none = vec![false; n];
-    let (amodal, visible) = masks.map_or((&none, &none), |m| {
-        (&m.amodal_heightmap.bits, &m.visible_heightmap.bits)
-    });
-    opg_common::wire::Heightmaps::from_parts(hm.size as u16, color, &hm.height, amodal, visible)
-}
-
 /// Real transitions: a random scene, a random visible target, a primitive aimed at it, and
 /// the observation before and after; the Q values and ids are placeholders (no policy yet).
 fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
@@ -656,8 +641,8 @@ fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
                 occlusion_after: after_masks.as_ref().map_or(1.0, |m| m.occlusion_ratio),
             }
         };
-        t.state = wire_planes(&obs, Some(&before));
-        t.next_state = (!target_grasped).then(|| wire_planes(&after, after_masks.as_ref()));
+        t.state = obs.wire_heightmaps(Some(&before));
+        t.next_state = (!target_grasped).then(|| after.wire_heightmaps(after_masks.as_ref()));
         let bytes = encode_transition(&t).map_err(anyhow::Error::msg)?;
         out.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
         out.extend_from_slice(&bytes);

@@ -547,14 +547,7 @@ fn real_heightmaps_compress_at_least_threefold_on_the_wire() {
     let target = sim.in_scene().next().unwrap();
     let m = perception.masks(&sim, &obs, target).unwrap();
     let hm = &obs.heightmap;
-    let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
-    let planes = Heightmaps::from_parts(
-        hm.size as u16,
-        color,
-        &hm.height,
-        &m.amodal_heightmap.bits,
-        &m.visible_heightmap.bits,
-    );
+    let planes = obs.wire_heightmaps(Some(&m));
     let mut t = wire::fixtures::transition(hm.size as u16, 1, false);
     t.state = planes.clone();
     t.next_state = Some(planes);
