@@ -24,6 +24,12 @@ pub struct Config {
     pub sim: SimConfig,
     /// The method's constants (DESIGN §5, paper §III): one visible block.
     pub method: MethodConfig,
+    /// The Q-networks and the coordinator.
+    pub network: NetworkConfig,
+    /// The training schedule (stage, ε, curriculum, target selection).
+    pub schedule: ScheduleConfig,
+    /// The learner process.
+    pub learner: LearnerConfig,
     /// Local inter-process communication (iceoryx2).
     pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
@@ -71,6 +77,189 @@ impl Default for MethodConfig {
             occlusion_drop: 0.1,
             boundary_strip_px: 10,
             occupied_height_m: 0.005,
+        }
+    }
+}
+
+/// Which convolutional trunk the Q-networks stand on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TrunkKind {
+    /// A small stride-8 convolutional stack sized for CPU runs (the default profile).
+    Light,
+    /// DenseNet-121 features (the paper's), ImageNet weights from `network.pretrained`.
+    Densenet121,
+}
+
+/// The Q-networks and the coordinator (DESIGN §5, paper §III-C/F).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    /// Trunk between the two input convolutions and the heads. Default "light".
+    pub trunk: TrunkKind,
+    /// DenseNet-121 only: ImageNet weights as safetensors in torchvision's layout
+    /// (`ops/export_densenet121.py`); empty: random initialisation. Default "".
+    pub pretrained: String,
+    /// Rotations of the primitives, θ = k·360°/rotations. Paper: 16 (22.5° steps).
+    pub rotations: usize,
+    /// Channels of the light trunk's four convolutions (two input layers, two trunk layers).
+    /// Default [16, 32, 64, 64].
+    pub light_channels: [usize; 4],
+    /// Channels of the first head convolution (the second has half). Default 64.
+    pub head_channels: usize,
+    /// Width of the coordinator MLP's two hidden layers. Default 64.
+    pub coordinator_hidden: usize,
+    /// Depth heightmap scale: the network sees height / this. Default 0.1 m.
+    pub depth_scale_m: f32,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        Self {
+            trunk: TrunkKind::Light,
+            pretrained: String::new(),
+            rotations: 16,
+            light_channels: [16, 32, 64, 64],
+            head_channels: 64,
+            coordinator_hidden: 64,
+            depth_scale_m: 0.1,
+        }
+    }
+}
+
+/// The learner's optimiser.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizerKind {
+    /// SGD with momentum and L2 weight decay, PyTorch's update rule (the VPG lineage).
+    Sgd,
+    /// Adam with L2 weight decay, PyTorch's update rule.
+    Adam,
+}
+
+/// Where the TD target's max Q(s′) comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NextQSource {
+    /// The actor's Q maps at s′ (it computes them anyway to choose its next action), recorded
+    /// in the transition: no extra forward passes, at most `broadcast_every` updates stale.
+    Recorded,
+    /// The learner's current network at s′, all rotations and both heads: fresh, but it costs
+    /// `rotations` forward passes per item.
+    Recompute,
+}
+
+/// The learner process: optimisation, cadence, persistence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// "auto" (CUDA when present, else CPU), "cpu", "cuda" or "cuda:N". Default "auto".
+    pub device: String,
+    /// Transitions per update. Default 8 (the paper leaves it open; VPG used 1).
+    pub batch_size: usize,
+    /// Optimiser of the Q-networks. Default "sgd".
+    pub optimizer: OptimizerKind,
+    /// Learning rate of the Q-networks. Default 1e-4 (the VPG lineage).
+    pub learning_rate: f64,
+    /// SGD momentum (Adam: β1). Default 0.9.
+    pub momentum: f64,
+    /// L2 weight decay. Default 2e-5.
+    pub weight_decay: f64,
+    /// Huber loss threshold δ. Default 1.0 (PyTorch's smooth L1, as VPG).
+    pub huber_delta: f64,
+    /// Source of max Q(s′) in the TD target. Default "recorded".
+    pub next_q: NextQSource,
+    /// Adam learning rate of the coordinator. Default 1e-3.
+    pub coordinator_learning_rate: f64,
+    /// Updates between weight broadcasts (K). Default 10.
+    pub broadcast_every: u64,
+    /// Updates between checkpoints; 0: only at shutdown. Default 500.
+    pub checkpoint_every: u64,
+    /// Checkpoints kept in the run directory (oldest removed). Default 3.
+    pub keep_checkpoints: usize,
+    /// How long replay may hold a sample request (rate limiter), ms. Default 1000.
+    pub sample_hold_ms: u64,
+    /// libtorch intra-op threads; 0: libtorch's default. Default 0.
+    pub threads: usize,
+    /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
+    pub metrics_addr: String,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        Self {
+            device: "auto".into(),
+            batch_size: 8,
+            optimizer: OptimizerKind::Sgd,
+            learning_rate: 1e-4,
+            momentum: 0.9,
+            weight_decay: 2e-5,
+            huber_delta: 1.0,
+            next_q: NextQSource::Recorded,
+            coordinator_learning_rate: 1e-3,
+            broadcast_every: 10,
+            checkpoint_every: 500,
+            keep_checkpoints: 3,
+            sample_hold_ms: 1000,
+            threads: 0,
+            metrics_addr: "127.0.0.1:0".into(),
+        }
+    }
+}
+
+/// One stage of the obstacle curriculum: from the previous stage's end until `until` global
+/// iterations, the obstacle count goes linearly from `obstacles[0]` to `obstacles[1]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CurriculumStage {
+    /// End of the stage, global iterations (exclusive).
+    pub until: u64,
+    /// Obstacle count at the stage's start and end.
+    pub obstacles: [u32; 2],
+}
+
+/// The training schedule in global iterations (actions by all actors; DESIGN §5). The learner
+/// owns the count and publishes where the schedule stands in its control record.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScheduleConfig {
+    /// ε-greedy on the action type for this many iterations, then the coordinator. Paper: 1000.
+    pub epsilon_greedy_iterations: u64,
+    /// ε at the start and at the end of the ε-greedy stage, linear in between (the paper
+    /// leaves the values open). Default [0.5, 0.1].
+    pub epsilon: [f32; 2],
+    /// Target candidates per scene. Paper: 7.
+    pub target_candidates: u32,
+    /// Obstacle curriculum. Paper: 3 until 1000, 3 → 8 until 3000, 13 until 5000.
+    pub curriculum: Vec<CurriculumStage>,
+    /// Obstacles after the last stage. Paper: 18.
+    pub obstacles_after: u32,
+    /// Targets are chosen at random until this iteration, then the most occluded. Paper: 3000.
+    pub random_target_until: u64,
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        Self {
+            epsilon_greedy_iterations: 1000,
+            epsilon: [0.5, 0.1],
+            target_candidates: 7,
+            curriculum: vec![
+                CurriculumStage {
+                    until: 1000,
+                    obstacles: [3, 3],
+                },
+                CurriculumStage {
+                    until: 3000,
+                    obstacles: [3, 8],
+                },
+                CurriculumStage {
+                    until: 5000,
+                    obstacles: [13, 13],
+                },
+            ],
+            obstacles_after: 18,
+            random_target_until: 3000,
         }
     }
 }
@@ -205,6 +394,13 @@ pub struct SimConfig {
     pub push: PushConfig,
     /// The grasp primitive.
     pub grasp: GraspConfig,
+}
+
+impl SimConfig {
+    /// Heightmap cells per side (224 at the defaults): the workspace width over the resolution.
+    pub fn heightmap_side(&self) -> usize {
+        ((self.workspace.x[1] - self.workspace.x[0]) / self.heightmap.resolution).round() as usize
+    }
 }
 
 /// The workspace box. Objects whose centre leaves it leave the scene.
@@ -632,6 +828,88 @@ impl Config {
         if m.boundary_strip_px == 0 || m.boundary_strip_px > 64 {
             v.fail("method.boundary_strip_px", "must be in 1..=64");
         }
+        let n = &self.network;
+        if n.rotations == 0 || n.rotations > 64 || n.rotations % 4 != 0 {
+            v.fail(
+                "network.rotations",
+                "must be a multiple of 4 in 4..=64 (rotation maps are exact at 90°)",
+            );
+        }
+        if n.light_channels.iter().any(|&c| c == 0 || c > 1024) {
+            v.fail("network.light_channels", "every entry must be in 1..=1024");
+        }
+        if n.head_channels < 2 || n.head_channels > 1024 {
+            v.fail("network.head_channels", "must be in 2..=1024");
+        }
+        if n.coordinator_hidden == 0 || n.coordinator_hidden > 4096 {
+            v.fail("network.coordinator_hidden", "must be in 1..=4096");
+        }
+        v.positive("network.depth_scale_m", n.depth_scale_m);
+        if n.trunk == TrunkKind::Light && !n.pretrained.is_empty() {
+            v.fail(
+                "network.pretrained",
+                "applies to trunk = \"densenet121\" only",
+            );
+        }
+        let l = &self.learner;
+        if !valid_device(&l.device) {
+            v.fail("learner.device", "must be auto, cpu, cuda or cuda:N");
+        }
+        if l.batch_size == 0 || l.batch_size > 4096 {
+            v.fail("learner.batch_size", "must be in 1..=4096");
+        }
+        for (name, value) in [
+            ("learner.learning_rate", l.learning_rate),
+            (
+                "learner.coordinator_learning_rate",
+                l.coordinator_learning_rate,
+            ),
+            ("learner.huber_delta", l.huber_delta),
+        ] {
+            if !(value.is_finite() && value > 0.0) {
+                v.fail(name, "must be a finite number > 0");
+            }
+        }
+        if !(l.momentum.is_finite() && (0.0..1.0).contains(&l.momentum)) {
+            v.fail("learner.momentum", "must be in [0, 1)");
+        }
+        if !(l.weight_decay.is_finite() && l.weight_decay >= 0.0) {
+            v.fail("learner.weight_decay", "must be a finite number >= 0");
+        }
+        if l.broadcast_every == 0 {
+            v.fail("learner.broadcast_every", "must be at least 1");
+        }
+        if l.keep_checkpoints == 0 {
+            v.fail("learner.keep_checkpoints", "must be at least 1");
+        }
+        if l.threads > 1024 {
+            v.fail("learner.threads", "must be in 0..=1024");
+        }
+        if l.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
+            v.fail(
+                "learner.metrics_addr",
+                "must be an IP address and port, e.g. 127.0.0.1:9101",
+            );
+        }
+        let sc = &self.schedule;
+        if sc
+            .epsilon
+            .iter()
+            .any(|e| !(e.is_finite() && (0.0..=1.0).contains(e)))
+        {
+            v.fail("schedule.epsilon", "both values must be in [0, 1]");
+        }
+        if sc.target_candidates == 0 {
+            v.fail("schedule.target_candidates", "must be at least 1");
+        }
+        if sc.curriculum.windows(2).any(|w| w[0].until >= w[1].until)
+            || sc.curriculum.first().is_some_and(|s| s.until == 0)
+        {
+            v.fail(
+                "schedule.curriculum",
+                "stages must end at increasing, positive `until` iterations",
+            );
+        }
         let ns = &self.ipc.namespace;
         if ns.is_empty()
             || ns.len() > 32
@@ -753,6 +1031,13 @@ fn shortest_f32_floats(value: &mut toml::Value) {
         toml::Value::Table(table) => table.iter_mut().for_each(|(_, v)| shortest_f32_floats(v)),
         _ => {}
     }
+}
+
+/// `auto`, `cpu`, `cuda` or `cuda:N` (the learner resolves it against what libtorch sees).
+fn valid_device(s: &str) -> bool {
+    matches!(s, "auto" | "cpu" | "cuda")
+        || s.strip_prefix("cuda:")
+            .is_some_and(|n| !n.is_empty() && n.parse::<u16>().is_ok())
 }
 
 fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {

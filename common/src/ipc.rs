@@ -36,6 +36,14 @@ pub struct ServiceNames {
     pub batches: String,
     /// Replay → learner: "a batch was published" wake-ups.
     pub batches_ready: String,
+    /// Learner → actors: the latest weights (history 1: a late subscriber gets them at once).
+    pub weights: String,
+    /// Learner → actors: the latest control record (history 1).
+    pub control: String,
+    /// Actors → learner: one report per action taken.
+    pub actions: String,
+    /// Actors → learner: "a report was published" wake-ups.
+    pub actions_ready: String,
 }
 
 impl ServiceNames {
@@ -50,6 +58,10 @@ impl ServiceNames {
             learner_ready: n("replay/learner/ready"),
             batches: n("replay/batches"),
             batches_ready: n("replay/batches/ready"),
+            weights: n("learner/weights"),
+            control: n("learner/control"),
+            actions: n("learner/actions"),
+            actions_ready: n("learner/actions/ready"),
         }
     }
 }
@@ -111,6 +123,8 @@ pub struct StreamQos {
     pub buffer: usize,
     /// Whether a full subscriber loses its oldest sample (true) or back-pressures (false).
     pub safe_overflow: bool,
+    /// Samples the publisher keeps for subscribers that connect later (0: none).
+    pub history: usize,
 }
 
 /// The publish-subscribe port factory of a byte stream.
@@ -126,6 +140,7 @@ pub fn open_stream(node: &Node<Ipc>, name: &str, qos: StreamQos) -> Result<Strea
         .max_subscribers(qos.max_subscribers)
         .subscriber_max_buffer_size(qos.buffer)
         .enable_safe_overflow(qos.safe_overflow)
+        .history_size(qos.history)
         .open_or_create()
         .map_err(ctx!(format!("opening {name}")))
 }
@@ -136,6 +151,20 @@ pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<Event, IpcError> {
         .event()
         .open_or_create()
         .map_err(ctx!(format!("opening {name}")))
+}
+
+/// Publishes bytes on a stream; returns how many subscribers received them.
+pub fn publish(
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, Bytes, ()>,
+    bytes: &[u8],
+) -> Result<usize, IpcError> {
+    let sample = publisher
+        .loan_slice_uninit(bytes.len())
+        .map_err(ctx!("loaning a sample"))?;
+    sample
+        .write_from_slice(bytes)
+        .send()
+        .map_err(ctx!("sending a sample"))
 }
 
 /// Removes what crashed processes of this namespace left behind; returns how many dead nodes

@@ -2,8 +2,8 @@
 //!
 //! Owns the configuration schema (one TOML document, validated at the boundary, the default
 //! profile embedded), the command-line flags every binary has, and the shared error types.
-//! It also owns the transition wire format and its codec. Later issues add the iceoryx2 service
-//! names and metrics here.
+//! It also owns the wire formats and their codecs (transitions, replay and learner protocols),
+//! the iceoryx2 service names and QoS, the training schedule and the metrics endpoint.
 //!
 //! Must not depend on the simulator (rapier), on libtorch (tch) or on any process crate: every
 //! other crate depends on this one.
@@ -15,6 +15,8 @@
 //! - [`error`]: the error type, [`ConfigError`].
 //! - [`ipc`]: iceoryx2 service names, QoS, namespaces, stale-resource cleanup.
 //! - [`replay_protocol`]: sample requests, batches, priority updates.
+//! - [`learner_protocol`]: weights and control broadcasts, actors' action reports.
+//! - [`schedule`]: stage, ε, curriculum and target selection at a global iteration.
 //! - [`metrics`]: the Prometheus `/metrics` endpoint every process serves.
 //! - [`wire`]: the transition wire format and its bounded codec.
 
@@ -23,8 +25,10 @@ pub mod config;
 pub mod coordinator;
 pub mod error;
 pub mod ipc;
+pub mod learner_protocol;
 pub mod metrics;
 pub mod replay_protocol;
+pub mod schedule;
 pub mod wire;
 
 pub use config::Config;

@@ -22,7 +22,8 @@ pub struct ProtocolError {
     pub detail: String,
 }
 
-struct Reader<'a> {
+/// A bounded little-endian reader over one message (shared with [`crate::learner_protocol`]).
+pub(crate) struct Reader<'a> {
     bytes: &'a [u8],
     at: usize,
     kind: &'static str,
@@ -30,25 +31,36 @@ struct Reader<'a> {
 
 impl<'a> Reader<'a> {
     fn new(bytes: &'a [u8], kind: &'static str, magic: [u8; 4]) -> Result<Self, ProtocolError> {
+        Self::versioned(bytes, kind, magic, PROTOCOL_VERSION)
+    }
+    /// Checks the magic and the layout version, then reads on from there.
+    pub(crate) fn versioned(
+        bytes: &'a [u8],
+        kind: &'static str,
+        magic: [u8; 4],
+        version: u16,
+    ) -> Result<Self, ProtocolError> {
         let mut r = Reader { bytes, at: 0, kind };
         if r.take(4)? != magic {
             return Err(r.err("bad magic"));
         }
         let v = r.u16()?;
-        if v != PROTOCOL_VERSION {
-            return Err(r.err(&format!(
-                "version {v}, this build speaks {PROTOCOL_VERSION}"
-            )));
+        if v != version {
+            return Err(r.err(&format!("version {v}, this build speaks {version}")));
         }
         Ok(r)
     }
-    fn err(&self, detail: &str) -> ProtocolError {
+    /// Bytes left.
+    pub(crate) fn remaining(&self) -> usize {
+        self.bytes.len() - self.at
+    }
+    pub(crate) fn err(&self, detail: &str) -> ProtocolError {
         ProtocolError {
             kind: self.kind,
             detail: detail.to_string(),
         }
     }
-    fn take(&mut self, n: usize) -> Result<&'a [u8], ProtocolError> {
+    pub(crate) fn take(&mut self, n: usize) -> Result<&'a [u8], ProtocolError> {
         if self.bytes.len() - self.at < n {
             return Err(self.err(&format!("truncated at byte {}", self.at)));
         }
@@ -56,22 +68,22 @@ impl<'a> Reader<'a> {
         self.at += n;
         Ok(s)
     }
-    fn u8(&mut self) -> Result<u8, ProtocolError> {
+    pub(crate) fn u8(&mut self) -> Result<u8, ProtocolError> {
         Ok(self.take(1)?[0])
     }
-    fn u16(&mut self) -> Result<u16, ProtocolError> {
+    pub(crate) fn u16(&mut self) -> Result<u16, ProtocolError> {
         Ok(u16::from_le_bytes(self.take(2)?.try_into().expect("2")))
     }
-    fn u32(&mut self) -> Result<u32, ProtocolError> {
+    pub(crate) fn u32(&mut self) -> Result<u32, ProtocolError> {
         Ok(u32::from_le_bytes(self.take(4)?.try_into().expect("4")))
     }
-    fn u64(&mut self) -> Result<u64, ProtocolError> {
+    pub(crate) fn u64(&mut self) -> Result<u64, ProtocolError> {
         Ok(u64::from_le_bytes(self.take(8)?.try_into().expect("8")))
     }
-    fn f32(&mut self) -> Result<f32, ProtocolError> {
+    pub(crate) fn f32(&mut self) -> Result<f32, ProtocolError> {
         Ok(f32::from_le_bytes(self.take(4)?.try_into().expect("4")))
     }
-    fn f64(&mut self) -> Result<f64, ProtocolError> {
+    pub(crate) fn f64(&mut self) -> Result<f64, ProtocolError> {
         Ok(f64::from_le_bytes(self.take(8)?.try_into().expect("8")))
     }
     fn count(&mut self) -> Result<usize, ProtocolError> {
@@ -81,7 +93,7 @@ impl<'a> Reader<'a> {
         }
         Ok(n)
     }
-    fn finish(self) -> Result<(), ProtocolError> {
+    pub(crate) fn finish(self) -> Result<(), ProtocolError> {
         if self.at != self.bytes.len() {
             return Err(self.err(&format!("{} trailing bytes", self.bytes.len() - self.at)));
         }

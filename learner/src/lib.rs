@@ -11,5 +11,5 @@
 //! - [`device`]: `device = "auto" | "cpu" | "cuda"` resolution and a runtime report.
 //! - [`rewards`]: rewards from outcome facts, the adaptive threshold T_g, the TD target.
 
-pub mod device;
+pub use opg_policy::device;
 pub mod rewards;

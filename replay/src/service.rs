@@ -41,6 +41,7 @@ pub fn transitions_qos(config: &Config) -> StreamQos {
         max_subscribers: 2,
         buffer: 64,
         safe_overflow: false,
+        history: 0,
     }
 }
 
@@ -51,6 +52,7 @@ pub fn learner_qos(config: &Config) -> StreamQos {
         max_subscribers: 2,
         buffer: 64,
         safe_overflow: false,
+        history: 0,
     }
 }
 
@@ -61,6 +63,7 @@ pub fn batches_qos(config: &Config) -> StreamQos {
         max_subscribers: config.replay.max_samplers,
         buffer: 4,
         safe_overflow: false,
+        history: 0,
     }
 }
 
@@ -506,22 +509,7 @@ pub fn bounded_publisher(
     ))
 }
 
-/// Publishes bytes on a stream.
-pub fn publish(
-    publisher: &iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
-    bytes: &[u8],
-) -> Result<usize, IpcError> {
-    let sample = publisher
-        .loan_slice_uninit(bytes.len())
-        .map_err(|e| IpcError {
-            what: "loaning a sample".into(),
-            detail: format!("{e:?}"),
-        })?;
-    sample.write_from_slice(bytes).send().map_err(|e| IpcError {
-        what: "sending a sample".into(),
-        detail: format!("{e:?}"),
-    })
-}
+pub use opg_common::ipc::publish;
 
 /// Periodic snapshots: the loop captures (cheap, shared buffers), a thread writes.
 struct Snapshotter {

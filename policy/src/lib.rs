@@ -1,0 +1,36 @@
+//! # opg-policy — the networks, defined once
+//!
+//! Owns what the learner trains and the actors run: the push and grasp deep Q-networks over
+//! colour, depth and amodal-mask heightmaps at 16 rotations ([`QNetwork`]), the coordinator
+//! MLP ([`Coordinator`]), both bundled with their parameter files as a [`Policy`], and the
+//! iceoryx2 broadcast that carries weights and the learner's control record to the actors.
+//!
+//! Depends on `opg-common` and `tch`; must not depend on the simulator, on replay or on any
+//! process crate (actor and learner both depend on this one).
+//!
+//! # Layout (the data path of one decision)
+//! - [`input`]: heightmaps → the network's input planes (I, D, A).
+//! - [`rotation`]: padding and the rotations into and out of each primitive's frame.
+//! - [`net`]: the input convolutions, the trunks (light, DenseNet-121) and the two heads.
+//! - [`densenet`]: DenseNet-121 features in torchvision's layout and the ImageNet loader.
+//! - [`coordinator`]: the push-or-grasp classifier on (q_p, q_g, o, a_b, a_n, f_c).
+//! - [`params`]: named tensors ↔ safetensors bytes, strict loading with named mismatches.
+//! - [`policy`]: the DQN and the coordinator together, as actors and learner hold them.
+//! - [`broadcast`]: weights and control out to the actors, action reports back.
+//! - [`device`]: `auto | cpu | cuda[:N]` resolution and a runtime report.
+
+pub mod broadcast;
+pub mod coordinator;
+pub mod densenet;
+pub mod device;
+pub mod error;
+pub mod input;
+pub mod net;
+pub mod params;
+pub mod policy;
+pub mod rotation;
+
+pub use coordinator::Coordinator;
+pub use error::PolicyError;
+pub use net::QNetwork;
+pub use policy::Policy;

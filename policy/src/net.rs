@@ -1,0 +1,266 @@
+//! The push and grasp deep Q-networks (DESIGN §5, paper §III-C):
+//!
+//! ```text
+//! state [N, 5, S, S] ─pad─▶ [N, 5, P, P] ─R(θ_k)─▶ input convolutions ×2 ─▶ trunk ─┬▶ push head  ─┐
+//!                                                                                  └▶ grasp head ─┤
+//!   Q [N, 2, S, S] ◀─crop─ ◀─R(−θ_k)─ ◀─ bilinear upsampling to P × P ◀────────────────────────────┘
+//! ```
+//!
+//! One trunk is shared by both heads; each head is three convolutions (3×3, 1×1, 1×1). The
+//! light trunk (CPU runs) is four stride-2 3×3 convolutions counting the two input layers;
+//! the paper's trunk is DenseNet-121 behind two stride-1 input layers that map the five
+//! planes to the three channels its ImageNet weights expect.
+//!
+//! Channel 0 of the output is the push Q map, channel 1 the grasp Q map.
+
+use opg_common::config::{NetworkConfig, TrunkKind};
+use opg_common::wire::PrimitiveKind;
+use tch::nn::{self, ModuleT};
+use tch::{Kind, Tensor};
+
+use crate::densenet::{self, DenseNetFeatures};
+use crate::input::INPUT_CHANNELS;
+use crate::rotation::{self, Direction};
+
+/// Output channel of a primitive's Q map.
+pub fn head_index(p: PrimitiveKind) -> i64 {
+    match p {
+        PrimitiveKind::Push => 0,
+        PrimitiveKind::Grasp => 1,
+    }
+}
+
+/// Convolution, batch norm and (optionally) ReLU.
+#[derive(Debug)]
+struct ConvBn {
+    conv: nn::Conv2D,
+    bn: nn::BatchNorm,
+    relu: bool,
+}
+
+impl ConvBn {
+    fn new(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, relu: bool) -> Self {
+        ConvBn {
+            conv: nn::conv2d(
+                &p / "conv",
+                i,
+                o,
+                k,
+                nn::ConvConfig {
+                    stride,
+                    padding: k / 2,
+                    bias: false,
+                    ..Default::default()
+                },
+            ),
+            bn: nn::batch_norm2d(
+                &p / "bn",
+                o,
+                nn::BatchNormConfig {
+                    ws_init: nn::Init::Const(1.0),
+                    ..Default::default()
+                },
+            ),
+            relu,
+        }
+    }
+
+    fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let y = self.bn.forward_t(&self.conv.forward_t(x, train), train);
+        if self.relu {
+            y.relu()
+        } else {
+            y
+        }
+    }
+}
+
+#[derive(Debug)]
+enum Trunk {
+    Light(Vec<ConvBn>),
+    DenseNet(Box<DenseNetFeatures>),
+}
+
+/// A push or grasp head: conv 3×3 → BN → ReLU → conv 1×1 → BN → ReLU → conv 1×1 → one map.
+#[derive(Debug)]
+struct Head {
+    conv1: ConvBn,
+    conv2: ConvBn,
+    conv3: nn::Conv2D,
+}
+
+impl Head {
+    fn new(p: nn::Path, input: i64, channels: i64) -> Self {
+        Head {
+            conv1: ConvBn::new(&p / "conv1", input, channels, 3, 1, true),
+            conv2: ConvBn::new(&p / "conv2", channels, channels / 2, 1, 1, true),
+            conv3: nn::conv2d(&p / "conv3", channels / 2, 1, 1, Default::default()),
+        }
+    }
+
+    fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        let y = self.conv1.forward_t(x, train);
+        let y = self.conv2.forward_t(&y, train);
+        self.conv3.forward_t(&y, train)
+    }
+}
+
+/// Sizes fixed at construction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NetShape {
+    /// Heightmap side S.
+    pub side: i64,
+    /// Padded side P.
+    pub padded: i64,
+    /// Rotations.
+    pub rotations: i64,
+    /// Output stride of the trunk.
+    pub stride: i64,
+}
+
+/// The push and grasp Q-networks on one shared trunk.
+#[derive(Debug)]
+pub struct QNetwork {
+    input_layers: [ConvBn; 2],
+    trunk: Trunk,
+    push_head: Head,
+    grasp_head: Head,
+    shape: NetShape,
+}
+
+impl QNetwork {
+    /// Builds the network under `p` for `side × side` heightmaps.
+    pub fn new(p: &nn::Path, cfg: &NetworkConfig, side: i64) -> Self {
+        let [c0, c1, c2, c3] = cfg.light_channels.map(|c| c as i64);
+        let (input_layers, trunk, trunk_out, stride) = match cfg.trunk {
+            TrunkKind::Light => (
+                [
+                    ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, c0, 3, 2, true),
+                    ConvBn::new(p / "input" / "conv2", c0, c1, 3, 2, true),
+                ],
+                Trunk::Light(vec![
+                    ConvBn::new(p / "trunk" / "conv3", c1, c2, 3, 2, true),
+                    ConvBn::new(p / "trunk" / "conv4", c2, c3, 3, 2, true),
+                ]),
+                c3,
+                16,
+            ),
+            TrunkKind::Densenet121 => (
+                [
+                    ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, 16, 3, 1, true),
+                    // No ReLU: conv0's ImageNet weights expect normalised, signed colour.
+                    ConvBn::new(p / "input" / "conv2", 16, 3, 3, 1, false),
+                ],
+                Trunk::DenseNet(Box::new(DenseNetFeatures::new(&(p / "trunk" / "features")))),
+                densenet::OUT_CHANNELS,
+                densenet::STRIDE,
+            ),
+        };
+        let h = cfg.head_channels as i64;
+        QNetwork {
+            input_layers,
+            trunk,
+            push_head: Head::new(p / "push_head", trunk_out, h),
+            grasp_head: Head::new(p / "grasp_head", trunk_out, h),
+            shape: NetShape {
+                side,
+                padded: rotation::padded_side(side, stride),
+                rotations: cfg.rotations as i64,
+                stride,
+            },
+        }
+    }
+
+    /// The sizes.
+    pub fn shape(&self) -> NetShape {
+        self.shape
+    }
+
+    /// Both heads on inputs already in their primitive frames: `[N, 5, P, P]` → `[N, 2, P, P]`.
+    pub fn forward_canonical(&self, x: &Tensor, train: bool) -> Tensor {
+        let mut y = self.input_layers[0].forward_t(x, train);
+        y = self.input_layers[1].forward_t(&y, train);
+        let features = match &self.trunk {
+            Trunk::Light(layers) => layers.iter().fold(y, |y, l| l.forward_t(&y, train)),
+            Trunk::DenseNet(d) => d.forward_t(&y, train),
+        };
+        let q = Tensor::cat(
+            &[
+                self.push_head.forward_t(&features, train),
+                self.grasp_head.forward_t(&features, train),
+            ],
+            1,
+        );
+        let p = self.shape.padded;
+        q.upsample_bilinear2d([p, p], false, None, None)
+    }
+
+    /// Q maps of both primitives for item i at rotation `rotations[i]`:
+    /// `[N, 5, S, S]` → `[N, 2, S, S]`, indexed like the heightmap.
+    pub fn q_maps(&self, states: &Tensor, rotations: &[i64], train: bool) -> Tensor {
+        let angles = rotation::angles(rotations, self.shape.rotations);
+        let x = rotation::pad(states, self.shape.padded);
+        let x = rotation::rotate(&x, &angles, Direction::IntoPrimitiveFrame);
+        let q = self.forward_canonical(&x, train);
+        let q = rotation::rotate(&q, &angles, Direction::BackToWorld);
+        rotation::crop(&q, self.shape.side)
+    }
+
+    /// Inference for one state `[5, S, S]` (or `[1, 5, S, S]`) at every rotation, batched:
+    /// `[R, 2, S, S]` (rotation, primitive, row, col). No gradients, batch norm in eval mode.
+    pub fn infer(&self, state: &Tensor) -> Tensor {
+        let state = if state.dim() == 3 {
+            state.unsqueeze(0)
+        } else {
+            state.shallow_clone()
+        };
+        let r = self.shape.rotations;
+        let ks: Vec<i64> = (0..r).collect();
+        tch::no_grad(|| self.q_maps(&state.expand([r, -1, -1, -1], false), &ks, false))
+    }
+
+    /// Best Q over both primitives, every rotation and every cell, for each of `states`
+    /// (`[N, 5, S, S]`), `chunk` forward passes at a time. No gradients, eval mode.
+    pub fn best_q(&self, states: &Tensor, chunk: i64) -> Vec<f32> {
+        let n = states.size()[0];
+        (0..n)
+            .map(|i| {
+                let q = self.infer_chunked(&states.get(i), chunk);
+                q.max().to_kind(Kind::Float).double_value(&[]) as f32
+            })
+            .collect()
+    }
+
+    fn infer_chunked(&self, state: &Tensor, chunk: i64) -> Tensor {
+        let r = self.shape.rotations;
+        if chunk >= r {
+            return self.infer(state);
+        }
+        let state = state.unsqueeze(0);
+        let parts: Vec<Tensor> = (0..r)
+            .step_by(chunk.max(1) as usize)
+            .map(|k0| {
+                let ks: Vec<i64> = (k0..(k0 + chunk).min(r)).collect();
+                let batch = state.expand([ks.len() as i64, -1, -1, -1], false);
+                tch::no_grad(|| self.q_maps(&batch, &ks, false))
+            })
+            .collect();
+        Tensor::cat(&parts, 0)
+    }
+}
+
+/// The argmax of `[R, 2, S, S]` Q maps for one primitive: (rotation, row, col, Q).
+pub fn best_action(q: &Tensor, primitive: PrimitiveKind) -> (i64, i64, i64, f32) {
+    let m = q.select(1, head_index(primitive));
+    let size = m.size();
+    let (side_r, side_c) = (size[1], size[2]);
+    let flat = m.flatten(0, -1);
+    let i = flat.argmax(0, false).int64_value(&[]);
+    let value = flat.double_value(&[i]) as f32;
+    (
+        i / (side_r * side_c),
+        (i / side_c) % side_r,
+        i % side_c,
+        value,
+    )
+}

@@ -1,0 +1,322 @@
+//! The networks against the properties the method depends on: the rotation convention, the
+//! DenseNet-121 layout and numerics of torchvision, strict parameter files, and the weights
+//! broadcast's latest-value guarantee.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use opg_common::config::{Config, NetworkConfig, TrunkKind};
+use opg_common::learner_protocol::WeightsMessage;
+use opg_common::wire::PrimitiveKind;
+use opg_policy::broadcast::{Broadcaster, PolicyListener};
+use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
+use opg_policy::net::best_action;
+use opg_policy::params::to_safetensors;
+use opg_policy::rotation::rotate_world_90;
+use opg_policy::Policy;
+use tch::{nn, Device, Kind, Tensor};
+
+const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
+
+fn light() -> NetworkConfig {
+    NetworkConfig::default()
+}
+
+/// A smooth random state: colour-like, depth-like and mask-like planes.
+fn random_state(side: i64, seed: i64) -> Tensor {
+    tch::manual_seed(seed);
+    let x = Tensor::rand([1, 5, side, side], (Kind::Float, Device::Cpu));
+    x.avg_pool2d([9, 9], [1, 1], [4, 4], false, true, None::<i64>) * 4.0 - 2.0
+}
+
+fn max_abs(t: &Tensor) -> f64 {
+    t.abs().max().double_value(&[])
+}
+
+#[test]
+fn rotation_consistency_a_quarter_turn_shifts_the_rotation_index_by_four() {
+    tch::manual_seed(1);
+    let policy = Policy::new(&light(), 224, Device::Cpu);
+    let x = random_state(224, 2);
+    let turned = rotate_world_90(&x);
+    let q = policy.dqn().infer(&x); // [16, 2, S, S]
+    let q_turned = policy.dqn().infer(&turned);
+    let scale = max_abs(&q).max(1e-6);
+    let mut worst_right = 0.0f64;
+    let mut best_wrong = f64::INFINITY;
+    for k in 0..16 {
+        let expected = rotate_world_90(&q.get(k));
+        // Rotating the world by +90° turns the action at θ_k into the action at θ_k + 90°.
+        worst_right = worst_right.max(max_abs(&(q_turned.get((k + 4) % 16) - &expected)));
+        // The opposite convention would match k − 4: it must not.
+        best_wrong = best_wrong.min(max_abs(&(q_turned.get((k + 12) % 16) - &expected)));
+    }
+    assert!(
+        worst_right < 1e-3 * scale,
+        "rotated input: Q at k + 4 differs from rotated Q at k by {worst_right} (scale {scale})"
+    );
+    assert!(
+        best_wrong > 20.0 * worst_right.max(1e-7 * scale),
+        "the test cannot tell k + 4 from k − 4 ({best_wrong} vs {worst_right})"
+    );
+}
+
+#[test]
+fn inference_batches_all_rotations_and_finds_the_argmax() {
+    tch::manual_seed(3);
+    let policy = Policy::new(&light(), 224, Device::Cpu);
+    let q = policy.dqn().infer(&random_state(224, 4));
+    assert_eq!(q.size(), vec![16, 2, 224, 224]);
+    let (k, row, col, value) = best_action(&q, PrimitiveKind::Grasp);
+    let grasp = q.select(1, 1);
+    assert_eq!(value as f64, grasp.max().double_value(&[]));
+    assert_eq!(grasp.double_value(&[k, row, col]) as f32, value);
+    // One item at one rotation is the same map as that rotation of the batched inference.
+    let single = tch::no_grad(|| {
+        policy
+            .dqn()
+            .q_maps(&random_state(224, 4), &[5], false)
+            .get(0)
+    });
+    assert!(max_abs(&(single - q.get(5))) < 1e-4 * max_abs(&q).max(1e-6));
+}
+
+fn layout() -> Vec<(String, Vec<i64>)> {
+    std::fs::read_to_string(format!("{DATA}/densenet121-torchvision-features.txt"))
+        .expect("layout file")
+        .lines()
+        .map(|l| {
+            let (name, shape) = l.split_once(' ').expect("name shape");
+            let shape = shape.split('x').map(|d| d.parse().expect("dim")).collect();
+            (name.to_string(), shape)
+        })
+        .collect()
+}
+
+#[test]
+fn densenet_trunk_has_torchvision_layout() {
+    let mut cfg = light();
+    cfg.trunk = TrunkKind::Densenet121;
+    let policy = Policy::new(&cfg, 224, Device::Cpu);
+    let ours: BTreeMap<String, Vec<i64>> = policy
+        .dqn_vars()
+        .variables()
+        .into_iter()
+        .filter_map(|(n, t)| n.strip_prefix("trunk.").map(|n| (n.to_string(), t.size())))
+        .collect();
+    let theirs: BTreeMap<String, Vec<i64>> = layout().into_iter().collect();
+    assert_eq!(ours.len(), 604);
+    assert_eq!(ours, theirs);
+}
+
+/// The weight formula of `tests/data/make_densenet_parity.py`.
+fn formula_value(name: &str, index: usize, i: usize, fan_in: i64) -> f32 {
+    let s = (0.37 * i as f64 + 0.11 * index as f64).sin();
+    let v = if name.ends_with("running_var") {
+        1.0 + 0.5 * s.abs()
+    } else if name.ends_with("running_mean") || name.ends_with("bias") {
+        0.1 * s
+    } else if name.contains(".norm") {
+        1.0 + 0.1 * s
+    } else {
+        s * (3.0 / fan_in as f64).sqrt()
+    };
+    v as f32
+}
+
+fn formula_file(
+    dir: &std::path::Path,
+    edit: impl Fn(&mut Vec<(String, Tensor)>),
+) -> std::path::PathBuf {
+    let mut tensors: Vec<(String, Tensor)> = layout()
+        .into_iter()
+        .enumerate()
+        .map(|(index, (name, shape))| {
+            let numel: i64 = shape.iter().product();
+            let fan_in = if shape.len() > 1 { numel / shape[0] } else { 1 };
+            let values: Vec<f32> = (0..numel as usize)
+                .map(|i| formula_value(&name, index, i, fan_in))
+                .collect();
+            let t = Tensor::from_slice(&values).view(shape.as_slice());
+            (name, t)
+        })
+        .collect();
+    // What torchvision's own state dict also holds: the loader must skip these.
+    tensors.push((
+        "classifier.weight".into(),
+        Tensor::zeros([1000, 1024], (Kind::Float, Device::Cpu)),
+    ));
+    tensors.push((
+        "classifier.bias".into(),
+        Tensor::zeros([1000], (Kind::Float, Device::Cpu)),
+    ));
+    tensors.push((
+        "features.norm0.num_batches_tracked".into(),
+        Tensor::from_slice(&[7i64]).view([] as [i64; 0]),
+    ));
+    edit(&mut tensors);
+    let path = dir.join("imagenet.safetensors");
+    std::fs::write(&path, to_safetensors(&tensors, BTreeMap::new()).unwrap()).unwrap();
+    path
+}
+
+#[test]
+fn densenet_trunk_matches_torchvision_numerically() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = formula_file(dir.path(), |_| {});
+    let vs = nn::VarStore::new(Device::Cpu);
+    let features = DenseNetFeatures::new(&(vs.root() / "trunk" / "features"));
+    let report = load_imagenet(&vs, "trunk.", &path).unwrap();
+    assert_eq!(report.loaded, 604);
+    assert_eq!(report.skipped.len(), 3);
+    assert!(report.not_loaded.is_empty());
+    let x: Vec<f32> = (0..3 * 64 * 64)
+        .map(|i| (0.013 * i as f64).sin() as f32)
+        .collect();
+    let x = Tensor::from_slice(&x).view([1, 3, 64, 64]);
+    let y = tch::no_grad(|| features.forward_t(&x, false)).flatten(0, -1);
+    let expected: Vec<f32> = std::fs::read(format!("{DATA}/densenet121-parity-output.f32"))
+        .unwrap()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert_eq!(y.size(), vec![expected.len() as i64]);
+    let expected = Tensor::from_slice(&expected);
+    let err = max_abs(&(&y - &expected));
+    let scale = max_abs(&expected);
+    assert!(
+        err < 1e-4 * scale.max(1.0),
+        "max |ours − torchvision| = {err} (scale {scale})"
+    );
+}
+
+#[test]
+fn imagenet_loader_names_what_does_not_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _features = DenseNetFeatures::new(&(vs.root() / "trunk" / "features"));
+    let check = |edit: &dyn Fn(&mut Vec<(String, Tensor)>), needle: &str| {
+        let path = formula_file(dir.path(), edit);
+        let err = load_imagenet(&vs, "trunk.", &path).unwrap_err().to_string();
+        assert!(err.contains(needle), "expected `{needle}` in: {err}");
+    };
+    check(
+        &|t| t.retain(|(n, _)| n != "features.norm5.bias"),
+        "features.norm5.bias",
+    );
+    check(
+        &|t| {
+            for (n, x) in t.iter_mut() {
+                if n == "features.conv0.weight" {
+                    *x = Tensor::zeros([64, 4, 7, 7], (Kind::Float, Device::Cpu));
+                }
+            }
+        },
+        "features.conv0.weight",
+    );
+    check(
+        &|t| {
+            t.push((
+                "features.extra.weight".into(),
+                Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+            ))
+        },
+        "features.extra.weight",
+    );
+    std::fs::write(dir.path().join("cut.safetensors"), b"\x10\x00\x00\x00").unwrap();
+    let err = load_imagenet(&vs, "trunk.", &dir.path().join("cut.safetensors"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("not a safetensors file"), "{err}");
+}
+
+#[test]
+fn policy_file_round_trip_is_strict() {
+    tch::manual_seed(5);
+    let a = Policy::new(&light(), 224, Device::Cpu);
+    tch::manual_seed(6);
+    let b = Policy::new(&light(), 224, Device::Cpu);
+    let bytes = a.to_safetensors().unwrap();
+    b.load_safetensors(&bytes, "a.safetensors").unwrap();
+    for ((na, ta), (nb, tb)) in a.named_tensors().iter().zip(b.named_tensors().iter()) {
+        assert_eq!(na, nb);
+        assert_eq!(max_abs(&(ta - tb)), 0.0, "{na}");
+    }
+    // Another architecture is refused by name.
+    let mut other = light();
+    other.head_channels = 32;
+    let err = Policy::new(&other, 224, Device::Cpu)
+        .load_safetensors(&bytes, "a.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("head_channels = 64") && err.contains("head_channels = 32"),
+        "{err}"
+    );
+    // Truncated.
+    let err = b
+        .load_safetensors(&bytes[..bytes.len() / 2], "cut.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("cut.safetensors") && err.contains("not a safetensors file"),
+        "{err}"
+    );
+    // A tensor missing (same architecture metadata).
+    let mut tensors: Vec<(String, Tensor)> = a.named_tensors().into_iter().collect();
+    tensors.retain(|(n, _)| n != "coordinator.fc2.bias");
+    let file = opg_policy::params::from_safetensors(&bytes, "a").unwrap();
+    let stripped = to_safetensors(&tensors, file.metadata.clone()).unwrap();
+    let err = b
+        .load_safetensors(&stripped, "stripped.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("missing 1: coordinator.fc2.bias"), "{err}");
+}
+
+fn test_config(tag: &str) -> Config {
+    let mut c = Config::default();
+    c.ipc.namespace = format!("pt{tag}{}", std::process::id());
+    c
+}
+
+#[test]
+fn a_late_subscriber_gets_the_latest_weights_at_once() {
+    let config = test_config("w");
+    let policy = Policy::new(&light(), 224, Device::Cpu);
+    let bytes = policy.to_safetensors().unwrap();
+    let broadcaster = Broadcaster::connect(&config, bytes.len() + 64).unwrap();
+    for version in 1..=3 {
+        let m = WeightsMessage {
+            version,
+            updates: version * 10,
+            global_iteration: 100 + version,
+            safetensors: &bytes,
+        };
+        broadcaster.publish_weights(&m).unwrap();
+    }
+    // Connects after all three went out.
+    let mut listener = PolicyListener::connect(&config, "late-actor").unwrap();
+    let start = Instant::now();
+    let got = loop {
+        broadcaster.update_connections();
+        if let Some(w) = listener.latest_weights().unwrap() {
+            break w;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "no weights arrived"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    assert_eq!(
+        (got.version, got.updates, got.global_iteration),
+        (3, 30, 103)
+    );
+    let fresh = Policy::new(&light(), 224, Device::Cpu);
+    fresh
+        .load_safetensors(&got.safetensors, "broadcast")
+        .unwrap();
+    drop((listener, broadcaster));
+    opg_common::ipc::remove_namespace_files(&config.ipc);
+}
