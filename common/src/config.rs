@@ -103,7 +103,7 @@ pub struct NetworkConfig {
     /// Rotations of the primitives, θ = k·360°/rotations. Paper: 16 (22.5° steps).
     pub rotations: usize,
     /// Channels of the light trunk's four convolutions (two input layers, two trunk layers).
-    /// Default [16, 32, 64, 64].
+    /// Default [8, 16, 32, 64].
     pub light_channels: [usize; 4],
     /// Channels of the first head convolution (the second has half). Default 64.
     pub head_channels: usize,
@@ -119,7 +119,7 @@ impl Default for NetworkConfig {
             trunk: TrunkKind::Light,
             pretrained: String::new(),
             rotations: 16,
-            light_channels: [16, 32, 64, 64],
+            light_channels: [8, 16, 32, 64],
             head_channels: 64,
             coordinator_hidden: 64,
             depth_scale_m: 0.1,

@@ -1,15 +1,31 @@
 //! # opg-learner — owns the parameters
 //!
-//! The learner samples batches from replay, computes the paper's rewards, TD targets and losses,
-//! trains the push/grasp DQNs, the adaptive threshold `T_g` and the coordinator, checkpoints, and
-//! broadcasts weights (issue #4). Built so far: the libtorch runtime it stands on (the `tch`
-//! pin, 0.24 = libtorch 2.11.0, and device selection) and the method's reward and TD logic.
+//! The learner samples batches from replay, computes the paper's rewards (it owns `T_g`), TD
+//! targets and losses, trains the push/grasp DQNs and the coordinator, sends priorities back,
+//! broadcasts weights and a control record (global iteration, stage, ε, curriculum level, T_g),
+//! and checkpoints everything it needs to continue.
 //!
-//! Depends on `opg-common` and `tch`; must not depend on the simulator.
+//! Depends on `opg-common`, `opg-policy` (the networks), `opg-replay` (its client) and `tch`;
+//! must not depend on the simulator.
 //!
-//! # Layout
-//! - [`device`]: `device = "auto" | "cpu" | "cuda"` resolution and a runtime report.
+//! # Layout (the data path of one update)
+//! - [`progress`]: action reports → global iteration and T_g.
 //! - [`rewards`]: rewards from outcome facts, the adaptive threshold T_g, the TD target.
+//! - [`trainer`]: batch → rewards → TD targets → Huber loss → step → priorities; coordinator.
+//! - [`optimizer`]: SGD and Adam with checkpointable state.
+//! - [`checkpoint`]: atomic checkpoints and strict resume.
+//! - [`run`]: the process loop (replay, broadcasts, cadence, shutdown).
+//! - [`metrics`]: Prometheus metrics.
+//! - [`bench`]: `opg-learner bench`.
+//! - [`device`]: re-exported from `opg-policy`.
+
+pub mod bench;
+pub mod checkpoint;
+pub mod metrics;
+pub mod optimizer;
+pub mod progress;
+pub mod rewards;
+pub mod run;
+pub mod trainer;
 
 pub use opg_policy::device;
-pub mod rewards;

@@ -113,7 +113,9 @@ impl Optimizer {
                             .first
                             .entry(name.clone())
                             .or_insert_with(|| p.zeros_like());
-                        let _ = m.g_mul_scalar_(s.momentum).g_add_(&(&g * (1.0 - s.momentum)));
+                        let _ = m
+                            .g_mul_scalar_(s.momentum)
+                            .g_add_(&(&g * (1.0 - s.momentum)));
                         let v = self
                             .second
                             .entry(name.clone())
@@ -174,7 +176,9 @@ impl Optimizer {
             map.insert(param.to_string(), t.to_device(target.device()).copy());
         }
         if self.settings.kind == OptimizerKind::Adam && first.len() != second.len() {
-            return Err(format!("{origin}: Adam state has unequal first and second moments"));
+            return Err(format!(
+                "{origin}: Adam state has unequal first and second moments"
+            ));
         }
         self.first = first;
         self.second = second;
@@ -220,7 +224,11 @@ mod tests {
         (&p * 3.0).sum(Kind::Float).backward();
         opt.step();
         let b = 0.9 * 3.02 + (3.0 + 0.01 * 1.698);
-        assert!((value(&p) - (1.698 - 0.1 * b)).abs() < 1e-5, "{}", value(&p));
+        assert!(
+            (value(&p) - (1.698 - 0.1 * b)).abs() < 1e-5,
+            "{}",
+            value(&p)
+        );
     }
 
     #[test]
@@ -263,7 +271,10 @@ mod tests {
         assert_eq!(again.steps(), 1);
         assert_eq!(value(&again.first["w"]), 2.0);
         let mut foreign = HashMap::new();
-        foreign.insert("first.v".to_string(), Tensor::zeros([1], (Kind::Float, Device::Cpu)));
+        foreign.insert(
+            "first.v".to_string(),
+            Tensor::zeros([1], (Kind::Float, Device::Cpu)),
+        );
         let err = again.restore(&foreign, 1, "opt.safetensors").unwrap_err();
         assert!(err.contains("`v`"), "{err}");
     }

@@ -1,9 +1,9 @@
 //! The push and grasp deep Q-networks (DESIGN §5, paper §III-C):
 //!
 //! ```text
-//! state [N, 5, S, S] ─pad─▶ [N, 5, P, P] ─R(θ_k)─▶ input convolutions ×2 ─▶ trunk ─┬▶ push head  ─┐
+//! state [N, 5, S, S] ─pad, R(θ_k)─▶ [N, 5, P, P] ─▶ input convolutions ×2 ─▶ trunk ─┬▶ push head  ─┐
 //!                                                                                  └▶ grasp head ─┤
-//!   Q [N, 2, S, S] ◀─crop─ ◀─R(−θ_k)─ ◀─ bilinear upsampling to P × P ◀────────────────────────────┘
+//!   Q [N, 2, S, S] ◀──── R(−θ_k), bilinear upsampling and crop in one resampling ◀───────────────────────────────┘
 //! ```
 //!
 //! One trunk is shared by both heads; each head is three convolutions (3×3, 1×1, 1×1). The
@@ -16,7 +16,7 @@
 use opg_common::config::{NetworkConfig, TrunkKind};
 use opg_common::wire::PrimitiveKind;
 use tch::nn::{self, ModuleT};
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use crate::densenet::{self, DenseNetFeatures};
 use crate::input::INPUT_CHANNELS;
@@ -176,7 +176,8 @@ impl QNetwork {
         self.shape
     }
 
-    /// Both heads on inputs already in their primitive frames: `[N, 5, P, P]` → `[N, 2, P, P]`.
+    /// Both heads on inputs already in their primitive frames: `[N, 5, P, P]` →
+    /// `[N, 2, P / stride, P / stride]`, the coarse Q maps before upsampling.
     pub fn forward_canonical(&self, x: &Tensor, train: bool) -> Tensor {
         let mut y = self.input_layers[0].forward_t(x, train);
         y = self.input_layers[1].forward_t(&y, train);
@@ -184,26 +185,32 @@ impl QNetwork {
             Trunk::Light(layers) => layers.iter().fold(y, |y, l| l.forward_t(&y, train)),
             Trunk::DenseNet(d) => d.forward_t(&y, train),
         };
-        let q = Tensor::cat(
+        Tensor::cat(
             &[
                 self.push_head.forward_t(&features, train),
                 self.grasp_head.forward_t(&features, train),
             ],
             1,
-        );
-        let p = self.shape.padded;
-        q.upsample_bilinear2d([p, p], false, None, None)
+        )
     }
 
     /// Q maps of both primitives for item i at rotation `rotations[i]`:
-    /// `[N, 5, S, S]` → `[N, 2, S, S]`, indexed like the heightmap.
+    /// `[N, 5, S, S]` → `[N, 2, S, S]`, indexed like the heightmap. Padding, rotation into the
+    /// primitive frame, bilinear upsampling, rotation back and cropping are two resamplings
+    /// ([`rotation::resample`]).
     pub fn q_maps(&self, states: &Tensor, rotations: &[i64], train: bool) -> Tensor {
+        let NetShape { side, padded, .. } = self.shape;
         let angles = rotation::angles(rotations, self.shape.rotations);
-        let x = rotation::pad(states, self.shape.padded);
-        let x = rotation::rotate(&x, &angles, Direction::IntoPrimitiveFrame);
-        let q = self.forward_canonical(&x, train);
-        let q = rotation::rotate(&q, &angles, Direction::BackToWorld);
-        rotation::crop(&q, self.shape.side)
+        let ratio = padded as f64 / side as f64;
+        let x = rotation::resample(
+            states,
+            &angles,
+            Direction::IntoPrimitiveFrame,
+            ratio,
+            padded,
+        );
+        let coarse = self.forward_canonical(&x, train);
+        rotation::resample(&coarse, &angles, Direction::BackToWorld, 1.0 / ratio, side)
     }
 
     /// Inference for one state `[5, S, S]` (or `[1, 5, S, S]`) at every rotation, batched:
@@ -219,14 +226,15 @@ impl QNetwork {
         tch::no_grad(|| self.q_maps(&state.expand([r, -1, -1, -1], false), &ks, false))
     }
 
-    /// Best Q over both primitives, every rotation and every cell, for each of `states`
-    /// (`[N, 5, S, S]`), `chunk` forward passes at a time. No gradients, eval mode.
-    pub fn best_q(&self, states: &Tensor, chunk: i64) -> Vec<f32> {
+    /// Best (push, grasp) Q over every rotation and every cell, for each of `states`
+    /// (`[N, 5, S, S]`), `chunk` rotations per forward pass. No gradients, eval mode.
+    pub fn best_q(&self, states: &Tensor, chunk: i64) -> Vec<(f32, f32)> {
         let n = states.size()[0];
         (0..n)
             .map(|i| {
                 let q = self.infer_chunked(&states.get(i), chunk);
-                q.max().to_kind(Kind::Float).double_value(&[]) as f32
+                let best = |head: i64| q.select(1, head).max().double_value(&[]) as f32;
+                (best(0), best(1))
             })
             .collect()
     }

@@ -56,10 +56,30 @@ pub enum Direction {
     BackToWorld,
 }
 
-/// Resamples each item `i` of `[N, C, H, W]` (square) by its angle `angles[i]`.
+/// Resamples each item `i` of `[N, C, H, W]` (square) by its angle `angles[i]`, same size.
 pub fn rotate(x: &Tensor, angles: &[f64], direction: Direction) -> Tensor {
+    let side = x.size()[3];
+    resample(x, angles, direction, 1.0, side)
+}
+
+/// Resamples each item `i` of a square `[N, C, H, W]` into `[N, C, out_side, out_side]`, by its
+/// angle `angles[i]`, where the output spans `scale` times the input's extent about the same
+/// centre (normalised coordinates `in = scale · R(±θ) · out`).
+///
+/// Two uses avoid materialising padded or upsampled copies: into the primitive frame,
+/// `scale = P / S` turns an `S`-cell state into its zero-padded, rotated `P`-cell input in one
+/// pass; back to the world, `scale = S / P` reads the trunk's coarse map at the exact
+/// position of every heightmap cell — the value bilinear upsampling to `P` would give there —
+/// and the crop is implied.
+pub fn resample(
+    x: &Tensor,
+    angles: &[f64],
+    direction: Direction,
+    scale: f64,
+    out_side: i64,
+) -> Tensor {
     let size = x.size();
-    assert_eq!(size.len(), 4, "rotate takes [N, C, H, W]");
+    assert_eq!(size.len(), 4, "resample takes [N, C, H, W]");
     assert_eq!(size[0] as usize, angles.len(), "one angle per item");
     assert_eq!(size[2], size[3], "square maps only");
     let sign = match direction {
@@ -67,12 +87,13 @@ pub fn rotate(x: &Tensor, angles: &[f64], direction: Direction) -> Tensor {
         Direction::BackToWorld => -1.0,
     };
     // affine_grid maps output coordinates (x = column, y = row, normalised to [-1, 1]) through
-    // [[a, b, tx], [c, d, ty]] to input coordinates; on a square map normalised and pixel
+    // [[a, b, tx], [c, d, ty]] to input coordinates; on square maps normalised and pixel
     // rotations about the centre agree.
     let theta: Vec<f32> = angles
         .iter()
         .flat_map(|&a| {
             let (s, c) = (sign * a).sin_cos();
+            let (s, c) = (s * scale, c * scale);
             [c as f32, -s as f32, 0.0, s as f32, c as f32, 0.0]
         })
         .collect();
@@ -80,7 +101,7 @@ pub fn rotate(x: &Tensor, angles: &[f64], direction: Direction) -> Tensor {
         .view([size[0], 2, 3])
         .to_device(x.device())
         .to_kind(x.kind());
-    let grid = Tensor::affine_grid_generator(&theta, size.as_slice(), false);
+    let grid = Tensor::affine_grid_generator(&theta, [size[0], size[1], out_side, out_side], false);
     // interpolation 0 = bilinear, padding 0 = zeros.
     x.grid_sampler(&grid, 0, 0, false)
 }

@@ -1,7 +1,10 @@
-//! `opg-learner`: the training process (issue #4). Today: `info` reports the libtorch runtime.
+//! `opg-learner`: the training process, its benchmark and a runtime report.
+
+use std::io::Write;
+use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use opg_common::cli::{init_tracing, ConfigArgs};
+use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -13,11 +16,34 @@ struct Cli {
     #[command(flatten)]
     config: ConfigArgs,
     #[command(subcommand)]
-    command: Option<Command>,
+    command: Command,
 }
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Train from replay until Ctrl-C (or --max-updates): prints a JSON line when ready and a
+    /// JSON summary at the end; writes checkpoints under the run directory.
+    Train {
+        /// Run directory (checkpoints, resolved config).
+        #[arg(long, default_value = "runs/learner")]
+        run_dir: PathBuf,
+        /// Continue from a checkpoint: a run directory, its checkpoints/ or a ckpt-* folder.
+        #[arg(long)]
+        resume: Option<PathBuf>,
+        /// Stop after this many updates in total (counting resumed ones).
+        #[arg(long)]
+        max_updates: Option<u64>,
+    },
+    /// Time inference (all rotations, both heads) and one update of the configured trunk;
+    /// prints one JSON object.
+    Bench {
+        /// Timed repetitions per figure.
+        #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(1..=10000))]
+        iterations: u64,
+        /// Untimed repetitions first.
+        #[arg(long, default_value_t = 3)]
+        warmup: u64,
+    },
     /// Print the linked libtorch runtime (devices, threads) as JSON after one real computation.
     Info,
 }
@@ -25,20 +51,50 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     init_tracing();
-    let _config = cli.config.load_or_exit("opg-learner");
-    match cli.command {
-        Some(Command::Info) => {
+    let config = cli.config.load_or_exit("opg-learner");
+    let result = match cli.command {
+        Command::Info => {
             let report = opg_learner::device::runtime_report();
             println!(
                 "{}",
                 serde_json::to_string_pretty(&report).expect("report serialises")
             );
+            Ok(())
         }
-        None => {
-            eprintln!(
-                "opg-learner: training is not built yet (issue #4); `opg-learner info` reports the libtorch runtime"
-            );
-            std::process::exit(3);
+        Command::Bench { iterations, warmup } => {
+            opg_learner::bench::run(&config, iterations as usize, warmup as usize)
+                .map(|r| println!("{}", serde_json::to_string(&r).expect("report serialises")))
         }
+        Command::Train {
+            run_dir,
+            resume,
+            max_updates,
+        } => train(&config, run_dir, resume, max_updates),
+    };
+    if let Err(e) = result {
+        eprintln!("opg-learner: {e:#}");
+        std::process::exit(1);
     }
+}
+
+fn train(
+    config: &opg_common::Config,
+    run_dir: PathBuf,
+    resume: Option<PathBuf>,
+    max_updates: Option<u64>,
+) -> anyhow::Result<()> {
+    let shutdown = shutdown_on_signals();
+    let options = opg_learner::run::RunOptions {
+        run_dir,
+        resume,
+        max_updates,
+    };
+    let summary = opg_learner::run::run(config, &options, shutdown, |info| {
+        let line = serde_json::json!({"ready": true, "metrics_addr": info.metrics_addr,
+                                      "device": info.device, "resumed_updates": info.resumed_updates});
+        let _ = writeln!(std::io::stdout(), "{line}");
+        let _ = std::io::stdout().flush();
+    })?;
+    let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string(&summary)?);
+    Ok(())
 }

@@ -1,0 +1,107 @@
+//! The learner's Prometheus metrics.
+
+use prometheus::{
+    Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
+};
+
+/// Every learner metric, registered in one registry.
+#[derive(Debug, Clone)]
+pub struct LearnerMetrics {
+    /// The registry to serve.
+    pub registry: Registry,
+    /// Updates done.
+    pub updates: IntCounter,
+    /// Actions by all actors.
+    pub global_iteration: IntGauge,
+    /// Latest weights version broadcast.
+    pub weights_version: IntGauge,
+    /// Q-network loss of the last update.
+    pub loss: Gauge,
+    /// Coordinator loss of the last update with grasps.
+    pub coordinator_loss: Gauge,
+    /// T_g.
+    pub t_g: Gauge,
+    /// Mean reward of the last batch.
+    pub batch_reward: Gauge,
+    /// Seconds per update (decode, forward, backward, step).
+    pub update_seconds: Histogram,
+    /// Sample requests replay answered without items, by reason.
+    pub not_ready: IntCounterVec,
+    /// Items left out of a batch (undecodable or not fitting the network).
+    pub rejected_items: IntCounter,
+    /// Action reports that did not decode.
+    pub bad_reports: IntCounter,
+    /// Checkpoints written.
+    pub checkpoints: IntCounter,
+}
+
+impl LearnerMetrics {
+    /// Creates and registers every metric.
+    pub fn new() -> Self {
+        let registry = Registry::new();
+        macro_rules! reg {
+            ($m:expr) => {{
+                let m = $m.expect("valid metric");
+                registry
+                    .register(Box::new(m.clone()))
+                    .expect("unique metric");
+                m
+            }};
+        }
+        LearnerMetrics {
+            updates: reg!(IntCounter::new("opg_learner_updates_total", "Updates done")),
+            global_iteration: reg!(IntGauge::new(
+                "opg_learner_global_iteration",
+                "Actions taken by all actors"
+            )),
+            weights_version: reg!(IntGauge::new(
+                "opg_learner_weights_version",
+                "Latest weights version broadcast"
+            )),
+            loss: reg!(Gauge::new(
+                "opg_learner_loss",
+                "Q-network Huber loss, last update"
+            )),
+            coordinator_loss: reg!(Gauge::new(
+                "opg_learner_coordinator_loss",
+                "Coordinator cross-entropy, last update with grasps"
+            )),
+            t_g: reg!(Gauge::new("opg_learner_t_g", "Adaptive push threshold T_g")),
+            batch_reward: reg!(Gauge::new(
+                "opg_learner_batch_reward",
+                "Mean reward, last batch"
+            )),
+            update_seconds: reg!(Histogram::with_opts(
+                HistogramOpts::new("opg_learner_update_seconds", "Seconds per update").buckets(
+                    vec![0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0]
+                )
+            )),
+            not_ready: reg!(IntCounterVec::new(
+                Opts::new(
+                    "opg_learner_batches_not_ready_total",
+                    "Sample requests answered without items"
+                ),
+                &["reason"]
+            )),
+            rejected_items: reg!(IntCounter::new(
+                "opg_learner_rejected_items_total",
+                "Batch items left out"
+            )),
+            bad_reports: reg!(IntCounter::new(
+                "opg_learner_bad_action_reports_total",
+                "Action reports that did not decode"
+            )),
+            checkpoints: reg!(IntCounter::new(
+                "opg_learner_checkpoints_total",
+                "Checkpoints written"
+            )),
+            registry,
+        }
+    }
+}
+
+impl Default for LearnerMetrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}

@@ -1,0 +1,290 @@
+//! The learner process: sample → update → priorities, with the action reports advancing the
+//! global iteration and T_g, weights broadcast every `broadcast_every` updates, the control
+//! record whenever the schedule moves, and checkpoints every `checkpoint_every` updates and at
+//! shutdown.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use opg_common::config::Config;
+use opg_common::learner_protocol::{ControlRecord, WeightsMessage};
+use opg_common::replay_protocol::BatchStatus;
+use opg_common::schedule;
+use opg_policy::broadcast::{ActionReportReceiver, Broadcaster};
+use opg_policy::device::{resolve, DeviceRequest};
+use opg_replay::client::{ClientError, ReplaySampler, SampleResult};
+use serde::Serialize;
+
+use crate::checkpoint::{self, Counters};
+use crate::metrics::LearnerMetrics;
+use crate::progress::Progress;
+use crate::trainer::{decode_batch, Trainer};
+
+/// How the learner was asked to run.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// The run directory (checkpoints, resolved config).
+    pub run_dir: PathBuf,
+    /// Continue from this checkpoint (run directory, checkpoints/ or a ckpt-* folder).
+    pub resume: Option<PathBuf>,
+    /// Stop after this many updates in total (counting resumed ones).
+    pub max_updates: Option<u64>,
+}
+
+/// What a run did, printed as JSON at the end.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// Updates in total.
+    pub updates: u64,
+    /// Updates this process did.
+    pub updates_this_run: u64,
+    /// Actions by all actors.
+    pub global_iteration: u64,
+    /// Last weights version.
+    pub weights_version: u64,
+    /// T_g at the end.
+    pub t_g: f32,
+    /// The final checkpoint.
+    pub checkpoint: String,
+}
+
+/// What the learner says once it is up.
+#[derive(Debug, Clone, Serialize)]
+pub struct ReadyInfo {
+    /// The Prometheus endpoint.
+    pub metrics_addr: String,
+    /// The resolved device.
+    pub device: String,
+    /// Updates restored from a checkpoint (0 for a fresh run).
+    pub resumed_updates: u64,
+}
+
+/// Seed for libtorch after `updates` updates: a resumed run continues from a reproducible
+/// generator state instead of replaying the initial one.
+fn torch_seed(seed: u64, updates: u64) -> i64 {
+    (seed ^ updates.wrapping_mul(0x9e37_79b9_7f4a_7c15)) as i64 & i64::MAX
+}
+
+/// Runs until `shutdown`, `max_updates`, or an error.
+pub fn run(
+    config: &Config,
+    options: &RunOptions,
+    shutdown: Arc<AtomicBool>,
+    on_ready: impl FnOnce(&ReadyInfo),
+) -> anyhow::Result<RunSummary> {
+    let l = &config.learner;
+    let request: DeviceRequest = l
+        .device
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("learner.device: {e}"))?;
+    let device = resolve(request).map_err(|e| anyhow::anyhow!("learner.device: {e}"))?;
+    if l.threads > 0 {
+        tch::set_num_threads(l.threads as i32);
+    }
+    std::fs::create_dir_all(&options.run_dir)
+        .with_context(|| format!("creating {}", options.run_dir.display()))?;
+    std::fs::write(
+        options.run_dir.join("learner-config.toml"),
+        config.to_toml_string(),
+    )
+    .context("writing the resolved config")?;
+
+    let side = config.sim.heightmap_side() as i64;
+    tch::manual_seed(torch_seed(config.run.seed, 0));
+    let mut trainer = Trainer::new(config, side, device);
+    let (mut progress, mut counters) = match &options.resume {
+        Some(path) => {
+            let dir = checkpoint::resolve(path)?;
+            let (progress, counters, _) = checkpoint::load(&dir, &mut trainer, &config.method)?;
+            tch::manual_seed(torch_seed(config.run.seed, counters.updates));
+            tracing::info!(
+                checkpoint = %dir.display(),
+                updates = counters.updates,
+                global_iteration = progress.global_iteration(),
+                t_g = progress.t_g(),
+                "resumed"
+            );
+            (progress, counters)
+        }
+        None => {
+            if let Some(report) = trainer.policy().load_pretrained()? {
+                tracing::info!(
+                    loaded = report.loaded,
+                    not_loaded = report.not_loaded.len(),
+                    "ImageNet trunk weights loaded; input layers and heads start random"
+                );
+            }
+            (Progress::new(&config.method), Counters::default())
+        }
+    };
+    let resumed_updates = counters.updates;
+
+    let metrics = LearnerMetrics::new();
+    let endpoint = opg_common::metrics::serve(&l.metrics_addr, metrics.registry.clone())
+        .with_context(|| format!("serving metrics on {}", l.metrics_addr))?;
+    let weights = trainer.policy().to_safetensors()?;
+    let broadcaster = Broadcaster::connect(config, weights.len() + 256)?;
+    let mut reports = ActionReportReceiver::connect(config)?;
+    let mut sampler = ReplaySampler::connect(config, 0)?;
+
+    let publish_weights = |trainer: &Trainer, counters: &mut Counters, global: u64| {
+        let bytes = trainer.policy().to_safetensors()?;
+        counters.weights_version += 1;
+        broadcaster.publish_weights(&WeightsMessage {
+            version: counters.weights_version,
+            updates: counters.updates,
+            global_iteration: global,
+            safetensors: &bytes,
+        })?;
+        anyhow::Ok(())
+    };
+    publish_weights(&trainer, &mut counters, progress.global_iteration())?;
+    let mut last_control = None;
+    on_ready(&ReadyInfo {
+        metrics_addr: endpoint.addr.to_string(),
+        device: format!("{device:?}"),
+        resumed_updates,
+    });
+
+    let hold = Duration::from_millis(l.sample_hold_ms);
+    while !shutdown.load(Ordering::Relaxed) {
+        if options.max_updates.is_some_and(|m| counters.updates >= m) {
+            break;
+        }
+        // Action reports: global iteration and T_g.
+        for report in reports.drain()? {
+            match report {
+                Ok(r) => {
+                    progress.apply(&r);
+                }
+                Err(e) => {
+                    metrics.bad_reports.inc();
+                    tracing::warn!("bad action report: {e}");
+                }
+            }
+        }
+        let control = control_record(config, &progress, &counters);
+        if last_control != Some(control) {
+            broadcaster.publish_control(&control)?;
+            last_control = Some(control);
+        }
+        broadcaster.update_connections();
+        metrics
+            .global_iteration
+            .set(progress.global_iteration() as i64);
+        metrics.t_g.set(progress.t_g() as f64);
+
+        let batch = match sampler.sample(l.batch_size as u32, None, hold) {
+            Ok(SampleResult::Batch(b)) => b,
+            Ok(SampleResult::NotReady(status)) => {
+                let reason = match status {
+                    BatchStatus::NotEnoughData => "not_enough_data",
+                    BatchStatus::RateLimited => "rate_limited",
+                    BatchStatus::Empty => "empty",
+                    BatchStatus::Ok => "ok",
+                };
+                metrics.not_ready.with_label_values(&[reason]).inc();
+                continue;
+            }
+            Err(ClientError::ReplayUnavailable(after)) => {
+                tracing::warn!("replay did not answer within {after:?}; retrying");
+                continue;
+            }
+            Err(e) => return Err(e).context("sampling from replay"),
+        };
+        let started = Instant::now();
+        let (items, rejected) = decode_batch(&batch, side, config.network.rotations as i64);
+        for (key, why) in &rejected {
+            metrics.rejected_items.inc();
+            tracing::warn!(key, "batch item left out: {why}");
+        }
+        if items.is_empty() {
+            continue;
+        }
+        let report = trainer.step(&items, progress.t_g());
+        sampler
+            .update_priorities(&report.priorities)
+            .context("sending priorities")?;
+        counters.updates += 1;
+        metrics.updates.inc();
+        metrics.loss.set(report.loss);
+        if let Some(c) = report.coordinator_loss {
+            metrics.coordinator_loss.set(c);
+        }
+        metrics
+            .batch_reward
+            .set(report.rewards.iter().sum::<f32>() as f64 / report.rewards.len() as f64);
+        metrics
+            .update_seconds
+            .observe(started.elapsed().as_secs_f64());
+        if counters.updates % l.broadcast_every == 0 {
+            publish_weights(&trainer, &mut counters, progress.global_iteration())?;
+            metrics.weights_version.set(counters.weights_version as i64);
+        }
+        if l.checkpoint_every > 0 && counters.updates % l.checkpoint_every == 0 {
+            save(config, options, &trainer, &progress, counters, &metrics)?;
+        }
+    }
+    // Final weights and checkpoint: what the actors and a later --resume continue from.
+    publish_weights(&trainer, &mut counters, progress.global_iteration())?;
+    let dir = save(config, options, &trainer, &progress, counters, &metrics)?;
+    Ok(RunSummary {
+        updates: counters.updates,
+        updates_this_run: counters.updates - resumed_updates,
+        global_iteration: progress.global_iteration(),
+        weights_version: counters.weights_version,
+        t_g: progress.t_g(),
+        checkpoint: dir.display().to_string(),
+    })
+}
+
+fn save(
+    config: &Config,
+    options: &RunOptions,
+    trainer: &Trainer,
+    progress: &Progress,
+    counters: Counters,
+    metrics: &LearnerMetrics,
+) -> anyhow::Result<PathBuf> {
+    let started = Instant::now();
+    let dir = checkpoint::save(
+        &options.run_dir,
+        trainer,
+        progress,
+        counters,
+        config.run.seed,
+        config.learner.keep_checkpoints,
+    )?;
+    metrics.checkpoints.inc();
+    tracing::info!(
+        checkpoint = %dir.display(),
+        updates = counters.updates,
+        seconds = started.elapsed().as_secs_f64(),
+        "checkpoint written"
+    );
+    Ok(dir)
+}
+
+/// The control record at the current progress.
+pub fn control_record(config: &Config, progress: &Progress, counters: &Counters) -> ControlRecord {
+    let at = schedule::at(progress.global_iteration(), &config.schedule);
+    ControlRecord {
+        global_iteration: progress.global_iteration(),
+        updates: counters.updates,
+        weights_version: counters.weights_version,
+        stage: at.stage,
+        epsilon: at.epsilon,
+        target_candidates: at.target_candidates,
+        obstacles: at.obstacles,
+        target_selection: at.target_selection,
+        t_g: progress.t_g(),
+    }
+}
+
+/// The checkpoint folder a resume path resolves to (for the launcher's messages).
+pub fn resolve_checkpoint(path: &Path) -> anyhow::Result<PathBuf> {
+    Ok(checkpoint::resolve(path)?)
+}

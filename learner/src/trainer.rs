@@ -1,0 +1,268 @@
+//! One learner update (DESIGN §5, paper §III-D/E): rewards from outcome facts with the current
+//! T_g → TD target R + γ·max over both heads of Q(s′) (no future term once the target is
+//! grasped) → Huber loss at the executed pixel and rotation, importance-weighted → optimiser
+//! step → |δ| as new priorities. The coordinator trains alongside with binary cross-entropy
+//! on the batch's grasp transitions only.
+
+use opg_common::config::{Config, LearnerConfig, MethodConfig, NextQSource};
+use opg_common::replay_protocol::Batch;
+use opg_common::wire::{self, Heightmaps, OutcomeFacts, PrimitiveKind, TransitionMeta};
+use opg_policy::coordinator::features_tensor;
+use opg_policy::input::states_tensor;
+use opg_policy::net::head_index;
+use opg_policy::Policy;
+use tch::{Device, Kind, Reduction, Tensor};
+
+use crate::optimizer::{Optimizer, OptimizerSettings};
+use crate::rewards::{reward, td_target};
+
+/// Rotations evaluated per forward pass when the learner recomputes max Q(s′).
+const RECOMPUTE_CHUNK: i64 = 16;
+
+/// One sampled transition, decoded.
+#[derive(Debug, Clone)]
+pub struct TrainingItem {
+    /// Replay key (for the priority update).
+    pub key: u64,
+    /// Importance weight.
+    pub weight: f32,
+    /// Everything but the heightmaps.
+    pub meta: TransitionMeta,
+    /// s.
+    pub state: Heightmaps,
+    /// s′ (absent when terminal).
+    pub next_state: Option<Heightmaps>,
+}
+
+/// Decodes a batch; items that do not decode or do not fit the network come back as
+/// (key, reason) and are left out.
+pub fn decode_batch(
+    batch: &Batch,
+    side: i64,
+    rotations: i64,
+) -> (Vec<TrainingItem>, Vec<(u64, String)>) {
+    let mut items = Vec::with_capacity(batch.items.len());
+    let mut rejected = Vec::new();
+    for item in &batch.items {
+        match wire::decode_transition(&item.message) {
+            Ok(t) if t.state.side as i64 != side => rejected.push((
+                item.key,
+                format!("heightmap side {}, the network takes {side}", t.state.side),
+            )),
+            Ok(t) if t.meta.action.rotation as i64 >= rotations => rejected.push((
+                item.key,
+                format!(
+                    "rotation {} with {rotations} rotations",
+                    t.meta.action.rotation
+                ),
+            )),
+            Ok(t) => items.push(TrainingItem {
+                key: item.key,
+                weight: item.weight,
+                meta: t.meta,
+                state: t.state,
+                next_state: t.next_state,
+            }),
+            Err(e) => rejected.push((item.key, e.to_string())),
+        }
+    }
+    (items, rejected)
+}
+
+/// What one update did.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepReport {
+    /// Importance-weighted Huber loss of the Q-networks.
+    pub loss: f64,
+    /// Binary cross-entropy of the coordinator (None: no grasp in the batch).
+    pub coordinator_loss: Option<f64>,
+    /// (key, |δ|) for replay.
+    pub priorities: Vec<(u64, f64)>,
+    /// Rewards the items got.
+    pub rewards: Vec<f32>,
+    /// TD targets.
+    pub targets: Vec<f32>,
+    /// Q at the executed actions before the update.
+    pub q: Vec<f32>,
+}
+
+/// The networks with their optimisers and the method's constants.
+#[derive(Debug)]
+pub struct Trainer {
+    policy: Policy,
+    dqn_optimizer: Optimizer,
+    coordinator_optimizer: Optimizer,
+    method: MethodConfig,
+    learner: LearnerConfig,
+    depth_scale_m: f32,
+}
+
+impl Trainer {
+    /// Builds the networks (seed libtorch first for a reproducible start) and optimisers.
+    pub fn new(config: &Config, side: i64, device: Device) -> Self {
+        let policy = Policy::new(&config.network, side, device);
+        let l = &config.learner;
+        let dqn_optimizer = Optimizer::new(
+            policy.dqn_vars(),
+            OptimizerSettings {
+                kind: l.optimizer,
+                learning_rate: l.learning_rate,
+                momentum: l.momentum,
+                weight_decay: l.weight_decay,
+            },
+        );
+        let coordinator_optimizer = Optimizer::new(
+            policy.coordinator_vars(),
+            OptimizerSettings {
+                kind: opg_common::config::OptimizerKind::Adam,
+                learning_rate: l.coordinator_learning_rate,
+                momentum: 0.9,
+                weight_decay: 0.0,
+            },
+        );
+        Trainer {
+            policy,
+            dqn_optimizer,
+            coordinator_optimizer,
+            method: config.method.clone(),
+            learner: config.learner.clone(),
+            depth_scale_m: config.network.depth_scale_m,
+        }
+    }
+
+    /// The networks.
+    pub fn policy(&self) -> &Policy {
+        &self.policy
+    }
+
+    /// The Q-networks' optimiser.
+    pub fn dqn_optimizer(&self) -> &Optimizer {
+        &self.dqn_optimizer
+    }
+
+    /// Both optimisers, mutably (checkpoint restore).
+    pub fn optimizers_mut(&mut self) -> (&mut Optimizer, &mut Optimizer) {
+        (&mut self.dqn_optimizer, &mut self.coordinator_optimizer)
+    }
+
+    /// The coordinator's optimiser.
+    pub fn coordinator_optimizer(&self) -> &Optimizer {
+        &self.coordinator_optimizer
+    }
+
+    /// Best (push, grasp) Q at each item's next state, from the configured source; `None`
+    /// for terminal items.
+    fn next_q(&self, items: &[TrainingItem]) -> Vec<Option<(f32, f32)>> {
+        match self.learner.next_q {
+            NextQSource::Recorded => items
+                .iter()
+                .map(|i| {
+                    (!i.meta.terminal)
+                        .then_some((i.meta.next_best_push_q, i.meta.next_best_grasp_q))
+                })
+                .collect(),
+            NextQSource::Recompute => {
+                let device = self.policy.device();
+                items
+                    .iter()
+                    .map(|i| {
+                        let next = i.next_state.as_ref().filter(|_| !i.meta.terminal)?;
+                        let s = states_tensor(&[next], self.depth_scale_m, device);
+                        Some(self.policy.dqn().best_q(&s, RECOMPUTE_CHUNK)[0])
+                    })
+                    .collect()
+            }
+        }
+    }
+
+    /// One update on `items` with the current T_g.
+    pub fn step(&mut self, items: &[TrainingItem], t_g: f32) -> StepReport {
+        assert!(!items.is_empty(), "an update needs items");
+        let device = self.policy.device();
+        let m = &self.method;
+        let next = self.next_q(items);
+        let mut rewards = Vec::with_capacity(items.len());
+        let mut targets = Vec::with_capacity(items.len());
+        for (item, next) in items.iter().zip(&next) {
+            // A terminal transition has no s′: its push reward cannot depend on one.
+            let next_grasp_q = next.map_or(f32::NEG_INFINITY, |(_, g)| g);
+            let r = reward(&item.meta.outcome, next_grasp_q, t_g, m);
+            let best_next = next.map_or(0.0, |(p, g)| p.max(g));
+            rewards.push(r);
+            targets.push(td_target(r, best_next, next.is_none(), m.gamma));
+        }
+
+        let states: Vec<&Heightmaps> = items.iter().map(|i| &i.state).collect();
+        let x = states_tensor(&states, self.depth_scale_m, device);
+        let rotations: Vec<i64> = items
+            .iter()
+            .map(|i| i.meta.action.rotation as i64)
+            .collect();
+        let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [B, 2, S, S]
+        let side = self.policy.dqn().shape().side;
+        let flat_index: Vec<i64> = items
+            .iter()
+            .enumerate()
+            .map(|(b, i)| {
+                let a = &i.meta.action;
+                ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side
+                    + a.col as i64
+            })
+            .collect();
+        let q = q_maps
+            .flatten(0, -1)
+            .index_select(0, &Tensor::from_slice(&flat_index).to_device(device));
+        let y = Tensor::from_slice(&targets).to_device(device);
+        let w = Tensor::from_slice(&items.iter().map(|i| i.weight).collect::<Vec<_>>())
+            .to_device(device);
+        let per_item = q.huber_loss(&y, Reduction::None, self.learner.huber_delta);
+        let loss = (&per_item * &w).mean(Kind::Float);
+        self.dqn_optimizer.zero_grad();
+        loss.backward();
+        self.dqn_optimizer.step();
+
+        let q_values: Vec<f32> = Vec::try_from(q.detach().to_device(Device::Cpu)).expect("q");
+        let priorities = items
+            .iter()
+            .zip(q_values.iter().zip(&targets))
+            .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
+            .collect();
+        let coordinator_loss = self.coordinator_step(items);
+        StepReport {
+            loss: loss.double_value(&[]),
+            coordinator_loss,
+            priorities,
+            rewards,
+            targets,
+            q: q_values,
+        }
+    }
+
+    /// Binary cross-entropy on the grasp transitions: did grasping from these features succeed.
+    fn coordinator_step(&mut self, items: &[TrainingItem]) -> Option<f64> {
+        let (features, labels): (Vec<_>, Vec<f32>) = items
+            .iter()
+            .filter_map(|i| match i.meta.outcome {
+                OutcomeFacts::Grasp { target_grasped, .. }
+                    if i.meta.action.primitive == PrimitiveKind::Grasp =>
+                {
+                    Some((i.meta.coordinator, if target_grasped { 1.0 } else { 0.0 }))
+                }
+                _ => None,
+            })
+            .unzip();
+        if features.is_empty() {
+            return None;
+        }
+        let device = self.policy.device();
+        let x = features_tensor(&features, device);
+        let y = Tensor::from_slice(&labels).to_device(device);
+        let logits = self.policy.coordinator().logits(&x);
+        let loss =
+            logits.binary_cross_entropy_with_logits::<Tensor>(&y, None, None, Reduction::Mean);
+        self.coordinator_optimizer.zero_grad();
+        loss.backward();
+        self.coordinator_optimizer.step();
+        Some(loss.double_value(&[]))
+    }
+}

@@ -1,0 +1,271 @@
+//! The learner's update and its persistence, where RL bugs hide: rewards and T_g reaching the
+//! targets, terminal masking, the configured learning rate, overfitting a fixed batch, and
+//! checkpoints that resume exactly.
+
+use opg_common::config::{Config, OptimizerKind};
+use opg_common::learner_protocol::ActionReport;
+use opg_common::wire::{fixtures, OutcomeFacts, PrimitiveKind};
+use opg_learner::checkpoint::{self, Counters};
+use opg_learner::progress::Progress;
+use opg_learner::trainer::{StepReport, Trainer, TrainingItem};
+use tch::Device;
+
+/// Heightmap side for these tests: small, so updates are quick.
+const SIDE: u16 = 64;
+
+fn item(seed: u64, terminal: bool) -> TrainingItem {
+    let t = fixtures::transition(SIDE, seed, terminal);
+    TrainingItem {
+        key: seed,
+        weight: 1.0,
+        meta: t.meta,
+        state: t.state,
+        next_state: t.next_state,
+    }
+}
+
+fn trainer(config: &Config, seed: i64) -> Trainer {
+    tch::manual_seed(seed);
+    Trainer::new(config, SIDE as i64, Device::Cpu)
+}
+
+#[test]
+fn rewards_use_the_current_t_g_and_terminal_items_have_no_future_term() {
+    let config = Config::default();
+    let mut t = trainer(&config, 1);
+    // Fixture pushes: occlusion 0.6 → 0.4 (a 0.2 drop).
+    let mut push = item(0, false);
+    let grasp_hit = item(1, true); // terminal grasp: target grasped
+    let mut grasp_inside = item(3, false);
+    grasp_inside.meta.outcome = OutcomeFacts::Grasp {
+        target_grasped: false,
+        inside_amodal: true,
+    };
+    let mut grasp_miss = item(5, false);
+    grasp_miss.meta.outcome = OutcomeFacts::Grasp {
+        target_grasped: false,
+        inside_amodal: false,
+    };
+    let mut items = vec![push.clone(), grasp_hit, grasp_inside, grasp_miss];
+    for i in &mut items {
+        i.meta.next_best_push_q = 0.2;
+        i.meta.next_best_grasp_q = 0.6;
+    }
+    // T_g 0.5: the push's next grasp Q 0.6 exceeds it → 1.
+    let r: StepReport = t.step(&items, 0.5);
+    assert_eq!(r.rewards, vec![1.0, 1.0, 0.25, 0.0]);
+    // γ = 0.5, max over both heads of Q(s′) = 0.6; the grasped target has no future term.
+    assert_eq!(r.targets, vec![1.3, 1.0, 0.55, 0.3]);
+    // T_g 0.7: the push only revealed (0.2 ≥ 0.1) → 0.5.
+    push.meta.next_best_push_q = 0.2;
+    push.meta.next_best_grasp_q = 0.6;
+    let r = t.step(&[push], 0.7);
+    assert_eq!(r.rewards, vec![0.5]);
+    assert_eq!(r.targets, vec![0.8]);
+}
+
+#[test]
+fn priorities_are_the_absolute_td_errors() {
+    let config = Config::default();
+    let mut t = trainer(&config, 2);
+    let items: Vec<_> = (0..4).map(|s| item(s, s == 3)).collect();
+    let r = t.step(&items, 0.5);
+    for ((key, p), (i, (q, y))) in r
+        .priorities
+        .iter()
+        .zip(items.iter().zip(r.q.iter().zip(&r.targets)))
+    {
+        assert_eq!(*key, i.key);
+        assert!((p - (q - y).abs() as f64).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn the_configured_learning_rate_reaches_the_optimiser() {
+    let mut config = Config::default();
+    config.learner.learning_rate = 0.0123;
+    config.learner.momentum = 0.0;
+    config.learner.weight_decay = 0.0;
+    let mut t = trainer(&config, 3);
+    assert_eq!(t.dqn_optimizer().settings().learning_rate, 0.0123);
+    assert_eq!(t.dqn_optimizer().settings().kind, OptimizerKind::Sgd);
+    let bias = t
+        .policy()
+        .dqn_vars()
+        .variables()
+        .remove("grasp_head.conv3.bias")
+        .expect("grasp head output bias");
+    let before = bias.copy();
+    // Grasps: their gradient reaches the grasp head's output bias.
+    t.step(&[item(1, false), item(3, false)], 0.5);
+    let grad = bias.grad();
+    let moved = (&bias - &before).double_value(&[0]);
+    let expected = -0.0123 * grad.double_value(&[0]);
+    assert!(
+        grad.double_value(&[0]).abs() > 1e-6,
+        "no gradient reached the bias"
+    );
+    assert!(
+        (moved - expected).abs() < 1e-7,
+        "moved {moved}, −lr·grad {expected}"
+    );
+}
+
+#[test]
+fn a_fixed_small_batch_is_overfit() {
+    let mut config = Config::default();
+    config.learner.optimizer = OptimizerKind::Adam;
+    config.learner.learning_rate = 1e-3;
+    config.learner.weight_decay = 0.0;
+    let mut t = trainer(&config, 4);
+    let items: Vec<_> = (0..4).map(|s| item(s, s == 1)).collect();
+    let first = t.step(&items, 0.5).loss;
+    let mut last = first;
+    for _ in 0..150 {
+        last = t.step(&items, 0.5).loss;
+    }
+    assert!(
+        first >= 10.0 * last,
+        "loss fell from {first} to {last}, less than 10×"
+    );
+}
+
+#[test]
+fn the_coordinator_trains_on_grasps_only() {
+    let config = Config::default();
+    let mut t = trainer(&config, 5);
+    let pushes: Vec<_> = [0, 2, 4].iter().map(|&s| item(s, false)).collect();
+    assert!(pushes
+        .iter()
+        .all(|i| i.meta.action.primitive == PrimitiveKind::Push));
+    assert_eq!(t.step(&pushes, 0.5).coordinator_loss, None);
+    let grasps = [item(1, true), item(3, false)];
+    assert!(t.step(&grasps, 0.5).coordinator_loss.is_some());
+}
+
+fn report(sequence: u64, push_q: f32) -> ActionReport {
+    ActionReport {
+        actor_id: 0,
+        incarnation: 42,
+        sequence,
+        primitive: PrimitiveKind::Push,
+        next_best_grasp_q: push_q,
+    }
+}
+
+#[test]
+fn resume_continues_counters_t_g_and_training_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let batch_a: Vec<_> = (0..4).map(|s| item(s, false)).collect();
+    let batch_b: Vec<_> = (4..8).map(|s| item(s, s == 5)).collect();
+
+    let mut original = trainer(&config, 6);
+    let mut progress = Progress::new(&config.method);
+    progress.apply(&report(1, 0.9));
+    progress.apply(&report(2, 0.1));
+    original.step(&batch_a, progress.t_g());
+    let counters = Counters {
+        updates: 1,
+        weights_version: 3,
+    };
+    let saved = checkpoint::save(dir.path(), &original, &progress, counters, 7, 3).unwrap();
+    assert!(saved.ends_with("ckpt-0000000001"));
+
+    let mut resumed = trainer(&config, 99); // other initial weights: all must come back
+    let at = checkpoint::resolve(dir.path()).unwrap();
+    assert_eq!(at, saved);
+    let (p2, c2, state) = checkpoint::load(&at, &mut resumed, &config.method).unwrap();
+    assert_eq!(c2, counters);
+    assert_eq!(p2, progress, "global iteration, cursors and T_g");
+    assert_eq!(p2.global_iteration(), 2);
+    assert_eq!(state.seed, 7);
+    // The same next update from both: identical parameters (optimiser state included).
+    original.step(&batch_b, progress.t_g());
+    resumed.step(&batch_b, p2.t_g());
+    for ((n, a), (_, b)) in original
+        .policy()
+        .named_tensors()
+        .iter()
+        .zip(resumed.policy().named_tensors().iter())
+    {
+        let d = (a - b).abs().max().double_value(&[]);
+        assert!(d < 1e-6, "{n} differs by {d} after resuming");
+    }
+    // A report the checkpoint had counted is not counted twice.
+    let mut p3 = p2.clone();
+    assert_eq!(p3.apply(&report(2, 0.1)), 0);
+}
+
+#[test]
+fn broken_or_mismatched_checkpoints_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let t = trainer(&config, 8);
+    let progress = Progress::new(&config.method);
+    let saved = checkpoint::save(dir.path(), &t, &progress, Counters::default(), 0, 3).unwrap();
+
+    // Another network.
+    let mut other = config.clone();
+    other.network.head_channels = 32;
+    let mut t2 = trainer(&other, 9);
+    let e = checkpoint::load(&saved, &mut t2, &config.method)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("head_channels: 64") && e.contains("head_channels: 32"),
+        "{e}"
+    );
+
+    // Another optimiser.
+    let mut adam = config.clone();
+    adam.learner.optimizer = OptimizerKind::Adam;
+    let mut t3 = trainer(&adam, 9);
+    let e = checkpoint::load(&saved, &mut t3, &config.method)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("optimizer Sgd in the checkpoint, Adam configured"),
+        "{e}"
+    );
+
+    // A truncated weights file.
+    let policy = saved.join("policy.safetensors");
+    let bytes = std::fs::read(&policy).unwrap();
+    std::fs::write(&policy, &bytes[..bytes.len() - 100]).unwrap();
+    let mut t4 = trainer(&config, 9);
+    let e = checkpoint::load(&saved, &mut t4, &config.method)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("policy.safetensors") && e.contains("truncated"),
+        "{e}"
+    );
+
+    // Nothing there at all.
+    let e = checkpoint::resolve(&dir.path().join("nowhere"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("no checkpoint here"), "{e}");
+}
+
+#[test]
+fn only_the_newest_checkpoints_are_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let t = trainer(&config, 10);
+    let progress = Progress::new(&config.method);
+    for updates in 1..=4 {
+        let c = Counters {
+            updates,
+            weights_version: updates,
+        };
+        checkpoint::save(dir.path(), &t, &progress, c, 0, 2).unwrap();
+    }
+    let mut names: Vec<String> = std::fs::read_dir(checkpoint::checkpoints_dir(dir.path()))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(names, vec!["ckpt-0000000003", "ckpt-0000000004", "latest"]);
+}
