@@ -84,6 +84,12 @@ pub fn run(
     if l.threads > 0 {
         tch::set_num_threads(l.threads as i32);
     }
+    // Bad input first: a resume path that holds no checkpoint fails before anything is made.
+    let resume_dir = options
+        .resume
+        .as_deref()
+        .map(checkpoint::resolve)
+        .transpose()?;
     std::fs::create_dir_all(&options.run_dir)
         .with_context(|| format!("creating {}", options.run_dir.display()))?;
     std::fs::write(
@@ -95,9 +101,8 @@ pub fn run(
     let side = config.sim.heightmap_side() as i64;
     tch::manual_seed(torch_seed(config.run.seed, 0));
     let mut trainer = Trainer::new(config, side, device);
-    let (mut progress, mut counters) = match &options.resume {
-        Some(path) => {
-            let dir = checkpoint::resolve(path)?;
+    let (mut progress, mut counters) = match resume_dir {
+        Some(dir) => {
             let (progress, counters, _) = checkpoint::load(&dir, &mut trainer, &config.method)?;
             tch::manual_seed(torch_seed(config.run.seed, counters.updates));
             tracing::info!(

@@ -269,3 +269,32 @@ fn only_the_newest_checkpoints_are_kept() {
     names.sort();
     assert_eq!(names, vec!["ckpt-0000000003", "ckpt-0000000004", "latest"]);
 }
+
+#[test]
+fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
+    use opg_common::config::NextQSource;
+    use opg_policy::input::states_tensor;
+    let mut config = Config::default();
+    config.learner.next_q = NextQSource::Recompute;
+    let mut t = trainer(&config, 11);
+    let push = item(0, false);
+    let next = states_tensor(
+        &[push.next_state.as_ref().unwrap()],
+        config.network.depth_scale_m,
+        Device::Cpu,
+    );
+    let (best_push, best_grasp) = t.policy().dqn().best_q(&next, 16)[0];
+    // T_g far above any Q: the push earns the reveal reward (0.6 → 0.4) only.
+    let r = t.step(&[push, item(1, true)], 10.0);
+    assert_eq!(r.rewards, vec![0.5, 1.0]);
+    let expected = 0.5 + 0.5 * best_push.max(best_grasp);
+    assert!(
+        (r.targets[0] - expected).abs() < 1e-5,
+        "{} vs {expected}",
+        r.targets[0]
+    );
+    assert_eq!(
+        r.targets[1], 1.0,
+        "terminal: no future term, nothing recomputed"
+    );
+}

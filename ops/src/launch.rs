@@ -1,5 +1,5 @@
 //! The `opg-launch` command line. Its flags are final; the supervision behind them arrives with
-//! issue #5, which needs the learner (#4) and the actors (#5); the replay service (#3) is built.
+//! issue #5 together with the actors. The replay service (#3) and the learner (#4) are built.
 
 use std::path::PathBuf;
 
@@ -50,10 +50,10 @@ pub fn run(args: &LaunchArgs) -> i32 {
         args.max_iterations.map(|k| format!(", for {k} iterations")).unwrap_or_default(),
     );
     eprintln!(
-        "opg-launch: training is not available in this build: the learner (issue #4) and the \
-         actors with supervision (#5) are not built yet. The simulator and the replay service \
-         are: try `opg-sim render --objects 30 --seed 11 --target most-occluded --out sim-demo` \
-         or `opg-replay serve`."
+        "opg-launch: training is not available in this build: the actors and their supervision \
+         (issue #5) are not built yet. The simulator, the replay service and the learner are: \
+         try `opg-sim render --objects 30 --seed 11 --target most-occluded --out sim-demo`, \
+         `opg-replay serve`, `opg-learner train` or `opg-learner bench`."
     );
     EXIT_NOT_AVAILABLE
 }

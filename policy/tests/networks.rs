@@ -124,10 +124,10 @@ fn formula_value(name: &str, index: usize, i: usize, fan_in: i64) -> f32 {
     v as f32
 }
 
-fn formula_file(
-    dir: &std::path::Path,
-    edit: impl Fn(&mut Vec<(String, Tensor)>),
-) -> std::path::PathBuf {
+/// Named tensors of a parameter file under construction.
+type Named = Vec<(String, Tensor)>;
+
+fn formula_file(dir: &std::path::Path, edit: impl Fn(&mut Named)) -> std::path::PathBuf {
     let mut tensors: Vec<(String, Tensor)> = layout()
         .into_iter()
         .enumerate()
@@ -195,7 +195,7 @@ fn imagenet_loader_names_what_does_not_match() {
     let dir = tempfile::tempdir().unwrap();
     let vs = nn::VarStore::new(Device::Cpu);
     let _features = DenseNetFeatures::new(&(vs.root() / "trunk" / "features"));
-    let check = |edit: &dyn Fn(&mut Vec<(String, Tensor)>), needle: &str| {
+    let check = |edit: &dyn Fn(&mut Named), needle: &str| {
         let path = formula_file(dir.path(), edit);
         let err = load_imagenet(&vs, "trunk.", &path).unwrap_err().to_string();
         assert!(err.contains(needle), "expected `{needle}` in: {err}");

@@ -276,6 +276,45 @@ fn learner_links_libtorch_without_a_library_path() {
 }
 
 #[test]
+fn learner_names_a_missing_or_broken_checkpoint_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let run_dir = dir.path().join("run");
+    let o = run(
+        "opg-learner",
+        &[
+            "train",
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+            "--resume",
+            dir.path().join("none").to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("no checkpoint here"), "{}", stderr(&o));
+    assert!(!run_dir.exists(), "nothing is created for a bad resume");
+    // A checkpoint folder whose state.json is not JSON.
+    let ckpt = dir.path().join("ckpt-0000000001");
+    std::fs::create_dir_all(&ckpt).unwrap();
+    std::fs::write(ckpt.join("state.json"), "{ not json").unwrap();
+    let o = run(
+        "opg-learner",
+        &[
+            "train",
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+            "--resume",
+            ckpt.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("state.json") && stderr(&o).contains("unreadable"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
 fn launch_explains_that_training_is_not_built_yet() {
     let o = run("opg-launch", &["--actors", "2"]);
     assert_eq!(o.status.code(), Some(3));

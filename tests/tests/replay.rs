@@ -1,6 +1,7 @@
-//! The replay service as separate processes: serving batches and priorities, rejecting bad
-//! messages by reason, and surviving SIGKILL under load with its snapshot, its writers and its
-//! iceoryx2 resources.
+//! The replay service and the learner as separate processes: serving batches and priorities,
+//! rejecting bad messages by reason, surviving SIGKILL under load with its snapshot, its writers
+//! and its iceoryx2 resources; and the learner training from it, broadcasting weights and
+//! control, and resuming from its checkpoint.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -329,4 +330,181 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
         replay.metric("opg_replay_inserts_total") == 1.0
     });
     assert_eq!(replay.stop()["items"], 1);
+}
+
+/// Runs `opg-learner train` until it exits; returns its ready line, its summary line and
+/// whatever it logged (for failure messages).
+struct Learner {
+    child: Child,
+    lines: std::sync::mpsc::Receiver<String>,
+    log: PathBuf,
+}
+
+impl Learner {
+    fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> (Learner, Value) {
+        let log = run_dir.with_extension(format!("log{}", extra.len()));
+        let mut child = Command::new(binary("opg-learner"))
+            .args(["--config", config.to_str().unwrap(), "train", "--run-dir"])
+            .arg(run_dir)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        let stdout = child.stdout.take().unwrap();
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+                let _ = tx.send(line);
+            }
+        });
+        let learner = Learner { child, lines, log };
+        let ready = learner.next_line("its ready line", Duration::from_secs(60));
+        assert_eq!(ready["ready"], true);
+        (learner, ready)
+    }
+
+    fn next_line(&self, what: &str, timeout: Duration) -> Value {
+        match self.lines.recv_timeout(timeout) {
+            Ok(line) => serde_json::from_str(&line).unwrap(),
+            Err(_) => panic!(
+                "learner printed no {what}; its log:\n{}",
+                std::fs::read_to_string(&self.log).unwrap_or_default()
+            ),
+        }
+    }
+
+    fn finish(mut self) -> Value {
+        let summary = self.next_line("summary", Duration::from_secs(120));
+        let status = self.child.wait().unwrap();
+        assert!(status.success(), "learner exited with {status}");
+        summary
+    }
+}
+
+impl Drop for Learner {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+#[test]
+fn learner_trains_from_replay_broadcasts_weights_and_resumes() {
+    use opg_common::learner_protocol::{ActionReport, Stage};
+    use opg_common::wire::PrimitiveKind;
+    use opg_policy::broadcast::{ActionReporter, PolicyListener};
+
+    let dir = tempfile::tempdir().unwrap();
+    let (config, path) = isolated_config(
+        dir.path(),
+        "learn",
+        "[learner]\ndevice = \"cpu\"\nbatch_size = 4\nbroadcast_every = 2\ncheckpoint_every = 0\nsample_hold_ms = 200\n",
+    );
+    let _cleanup = ShmCleanup(config.ipc.clone());
+    let replay = Replay::start(&path, &dir.path().join("replay"));
+    let run_dir = dir.path().join("learner");
+    let (learner, ready) = Learner::start(&path, &run_dir, &["--max-updates", "6"]);
+    assert_eq!(ready["resumed_updates"], 0);
+    assert_eq!(ready["device"], "Cpu");
+
+    // Ten actions: pushes (odd) whose next best grasp Q is 0.8, grasps (even). Replay is still
+    // empty, so the learner only counts them while it waits for data.
+    let reporter = ActionReporter::connect(&config, "test-actor").unwrap();
+    for sequence in 1..=10u64 {
+        let push = sequence % 2 == 1;
+        reporter
+            .report(&ActionReport {
+                actor_id: 3,
+                incarnation: 77,
+                sequence,
+                primitive: if push {
+                    PrimitiveKind::Push
+                } else {
+                    PrimitiveKind::Grasp
+                },
+                next_best_grasp_q: if push { 0.8 } else { 0.1 },
+            })
+            .unwrap();
+    }
+    // T_g after five pushes towards 0.8 from 0.5: 0.8 − 0.3 · 0.95⁵.
+    let t_g = 0.8 - 0.3 * 0.95f64.powi(5);
+
+    // A late subscriber: the first weights (version 1) and the control record at once.
+    let mut listener = PolicyListener::connect(&config, "late-actor").unwrap();
+    let mut weights = None;
+    let mut control = None;
+    wait_for(
+        "the first weights and a control record at 10 actions",
+        Duration::from_secs(30),
+        || {
+            if let Some(w) = listener.latest_weights().unwrap() {
+                weights = Some(w);
+            }
+            if let Some(c) = listener.latest_control().unwrap() {
+                control = Some(c);
+            }
+            weights.is_some() && control.is_some_and(|c| c.global_iteration == 10)
+        },
+    );
+    let first = weights.take().unwrap();
+    assert_eq!((first.version, first.updates), (1, 0));
+    let c = control.unwrap();
+    assert_eq!(c.stage, Stage::EpsilonGreedy);
+    assert!(
+        (c.epsilon - 0.496).abs() < 1e-6,
+        "ε at 10 of 1000: {}",
+        c.epsilon
+    );
+    assert_eq!((c.obstacles, c.target_candidates), (3, 7));
+    assert!((c.t_g as f64 - t_g).abs() < 1e-5, "T_g {} vs {t_g}", c.t_g);
+
+    // Now data: the learner trains its six updates, broadcasting every two.
+    let mut adder = ReplayAdder::connect(&config, "test-writer", Duration::from_secs(10)).unwrap();
+    for seed in 0..16 {
+        adder
+            .add(&fixtures::transition(224, seed, seed % 4 == 3))
+            .unwrap();
+    }
+    let mut newest = first.version;
+    let summary = loop {
+        if let Ok(Some(w)) = listener.latest_weights() {
+            newest = newest.max(w.version);
+        }
+        if let Ok(line) = learner.lines.recv_timeout(Duration::from_millis(20)) {
+            break serde_json::from_str::<Value>(&line).unwrap();
+        }
+    };
+    drop(learner);
+    assert_eq!(summary["updates"], 6);
+    assert_eq!(summary["global_iteration"], 10);
+    // Version 1 at start, one per two updates (2, 3, 4), one final (5).
+    assert_eq!(summary["weights_version"], 5);
+    assert!(
+        newest >= 2,
+        "no broadcast after training reached the listener"
+    );
+    assert!((summary["t_g"].as_f64().unwrap() - t_g).abs() < 1e-5);
+    // Six updates of four items: 24 priorities, each applied to a stored item.
+    wait_for("24 applied priorities", Duration::from_secs(10), || {
+        replay.metric("opg_replay_priority_updates_total{outcome=\"applied\"}") >= 24.0
+    });
+
+    // Resume: counters, versions and T_g continue; three more updates.
+    let (learner, ready) = Learner::start(
+        &path,
+        &run_dir,
+        &["--resume", run_dir.to_str().unwrap(), "--max-updates", "9"],
+    );
+    assert_eq!(ready["resumed_updates"], 6);
+    let summary = learner.finish();
+    assert_eq!(summary["updates"], 9);
+    assert_eq!(summary["updates_this_run"], 3);
+    assert_eq!(summary["global_iteration"], 10);
+    assert!((summary["t_g"].as_f64().unwrap() - t_g).abs() < 1e-5);
+    // 5 before; 6 on start, 7 at update 8, 8 final.
+    assert_eq!(summary["weights_version"], 8);
+    let _ = replay.stop();
 }

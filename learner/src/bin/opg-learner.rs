@@ -16,7 +16,7 @@ struct Cli {
     #[command(flatten)]
     config: ConfigArgs,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -51,8 +51,13 @@ enum Command {
 fn main() {
     let cli = Cli::parse();
     init_tracing();
+    // `--print-config` needs no subcommand: it prints and exits here.
     let config = cli.config.load_or_exit("opg-learner");
-    let result = match cli.command {
+    let Some(command) = cli.command else {
+        eprintln!("opg-learner: give a subcommand: train, bench or info (see --help)");
+        std::process::exit(2);
+    };
+    let result = match command {
         Command::Info => {
             let report = opg_learner::device::runtime_report();
             println!(
@@ -73,7 +78,7 @@ fn main() {
     };
     if let Err(e) = result {
         eprintln!("opg-learner: {e:#}");
-        std::process::exit(1);
+        std::process::exit(exit_code(&e));
     }
 }
 
@@ -97,4 +102,21 @@ fn train(
     })?;
     let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string(&summary)?);
     Ok(())
+}
+
+/// 2 for bad input (a checkpoint or parameter file that does not fit), 1 otherwise.
+fn exit_code(e: &anyhow::Error) -> i32 {
+    use opg_policy::PolicyError;
+    let bad_input = e.chain().any(|c| {
+        c.is::<opg_learner::checkpoint::CheckpointError>()
+            || matches!(
+                c.downcast_ref::<PolicyError>(),
+                Some(PolicyError::Params { .. })
+            )
+    });
+    if bad_input {
+        2
+    } else {
+        1
+    }
 }
