@@ -181,13 +181,10 @@ impl Policy {
             PolicyError::params(origin, format!("unreadable `{ARCHITECTURE_KEY}`: {e}"))
         })?;
         if theirs != self.architecture {
+            let (file_has, network_has) = describe_difference(&theirs, &self.architecture);
             return Err(PolicyError::params(
                 origin,
-                format!(
-                    "written for {}, this network is {}",
-                    describe_difference(&theirs, &self.architecture).0,
-                    describe_difference(&theirs, &self.architecture).1
-                ),
+                format!("written for {file_has}, this network is {network_has}"),
             ));
         }
         let src = params::tensors_by_name(&file, origin)?;

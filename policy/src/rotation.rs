@@ -11,7 +11,7 @@
 //! Both resamplings are bilinear (`grid_sample`, zeros outside, `align_corners = false`); at
 //! multiples of 90° they are exact permutations, which the rotation-consistency test relies on.
 
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 /// θ_k in radians.
 pub fn angle(k: i64, rotations: i64) -> f64 {
@@ -118,17 +118,10 @@ pub fn angles(ks: &[i64], rotations: i64) -> Vec<f64> {
     ks.iter().map(|&k| angle(k, rotations)).collect()
 }
 
-/// `[N]` indices as an i64 tensor (for gathers).
-pub fn index_tensor(ix: &[i64], device: tch::Device) -> Tensor {
-    Tensor::from_slice(ix)
-        .to_kind(Kind::Int64)
-        .to_device(device)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tch::Device;
+    use tch::{Device, Kind};
 
     fn marked(side: i64, row: i64, col: i64) -> Tensor {
         let x = Tensor::zeros([1, 1, side, side], (Kind::Float, Device::Cpu));
