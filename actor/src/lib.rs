@@ -3,21 +3,28 @@
 //! Owns the clutter simulator (DESIGN §4): rapier3d physics of the VPG blocks on a table,
 //! scenes from random drops and from test-case files, the fixed RGB-D camera with per-pixel
 //! object ids, the point-cloud → heightmap projection, visible/amodal masks and occlusion, and
-//! the push and grasp primitives executed physically. Later issues add the environment
-//! (episodes, curriculum), policy inference and the `opg-actor` and `opg-eval` binaries.
+//! the push and grasp primitives executed physically; the paper's episodes over it, and the
+//! actor process (`opg-actor`) that runs them with the learner's policy. `opg-eval` follows.
 //!
 //! Principal types: [`sim::Simulator`] (the physical scene, addressed by object index),
 //! [`sim::Perception`] (camera + heightmap projector), [`sim::Observation`], [`sim::Action`] and
 //! [`sim::Outcome`].
 //!
-//! Depends on `opg-common`; must not depend on the replay or learner crates.
+//! Depends on `opg-common`, `opg-policy` (the networks, inference only) and `opg-replay`'s
+//! client (the only path from an actor to replay); must not depend on the learner.
 //!
 //! # Layout
 //! - [`sim`]: scene → physics → camera → heightmap → masks → primitives.
+//! - [`episode`]: scenes from the curriculum, targets, attempts.
+//! - [`agent`]: the actor process loop (policy, action choice, transitions, reports).
+//! - [`metrics`]: the actor's Prometheus metrics.
 //! - [`sim_cli`]: the `opg-sim` command line (render, step, bench), kept in the library so tests
 //!   reach it.
 //! - [`images`]: PNG writers for frames, masks and heightmaps.
 
+pub mod agent;
+pub mod episode;
 pub mod images;
+pub mod metrics;
 pub mod sim;
 pub mod sim_cli;

@@ -30,6 +30,8 @@ pub struct Config {
     pub schedule: ScheduleConfig,
     /// The learner process.
     pub learner: LearnerConfig,
+    /// The actor processes.
+    pub actor: ActorConfig,
     /// Local inter-process communication (iceoryx2).
     pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
@@ -260,6 +262,43 @@ impl Default for ScheduleConfig {
             ],
             obstacles_after: 18,
             random_target_until: 3000,
+        }
+    }
+}
+
+/// The actor processes: episodes and their process settings (DESIGN §2, §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// "cpu", "auto", "cuda" or "cuda:N" for inference. Default "cpu" (the learner gets the GPU).
+    pub device: String,
+    /// libtorch intra-op threads per actor; 0: libtorch's default. Default 1 (several actors
+    /// and a learner share the cores).
+    pub threads: usize,
+    /// A target attempt fails after this many actions without grasping it. Default 10.
+    pub attempt_max_actions: u32,
+    /// A scene is replaced after this many failed attempts (or once every candidate is
+    /// retrieved or lost). Default 2.
+    pub scene_max_failed_attempts: u32,
+    /// How long an actor waits for the learner's first weights before it gives up, s.
+    /// Default 300.
+    pub wait_for_learner_s: u64,
+    /// How long a transition may wait for replay before the actor gives up, s. Default 60.
+    pub replay_timeout_s: u64,
+    /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
+    pub metrics_addr: String,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        Self {
+            device: "cpu".into(),
+            threads: 1,
+            attempt_max_actions: 10,
+            scene_max_failed_attempts: 2,
+            wait_for_learner_s: 300,
+            replay_timeout_s: 60,
+            metrics_addr: "127.0.0.1:0".into(),
         }
     }
 }
@@ -908,6 +947,25 @@ impl Config {
             v.fail(
                 "schedule.curriculum",
                 "stages must end at increasing, positive `until` iterations",
+            );
+        }
+        let a = &self.actor;
+        if !valid_device(&a.device) {
+            v.fail("actor.device", "must be auto, cpu, cuda or cuda:N");
+        }
+        if a.threads > 1024 {
+            v.fail("actor.threads", "must be in 0..=1024");
+        }
+        if a.attempt_max_actions == 0 {
+            v.fail("actor.attempt_max_actions", "must be at least 1");
+        }
+        if a.scene_max_failed_attempts == 0 {
+            v.fail("actor.scene_max_failed_attempts", "must be at least 1");
+        }
+        if a.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
+            v.fail(
+                "actor.metrics_addr",
+                "must be an IP address and port, e.g. 127.0.0.1:9102",
             );
         }
         let ns = &self.ipc.namespace;

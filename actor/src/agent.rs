@@ -1,0 +1,377 @@
+//! One actor process (DESIGN §2): observe → amodal mask (the simulator's exact one until the
+//! amodal module lands, #6) → Q maps at 16 rotations → action type (ε-greedy in the first
+//! stage, the coordinator after) → argmax pixel and rotation → primitive in physics → outcome
+//! facts → transition to replay and an action report to the learner; new weights and control
+//! between actions.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use opg_common::config::Config;
+use opg_common::coordinator::coordinator_features;
+use opg_common::learner_protocol::{ActionReport, ControlRecord, Stage};
+use opg_common::wire::{
+    ActionRecord, Heightmaps, OutcomeFacts, PrimitiveKind, Transition, TransitionMeta,
+};
+use opg_policy::broadcast::{ActionReporter, PolicyListener};
+use opg_policy::device::{resolve, DeviceRequest};
+use opg_policy::input::states_tensor;
+use opg_policy::net::best_action;
+use opg_policy::Policy;
+use opg_replay::client::ReplayAdder;
+use serde::Serialize;
+use tch::Tensor;
+
+use crate::episode::{AttemptEnd, Episodes};
+use crate::metrics::ActorMetrics;
+use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
+
+/// What the process was asked to do.
+#[derive(Debug, Clone)]
+pub struct ActorOptions {
+    /// This actor's id (distinct per actor of a run).
+    pub actor_id: u32,
+    /// Stop after this many actions (None: until shutdown).
+    pub max_actions: Option<u64>,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Serialize)]
+pub struct ActorSummary {
+    /// Actions taken.
+    pub actions: u64,
+    /// Target attempts ended.
+    pub attempts: u64,
+    /// Of which the target was retrieved.
+    pub retrieved: u64,
+    /// Newest weights version used.
+    pub weights_version: u64,
+}
+
+/// What the actor says once it is up.
+#[derive(Debug, Clone, Serialize)]
+pub struct ActorReady {
+    /// The Prometheus endpoint.
+    pub metrics_addr: String,
+    /// Weights version it starts with.
+    pub weights_version: u64,
+}
+
+/// The state the decision is made on.
+struct Decision {
+    obs: Observation,
+    masks: ObjectMasks,
+    state: Heightmaps,
+    q: Tensor,
+}
+
+fn primitive_of(kind: PrimitiveKind) -> Primitive {
+    match kind {
+        PrimitiveKind::Push => Primitive::Push,
+        PrimitiveKind::Grasp => Primitive::Grasp,
+    }
+}
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Runs an actor until `shutdown` or `max_actions`.
+pub fn run(
+    config: &Config,
+    options: &ActorOptions,
+    shutdown: Arc<AtomicBool>,
+    on_ready: impl FnOnce(&ActorReady),
+) -> anyhow::Result<ActorSummary> {
+    let a = &config.actor;
+    let request: DeviceRequest = a
+        .device
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("actor.device: {e}"))?;
+    let device = resolve(request).map_err(|e| anyhow::anyhow!("actor.device: {e}"))?;
+    if a.threads > 0 {
+        tch::set_num_threads(a.threads as i32);
+    }
+    let side = config.sim.heightmap_side() as i64;
+    let policy = Policy::new(&config.network, side, device);
+    let metrics = ActorMetrics::new(options.actor_id);
+    let endpoint = opg_common::metrics::serve(&a.metrics_addr, metrics.registry.clone())
+        .with_context(|| format!("serving metrics on {}", a.metrics_addr))?;
+    let name = format!("opg-actor-{}", options.actor_id);
+    let mut listener = PolicyListener::connect(config, &name)?;
+    let reporter = ActionReporter::connect(config, &format!("{name}-reports"))?;
+    let mut adder = ReplayAdder::connect(
+        config,
+        &format!("{name}-replay"),
+        Duration::from_secs(a.replay_timeout_s),
+    )?;
+    let incarnation = now_ns() ^ ((std::process::id() as u64) << 32);
+
+    // The learner's first weights and control record, before any action.
+    let started = Instant::now();
+    let mut version = 0u64;
+    let mut control: Option<ControlRecord> = None;
+    while version == 0 || control.is_none() {
+        if shutdown.load(Ordering::Relaxed) {
+            return Ok(ActorSummary {
+                actions: 0,
+                attempts: 0,
+                retrieved: 0,
+                weights_version: 0,
+            });
+        }
+        if let Some(w) = listener.latest_weights()? {
+            policy
+                .load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
+                .context("loading broadcast weights")?;
+            version = w.version;
+        }
+        if let Some(c) = listener.latest_control()? {
+            control = Some(c);
+        }
+        anyhow::ensure!(
+            started.elapsed() < Duration::from_secs(a.wait_for_learner_s),
+            "no weights and control record from the learner within {} s",
+            a.wait_for_learner_s
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut control = control.expect("waited for it");
+    on_ready(&ActorReady {
+        metrics_addr: endpoint.addr.to_string(),
+        weights_version: version,
+    });
+    metrics.weights_version.set(version as i64);
+
+    let perception = Perception::new(&config.sim);
+    let t = Instant::now();
+    let mut episodes = Episodes::new(config, options.actor_id, &control, &perception)?;
+    metrics.seconds("sim").inc_by(t.elapsed().as_secs_f64());
+    let depth = config.network.depth_scale_m;
+    let m = &config.method;
+    let mut summary = ActorSummary {
+        actions: 0,
+        attempts: 0,
+        retrieved: 0,
+        weights_version: version,
+    };
+    let mut cached: Option<(Decision, u64)> = None;
+
+    while !shutdown.load(Ordering::Relaxed)
+        && options.max_actions.is_none_or(|k| summary.actions < k)
+    {
+        // New weights and schedule between actions.
+        if let Some(w) = listener.latest_weights()? {
+            match policy.load_safetensors(&w.safetensors, &format!("weights v{}", w.version)) {
+                Ok(()) => {
+                    version = w.version;
+                    metrics.weights_version.set(version as i64);
+                }
+                Err(e) => tracing::warn!("kept weights v{version}: {e}"),
+            }
+        }
+        if let Some(c) = listener.latest_control()? {
+            control = c;
+        }
+        metrics
+            .policy_lag
+            .set(control.weights_version.saturating_sub(version) as i64);
+
+        // The state: reuse the previous next-state maps when target and weights are unchanged.
+        let target = episodes.target;
+        let decision = match cached.take() {
+            Some((d, v)) if v == version && d.masks.index == target => d,
+            _ => {
+                let t = Instant::now();
+                let obs = episodes.observe(&perception);
+                let masks = perception.masks(&episodes.sim, &obs, target)?;
+                let state = obs.wire_heightmaps(Some(&masks));
+                metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
+                let t = Instant::now();
+                let q = policy.dqn().infer(&states_tensor(&[&state], depth, device));
+                metrics
+                    .seconds("inference")
+                    .inc_by(t.elapsed().as_secs_f64());
+                Decision {
+                    obs,
+                    masks,
+                    state,
+                    q,
+                }
+            }
+        };
+
+        // Action type, then the argmax of that head.
+        let best_push = best_action(&decision.q, PrimitiveKind::Push).3;
+        let best_grasp = best_action(&decision.q, PrimitiveKind::Grasp).3;
+        let occlusion = decision.masks.occlusion_ratio;
+        let features = coordinator_features(
+            &decision.masks.amodal_heightmap.bits,
+            &decision.obs.heightmap.height,
+            side as usize,
+            occlusion,
+            best_push,
+            best_grasp,
+            episodes.grasp_failures,
+            m.boundary_strip_px,
+            m.occupied_height_m,
+        );
+        let kind = match control.stage {
+            Stage::EpsilonGreedy => {
+                if episodes.uniform() < control.epsilon {
+                    if episodes.uniform() < 0.5 {
+                        PrimitiveKind::Push
+                    } else {
+                        PrimitiveKind::Grasp
+                    }
+                } else if best_grasp >= best_push {
+                    PrimitiveKind::Grasp
+                } else {
+                    PrimitiveKind::Push
+                }
+            }
+            Stage::Coordinator => {
+                if policy.coordinator().should_grasp(&features, device) {
+                    PrimitiveKind::Grasp
+                } else {
+                    PrimitiveKind::Push
+                }
+            }
+        };
+        let (k, row, col, predicted_q) = best_action(&decision.q, kind);
+        let action = Action {
+            primitive: primitive_of(kind),
+            row: row as usize,
+            col: col as usize,
+            rotation: k as usize,
+        };
+
+        let t = Instant::now();
+        let outcome = episodes
+            .sim
+            .execute(action, &decision.obs.heightmap)
+            .context("executing the primitive")?;
+        metrics.seconds("sim").inc_by(t.elapsed().as_secs_f64());
+        episodes.step += 1;
+
+        let grasped_target = outcome.grasped == Some(target);
+        let target_in_scene = episodes.sim.in_scene().any(|i| i == target);
+        let t = Instant::now();
+        let next = if target_in_scene {
+            let obs = episodes.observe(&perception);
+            let masks = perception.masks(&episodes.sim, &obs, target)?;
+            let state = obs.wire_heightmaps(Some(&masks));
+            metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
+            let t = Instant::now();
+            let q = policy.dqn().infer(&states_tensor(&[&state], depth, device));
+            metrics
+                .seconds("inference")
+                .inc_by(t.elapsed().as_secs_f64());
+            Some(Decision {
+                obs,
+                masks,
+                state,
+                q,
+            })
+        } else {
+            None
+        };
+        let (next_push, next_grasp) = next.as_ref().map_or((0.0, 0.0), |d| {
+            (
+                best_action(&d.q, PrimitiveKind::Push).3,
+                best_action(&d.q, PrimitiveKind::Grasp).3,
+            )
+        });
+        let cell = row as usize * side as usize + col as usize;
+        let facts = match kind {
+            PrimitiveKind::Grasp => OutcomeFacts::Grasp {
+                target_grasped: grasped_target,
+                inside_amodal: decision.masks.amodal_heightmap.bits[cell],
+            },
+            PrimitiveKind::Push => OutcomeFacts::Push {
+                occlusion_before: occlusion,
+                // A target pushed out of view counts as fully occluded.
+                occlusion_after: next.as_ref().map_or(1.0, |d| d.masks.occlusion_ratio),
+            },
+        };
+        // No future term once the target is gone: grasped (the paper's case) or lost.
+        let terminal = next.is_none();
+        let meta = TransitionMeta {
+            actor_id: options.actor_id,
+            scene_id: episodes.scene_id,
+            episode_id: episodes.episode_id,
+            step: episodes.step - 1,
+            global_iteration: control.global_iteration,
+            policy_version: version,
+            sent_at_ns: 0,
+            action: ActionRecord {
+                primitive: kind,
+                rotation: k as u8,
+                row: row as u16,
+                col: col as u16,
+            },
+            predicted_q,
+            next_best_push_q: next_push,
+            next_best_grasp_q: next_grasp,
+            outcome: facts,
+            coordinator: features,
+            terminal,
+            side: side as u16,
+            has_next_state: !terminal,
+        };
+        let transition = Transition {
+            meta,
+            state: decision.state,
+            next_state: next.as_ref().map(|d| d.state.clone()),
+        };
+        adder
+            .add(&transition)
+            .context("sending the transition to replay")?;
+        summary.actions += 1;
+        reporter.report(&ActionReport {
+            actor_id: options.actor_id,
+            incarnation,
+            sequence: summary.actions,
+            primitive: kind,
+            next_best_grasp_q: if terminal { f32::NAN } else { next_grasp },
+        })?;
+        metrics.actions.inc();
+        if kind == PrimitiveKind::Grasp && !grasped_target {
+            episodes.grasp_failures += 1;
+        }
+
+        // Attempt bookkeeping.
+        let end = if grasped_target {
+            Some(AttemptEnd::Retrieved)
+        } else if !target_in_scene {
+            Some(AttemptEnd::Lost)
+        } else if episodes.step >= config.actor.attempt_max_actions {
+            Some(AttemptEnd::OutOfActions)
+        } else {
+            None
+        };
+        match end {
+            Some(end) => {
+                summary.attempts += 1;
+                if end == AttemptEnd::Retrieved {
+                    summary.retrieved += 1;
+                }
+                metrics.record_attempt(end == AttemptEnd::Retrieved);
+                let scene_before = episodes.scene_id;
+                let t = Instant::now();
+                episodes.end_attempt(end, &control, &perception)?;
+                metrics.seconds("sim").inc_by(t.elapsed().as_secs_f64());
+                if episodes.scene_id != scene_before {
+                    metrics.scenes.inc();
+                }
+            }
+            None => cached = next.map(|d| (d, version)),
+        }
+    }
+    summary.weights_version = version;
+    Ok(summary)
+}

@@ -1,0 +1,103 @@
+//! The actor's Prometheus metrics.
+
+use std::collections::VecDeque;
+use std::sync::Mutex;
+
+use prometheus::{Counter, CounterVec, Gauge, IntCounter, IntCounterVec, IntGauge, Opts, Registry};
+
+/// Attempts the success-rate gauge looks back over.
+pub const SUCCESS_WINDOW: usize = 100;
+
+/// Every actor metric, registered in one registry (labelled with the actor id).
+#[derive(Debug)]
+pub struct ActorMetrics {
+    /// The registry to serve.
+    pub registry: Registry,
+    /// Actions taken.
+    pub actions: IntCounter,
+    /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, masks),
+    /// inference.
+    pub phase_seconds: CounterVec,
+    /// Target attempts by result.
+    pub attempts: IntCounterVec,
+    /// Success rate over the last [`SUCCESS_WINDOW`] attempts.
+    pub success_rate: Gauge,
+    /// Weights version in use.
+    pub weights_version: IntGauge,
+    /// Versions behind the newest the learner announced.
+    pub policy_lag: IntGauge,
+    /// Scenes dropped after the first.
+    pub scenes: IntCounter,
+    recent: Mutex<VecDeque<bool>>,
+}
+
+impl ActorMetrics {
+    /// Creates and registers every metric.
+    pub fn new(actor_id: u32) -> Self {
+        let mut labels = std::collections::HashMap::new();
+        labels.insert("actor".to_string(), actor_id.to_string());
+        let registry = Registry::new_custom(None, Some(labels)).expect("valid registry");
+        macro_rules! reg {
+            ($m:expr) => {{
+                let m = $m.expect("valid metric");
+                registry
+                    .register(Box::new(m.clone()))
+                    .expect("unique metric");
+                m
+            }};
+        }
+        let phase_seconds: CounterVec = reg!(CounterVec::new(
+            Opts::new("opg_actor_phase_seconds_total", "Seconds per phase"),
+            &["phase"]
+        ));
+        let attempts: IntCounterVec = reg!(IntCounterVec::new(
+            Opts::new("opg_actor_attempts_total", "Target attempts by result"),
+            &["result"]
+        ));
+        for p in ["sim", "render", "inference"] {
+            phase_seconds.with_label_values(&[p]);
+        }
+        for r in ["retrieved", "failed"] {
+            attempts.with_label_values(&[r]);
+        }
+        ActorMetrics {
+            actions: reg!(IntCounter::new("opg_actor_actions_total", "Actions taken")),
+            phase_seconds,
+            attempts,
+            success_rate: reg!(Gauge::new(
+                "opg_actor_success_rate",
+                "Target retrieved, fraction of the last 100 attempts"
+            )),
+            weights_version: reg!(IntGauge::new(
+                "opg_actor_weights_version",
+                "Weights version in use"
+            )),
+            policy_lag: reg!(IntGauge::new(
+                "opg_actor_policy_lag_versions",
+                "Versions behind the newest the learner announced"
+            )),
+            scenes: reg!(IntCounter::new("opg_actor_scenes_total", "Scenes dropped")),
+            recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
+            registry,
+        }
+    }
+
+    /// The seconds counter of one phase.
+    pub fn seconds(&self, phase: &str) -> Counter {
+        self.phase_seconds.with_label_values(&[phase])
+    }
+
+    /// Books one attempt.
+    pub fn record_attempt(&self, retrieved: bool) {
+        self.attempts
+            .with_label_values(&[if retrieved { "retrieved" } else { "failed" }])
+            .inc();
+        let mut r = self.recent.lock().expect("not poisoned");
+        if r.len() == SUCCESS_WINDOW {
+            r.pop_front();
+        }
+        r.push_back(retrieved);
+        let ok = r.iter().filter(|&&x| x).count();
+        self.success_rate.set(ok as f64 / r.len() as f64);
+    }
+}
