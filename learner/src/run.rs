@@ -147,6 +147,8 @@ pub fn run(
         anyhow::Ok(())
     };
     publish_weights(&trainer, &mut counters, progress.global_iteration())?;
+    metrics.weights_version.set(counters.weights_version as i64);
+    metrics.updates.inc_by(counters.updates);
     let mut last_control = None;
     on_ready(&ReadyInfo {
         metrics_addr: endpoint.addr.to_string(),

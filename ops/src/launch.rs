@@ -1,12 +1,13 @@
-//! The `opg-launch` command line. Its flags are final; the supervision behind them arrives with
-//! issue #5 together with the actors. The replay service (#3) and the learner (#4) are built.
+//! The `opg-launch` command line: checks the request (bad input exits 2 and touches nothing),
+//! writes the resolved config into the run directory, cleans stale iceoryx2 resources and hands
+//! over to the [`crate::supervisor`].
 
 use std::path::PathBuf;
 
-use opg_common::cli::ConfigArgs;
+use opg_common::cli::{shutdown_on_signals, ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::config::Config;
 
-/// Exit code when the requested job cannot run in this build.
-pub const EXIT_NOT_AVAILABLE: i32 = 3;
+use crate::supervisor::{supervise, Limits, Plan};
 
 /// `opg-launch`: train OPG-Policy with N local actors.
 #[derive(Debug, clap::Parser)]
@@ -31,29 +32,111 @@ pub struct LaunchArgs {
     /// Stop after this many global iterations.
     #[arg(long)]
     pub max_iterations: Option<u64>,
+    /// Restarts allowed per process before the launch gives up.
+    #[arg(long, default_value_t = 5)]
+    pub max_restarts: u32,
 }
 
-/// Validates the request and reports what this build can do; returns the exit code.
+/// Runs the launch; returns the exit code (0 after an orderly stop, 2 for bad input, 1 when a
+/// process kept failing or the launch could not start).
 pub fn run(args: &LaunchArgs) -> i32 {
-    let config = args.config.load_or_exit("opg-launch");
+    // The run directory comes from the flag or the run name of the given (or embedded) config.
+    let given = args.config.load_or_exit("opg-launch");
     let run_dir = args
         .run_dir
         .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&config.run.name));
+        .unwrap_or_else(|| PathBuf::from("runs").join(&given.run.name));
+    let saved_config = run_dir.join("config.toml");
+    let learner_latest = run_dir.join("learner").join("checkpoints").join("latest");
+    // A resumed run keeps its own config unless --config says otherwise.
+    let config = if args.resume && args.config.config.is_none() && saved_config.is_file() {
+        match Config::from_file(&saved_config) {
+            Ok(c) => c,
+            Err(e) => return bad_input(&format!("{e}")),
+        }
+    } else {
+        given
+    };
+    if args.resume && !learner_latest.is_file() {
+        return bad_input(&format!(
+            "--resume: {} holds no learner checkpoint to continue",
+            run_dir.display()
+        ));
+    }
+    if !args.resume && learner_latest.is_file() {
+        return bad_input(&format!(
+            "{} already holds a run; continue it with --resume or choose another --run-dir",
+            run_dir.display()
+        ));
+    }
+    match launch(args, &config, &run_dir) {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("opg-launch: {e:#}");
+            1
+        }
+    }
+}
+
+fn bad_input(message: &str) -> i32 {
+    eprintln!("opg-launch: {message}");
+    EXIT_BAD_INPUT
+}
+
+fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyhow::Result<i32> {
+    use anyhow::Context;
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    let config_file = run_dir.join("config.toml");
+    std::fs::write(&config_file, config.to_toml_string())
+        .with_context(|| format!("writing {}", config_file.display()))?;
+    let cleaned = opg_common::ipc::cleanup_stale(&config.ipc)?;
+    if cleaned > 0 {
+        eprintln!("opg-launch: removed iceoryx2 resources of {cleaned} crashed process(es)");
+    }
+    let bin_dir = std::env::current_exe()
+        .context("locating opg-launch")?
+        .parent()
+        .context("binary folder")?
+        .to_path_buf();
+    let plan = Plan {
+        bin_dir,
+        run_dir: run_dir.to_path_buf(),
+        config_file,
+        actors: args.actors,
+        max_iterations: args.max_iterations,
+        limits: Limits {
+            max_restarts: args.max_restarts,
+            ..Limits::default()
+        },
+    };
     eprintln!(
-        "opg-launch: would start 1 replay, 1 learner and {} actor(s) for run `{}` (seed {}) in {}{}{}",
-        args.actors,
+        "opg-launch: run `{}` (seed {}) in {}: 1 replay, 1 learner, {} actor(s){}{}",
         config.run.name,
         config.run.seed,
         run_dir.display(),
+        args.actors,
         if args.resume { ", resuming" } else { "" },
-        args.max_iterations.map(|k| format!(", for {k} iterations")).unwrap_or_default(),
+        args.max_iterations
+            .map(|k| format!(", until iteration {k}"))
+            .unwrap_or_default(),
     );
-    eprintln!(
-        "opg-launch: training is not available in this build: the actors and their supervision \
-         (issue #5) are not built yet. The simulator, the replay service and the learner are: \
-         try `opg-sim render --objects 30 --seed 11 --target most-occluded --out sim-demo`, \
-         `opg-replay serve`, `opg-learner train` or `opg-learner bench`."
-    );
-    EXIT_NOT_AVAILABLE
+    let shutdown = shutdown_on_signals();
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .context("tokio runtime")?;
+    let outcome = runtime.block_on(supervise(&plan, config, shutdown))?;
+    let summary = serde_json::json!({
+        "reason": outcome.reason,
+        "iteration": outcome.progress.iteration,
+        "updates": outcome.progress.updates,
+        "replay_items": outcome.progress.replay_items,
+        "attempts_retrieved": outcome.progress.retrieved,
+        "attempts_failed": outcome.progress.failed,
+        "learner": outcome.learner_summary,
+        "restarts": outcome.restarts.iter().map(|(n, r)| (n.clone(), *r)).collect::<std::collections::BTreeMap<_, _>>(),
+    });
+    println!("{summary}");
+    let gave_up = outcome.reason.contains("exceeded");
+    Ok(if gave_up { 1 } else { 0 })
 }

@@ -315,10 +315,33 @@ fn learner_names_a_missing_or_broken_checkpoint_with_exit_2() {
 }
 
 #[test]
-fn launch_explains_that_training_is_not_built_yet() {
-    let o = run("opg-launch", &["--actors", "2"]);
-    assert_eq!(o.status.code(), Some(3));
-    assert!(stderr(&o).contains("2 actor(s)"), "{}", stderr(&o));
+fn launch_refuses_bad_input_with_exit_2_and_touches_nothing() {
+    let dir = tempfile::tempdir().unwrap();
     let o = run("opg-launch", &["--actors", "0"]);
     assert_eq!(o.status.code(), Some(2));
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[learner]\nbatch_size = 0\n").unwrap();
+    let run_dir = dir.path().join("run");
+    let o = run(
+        "opg-launch",
+        &[
+            "--config",
+            bad.to_str().unwrap(),
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("learner.batch_size"), "{}", stderr(&o));
+    let o = run(
+        "opg-launch",
+        &["--run-dir", run_dir.to_str().unwrap(), "--resume"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("no learner checkpoint"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!run_dir.exists(), "a refused launch creates nothing");
 }

@@ -1,0 +1,546 @@
+//! The launcher's supervision (DESIGN §2): replay, learner and N actors as child processes with
+//! per-process logs, restarts with back-off up to a limit, children reaped (tokio waits on each,
+//! which is waitpid — iceoryx2 cannot see an unreaped zombie as dead), a live progress line,
+//! and an orderly stop: actors first, then the learner (final checkpoint), then replay
+//! (snapshot).
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use opg_common::config::Config;
+use serde_json::Value;
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::process::{Child, Command};
+use tokio::sync::mpsc;
+
+/// Supervision limits.
+#[derive(Debug, Clone, Copy)]
+pub struct Limits {
+    /// Restarts allowed per process before the launcher gives up.
+    pub max_restarts: u32,
+    /// First restart delay; doubles per restart up to `max_backoff`.
+    pub first_backoff: Duration,
+    /// Longest restart delay.
+    pub max_backoff: Duration,
+    /// How long a process may take to print its ready line.
+    pub ready_timeout: Duration,
+    /// How long a process may take to stop after SIGTERM before it is killed.
+    pub stop_timeout: Duration,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_restarts: 5,
+            first_backoff: Duration::from_secs(1),
+            max_backoff: Duration::from_secs(30),
+            ready_timeout: Duration::from_secs(300),
+            stop_timeout: Duration::from_secs(120),
+        }
+    }
+}
+
+/// Which process.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// `opg-replay serve`.
+    Replay,
+    /// `opg-learner train`.
+    Learner,
+    /// `opg-actor --actor-id N`.
+    Actor(u32),
+}
+
+impl Role {
+    /// Name for logs and messages.
+    pub fn name(self) -> String {
+        match self {
+            Role::Replay => "replay".into(),
+            Role::Learner => "learner".into(),
+            Role::Actor(i) => format!("actor-{i}"),
+        }
+    }
+}
+
+/// One supervised process.
+struct Process {
+    role: Role,
+    child: Option<Child>,
+    lines: Option<mpsc::UnboundedReceiver<String>>,
+    restarts: u32,
+    restart_at: Option<Instant>,
+    metrics: Option<SocketAddr>,
+    last_line: Option<Value>,
+}
+
+/// Where a run lives and what runs in it.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    /// Folder of the binaries.
+    pub bin_dir: PathBuf,
+    /// The run directory.
+    pub run_dir: PathBuf,
+    /// The resolved config file the children read.
+    pub config_file: PathBuf,
+    /// Actor count.
+    pub actors: u32,
+    /// Stop at this global iteration.
+    pub max_iterations: Option<u64>,
+    /// Limits.
+    pub limits: Limits,
+}
+
+impl Plan {
+    fn learner_dir(&self) -> PathBuf {
+        self.run_dir.join("learner")
+    }
+
+    fn command(&self, role: Role) -> Command {
+        let (bin, args): (&str, Vec<String>) = match role {
+            Role::Replay => (
+                "opg-replay",
+                vec![
+                    "serve".into(),
+                    "--run-dir".into(),
+                    self.run_dir.join("replay").display().to_string(),
+                ],
+            ),
+            Role::Learner => {
+                let dir = self.learner_dir();
+                let mut args = vec![
+                    "train".into(),
+                    "--run-dir".into(),
+                    dir.display().to_string(),
+                ];
+                // A restarted or resumed learner continues from its newest checkpoint.
+                if dir.join("checkpoints").join("latest").is_file() {
+                    args.push("--resume".into());
+                    args.push(dir.display().to_string());
+                }
+                ("opg-learner", args)
+            }
+            Role::Actor(i) => ("opg-actor", vec!["--actor-id".into(), i.to_string()]),
+        };
+        let mut c = Command::new(self.bin_dir.join(bin));
+        c.arg("--config").arg(&self.config_file).args(args);
+        c
+    }
+}
+
+/// What the progress line shows, from the processes' metrics.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Progress {
+    /// Actions by all actors (learner's count).
+    pub iteration: f64,
+    /// Learner updates.
+    pub updates: f64,
+    /// Replay items.
+    pub replay_items: f64,
+    /// Last loss.
+    pub loss: f64,
+    /// T_g.
+    pub t_g: f64,
+    /// Attempts retrieved / failed, summed over actors.
+    pub retrieved: f64,
+    /// See `retrieved`.
+    pub failed: f64,
+    /// Highest weights version an actor uses, and the learner's.
+    pub actor_version: f64,
+    /// Learner's weights version.
+    pub learner_version: f64,
+}
+
+/// Sums every series of `name` in a Prometheus text exposition.
+pub fn metric_sum(text: &str, name: &str, label: Option<&str>) -> f64 {
+    text.lines()
+        .filter(|l| !l.starts_with('#'))
+        .filter(|l| {
+            l.strip_prefix(name)
+                .is_some_and(|rest| rest.starts_with(' ') || rest.starts_with('{'))
+        })
+        .filter(|l| label.is_none_or(|lab| l.contains(lab)))
+        .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
+        .sum()
+}
+
+fn scrape(addr: Option<SocketAddr>) -> String {
+    addr.and_then(|a| opg_common::metrics::http_get(a, "/metrics").ok())
+        .unwrap_or_default()
+}
+
+async fn spawn(
+    plan: &Plan,
+    role: Role,
+    log_dir: &Path,
+) -> anyhow::Result<(Child, mpsc::UnboundedReceiver<String>)> {
+    let log_path = log_dir.join(format!("{}.log", role.name()));
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)
+        .with_context(|| format!("opening {}", log_path.display()))?;
+    let mut child = plan
+        .command(role)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::from(log.try_clone()?))
+        .stdin(Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .with_context(|| format!("starting {}", role.name()))?;
+    let stdout = child.stdout.take().expect("piped");
+    let (tx, rx) = mpsc::unbounded_channel();
+    let mut log = tokio::fs::File::from_std(log);
+    tokio::spawn(async move {
+        let mut lines = BufReader::new(stdout).lines();
+        while let Ok(Some(line)) = lines.next_line().await {
+            let _ = log.write_all(format!("{line}\n").as_bytes()).await;
+            let _ = tx.send(line);
+        }
+    });
+    Ok((child, rx))
+}
+
+impl Process {
+    fn new(role: Role) -> Self {
+        Process {
+            role,
+            child: None,
+            lines: None,
+            restarts: 0,
+            restart_at: None,
+            metrics: None,
+            last_line: None,
+        }
+    }
+
+    async fn start(&mut self, plan: &Plan, log_dir: &Path) -> anyhow::Result<()> {
+        let (child, mut lines) = spawn(plan, self.role, log_dir).await?;
+        self.child = Some(child);
+        let deadline = tokio::time::Instant::now() + plan.limits.ready_timeout;
+        loop {
+            let line = tokio::time::timeout_at(deadline, lines.recv())
+                .await
+                .map_err(|_| {
+                    anyhow::anyhow!("{} printed no ready line in time", self.role.name())
+                })?;
+            let Some(line) = line else {
+                anyhow::bail!(
+                    "{} exited before it was ready (see {}/{}.log)",
+                    self.role.name(),
+                    log_dir.display(),
+                    self.role.name()
+                );
+            };
+            if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                if v["ready"] == true {
+                    self.metrics = v["metrics_addr"].as_str().and_then(|s| s.parse().ok());
+                    break;
+                }
+            }
+        }
+        self.lines = Some(lines);
+        Ok(())
+    }
+
+    /// Exit status if the child ended (reaped).
+    fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        let status = self.child.as_mut()?.try_wait().ok().flatten()?;
+        self.child = None;
+        Some(status)
+    }
+
+    fn drain_lines(&mut self) {
+        if let Some(rx) = self.lines.as_mut() {
+            while let Ok(line) = rx.try_recv() {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    self.last_line = Some(v);
+                }
+            }
+        }
+    }
+
+    async fn stop(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let child = self.child.as_mut()?;
+        if let Some(pid) = child.id() {
+            let _ = nix::sys::signal::kill(
+                nix::unistd::Pid::from_raw(pid as i32),
+                nix::sys::signal::Signal::SIGTERM,
+            );
+        }
+        let status = match tokio::time::timeout(timeout, child.wait()).await {
+            Ok(s) => s.ok(),
+            Err(_) => {
+                tracing::warn!(
+                    "{} did not stop in {timeout:?}; killing it",
+                    self.role.name()
+                );
+                let _ = child.kill().await;
+                child.wait().await.ok()
+            }
+        };
+        self.child = None;
+        self.drain_lines();
+        status
+    }
+}
+
+/// How the launch ended.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// Final progress.
+    pub progress: Progress,
+    /// The learner's summary line.
+    pub learner_summary: Option<Value>,
+    /// Restarts, per process.
+    pub restarts: Vec<(String, u32)>,
+    /// Why it stopped.
+    pub reason: String,
+}
+
+fn human_eta(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        return "–".into();
+    }
+    let s = seconds as u64;
+    format!("{}:{:02}:{:02}", s / 3600, (s / 60) % 60, s % 60)
+}
+
+/// Runs the plan until `shutdown`, `max_iterations`, or a process exceeding its restarts.
+pub async fn supervise(
+    plan: &Plan,
+    config: &Config,
+    shutdown: Arc<AtomicBool>,
+) -> anyhow::Result<Outcome> {
+    let log_dir = plan.run_dir.join("logs");
+    std::fs::create_dir_all(&log_dir)?;
+    let mut procs: Vec<Process> = std::iter::once(Role::Replay)
+        .chain(std::iter::once(Role::Learner))
+        .chain((0..plan.actors).map(Role::Actor))
+        .map(Process::new)
+        .collect();
+    for p in procs.iter_mut() {
+        if shutdown.load(Ordering::Relaxed) {
+            break;
+        }
+        p.start(plan, &log_dir).await?;
+        eprintln!(
+            "opg-launch: {} ready, metrics at http://{}/metrics",
+            p.role.name(),
+            p.metrics.map_or("?".into(), |a| a.to_string())
+        );
+    }
+    write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
+
+    let mut ticker = tokio::time::interval(Duration::from_millis(500));
+    let started = Instant::now();
+    let mut last_print = Instant::now() - Duration::from_secs(10);
+    let mut history: VecDeque<(Instant, f64, f64)> = VecDeque::new();
+    let mut recent: VecDeque<bool> = VecDeque::new();
+    let mut last_attempts = (0.0, 0.0);
+    let mut progress = Progress::default();
+    let reason;
+    loop {
+        ticker.tick().await;
+        if shutdown.load(Ordering::Relaxed) {
+            reason = "signal".to_string();
+            break;
+        }
+        // Exits and restarts.
+        let mut give_up = None;
+        let mut restarted = false;
+        for p in procs.iter_mut() {
+            p.drain_lines();
+            if let Some(status) = p.exited() {
+                p.restarts += 1;
+                let delay = plan
+                    .limits
+                    .first_backoff
+                    .saturating_mul(1 << (p.restarts - 1).min(16))
+                    .min(plan.limits.max_backoff);
+                eprintln!(
+                    "opg-launch: {} exited ({status}); restart {} of {} in {delay:?}",
+                    p.role.name(),
+                    p.restarts,
+                    plan.limits.max_restarts
+                );
+                if p.restarts > plan.limits.max_restarts {
+                    give_up = Some(format!(
+                        "{} exceeded {} restarts",
+                        p.role.name(),
+                        plan.limits.max_restarts
+                    ));
+                }
+                p.restart_at = Some(Instant::now() + delay);
+            }
+            if p.child.is_none()
+                && p.restart_at.is_some_and(|t| Instant::now() >= t)
+                && give_up.is_none()
+            {
+                p.restart_at = None;
+                if let Err(e) = p.start(plan, &log_dir).await {
+                    eprintln!("opg-launch: {e:#}");
+                    p.restart_at = Some(Instant::now() + plan.limits.first_backoff);
+                } else {
+                    eprintln!("opg-launch: {} restarted", p.role.name());
+                    restarted = true;
+                }
+            }
+        }
+        if restarted {
+            write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
+        }
+        if let Some(why) = give_up {
+            reason = why;
+            break;
+        }
+
+        // Progress from the metrics.
+        let learner = scrape(procs[1].metrics.filter(|_| procs[1].child.is_some()));
+        let replay = scrape(procs[0].metrics.filter(|_| procs[0].child.is_some()));
+        if !learner.is_empty() {
+            progress.iteration = metric_sum(&learner, "opg_learner_global_iteration", None);
+            progress.updates = metric_sum(&learner, "opg_learner_updates_total", None);
+            progress.loss = metric_sum(&learner, "opg_learner_loss", None);
+            progress.t_g = metric_sum(&learner, "opg_learner_t_g", None);
+            progress.learner_version = metric_sum(&learner, "opg_learner_weights_version", None);
+        }
+        if !replay.is_empty() {
+            progress.replay_items = metric_sum(&replay, "opg_replay_items", None);
+        }
+        let (mut retrieved, mut failed, mut version) = (0.0, 0.0, 0.0f64);
+        for p in procs.iter().skip(2) {
+            let text = scrape(p.metrics.filter(|_| p.child.is_some()));
+            retrieved += metric_sum(&text, "opg_actor_attempts_total", Some("retrieved"));
+            failed += metric_sum(&text, "opg_actor_attempts_total", Some("failed"));
+            version = version.max(metric_sum(&text, "opg_actor_weights_version", None));
+        }
+        // Attempts since the last look, into the window of the last 100.
+        let (dr, df) = (
+            (retrieved - last_attempts.0).max(0.0),
+            (failed - last_attempts.1).max(0.0),
+        );
+        last_attempts = (retrieved, failed);
+        for _ in 0..df as usize {
+            recent.push_back(false);
+        }
+        for _ in 0..dr as usize {
+            recent.push_back(true);
+        }
+        while recent.len() > 100 {
+            recent.pop_front();
+        }
+        progress.retrieved += dr;
+        progress.failed += df;
+        progress.actor_version = version;
+
+        let now = Instant::now();
+        history.push_back((now, progress.iteration, progress.updates));
+        while history.len() > 2 && now.duration_since(history[0].0) > Duration::from_secs(30) {
+            history.pop_front();
+        }
+        if let Some(k) = plan.max_iterations {
+            if progress.iteration >= k as f64 {
+                reason = format!("reached {k} iterations");
+                break;
+            }
+        }
+        if now.duration_since(last_print) >= Duration::from_secs(2) {
+            last_print = now;
+            let (t0, i0, u0) = history[0];
+            let dt = now.duration_since(t0).as_secs_f64().max(1e-3);
+            let actions_per_s = (progress.iteration - i0) / dt;
+            let updates_per_s = (progress.updates - u0) / dt;
+            let success = if recent.is_empty() {
+                "–".to_string()
+            } else {
+                format!(
+                    "{:.0}% of {}",
+                    100.0 * recent.iter().filter(|&&r| r).count() as f64 / recent.len() as f64,
+                    recent.len()
+                )
+            };
+            let eta = plan.max_iterations.map(|k| {
+                let left = (k as f64 - progress.iteration).max(0.0);
+                let eta = if actions_per_s > 0.0 {
+                    human_eta(left / actions_per_s)
+                } else {
+                    "–".into()
+                };
+                format!(" · ETA {eta}")
+            });
+            eprintln!(
+                "[{}] iteration {:.0} · {:.2} actions/s · replay {:.0} · {:.0} updates ({:.1}/s) · loss {:.4} · T_g {:.3} · success {} · weights v{:.0}/v{:.0}{}",
+                human_eta(started.elapsed().as_secs_f64()),
+                progress.iteration,
+                actions_per_s,
+                progress.replay_items,
+                progress.updates,
+                updates_per_s,
+                progress.loss,
+                progress.t_g,
+                success,
+                progress.actor_version,
+                progress.learner_version,
+                eta.unwrap_or_default()
+            );
+        }
+    }
+
+    eprintln!("opg-launch: stopping ({reason}): actors, then the learner (final checkpoint), then replay (snapshot)");
+    let timeout = plan.limits.stop_timeout;
+    for p in procs.iter_mut().skip(2) {
+        p.stop(timeout).await;
+    }
+    let learner_status = procs[1].stop(timeout).await;
+    let learner_summary = procs[1]
+        .last_line
+        .clone()
+        .filter(|v| v.get("checkpoint").is_some());
+    procs[0].stop(timeout).await;
+    if let Some(s) = learner_status {
+        if !s.success() {
+            eprintln!("opg-launch: the learner exited with {s} while stopping");
+        }
+    }
+    Ok(Outcome {
+        progress,
+        learner_summary,
+        restarts: procs.iter().map(|p| (p.role.name(), p.restarts)).collect(),
+        reason,
+    })
+}
+
+fn procs_snapshot(procs: &[Process]) -> Vec<(String, Option<SocketAddr>)> {
+    procs.iter().map(|p| (p.role.name(), p.metrics)).collect()
+}
+
+/// Writes `prometheus-targets.json` (Prometheus file service discovery) for the run.
+fn write_targets(run_dir: &Path, procs: &[(String, Option<SocketAddr>)], run: &str) {
+    let targets: Vec<Value> = procs
+        .iter()
+        .filter_map(|(name, addr)| {
+            let addr = (*addr)?;
+            let job = name.split('-').next().unwrap_or(name);
+            Some(serde_json::json!({
+                "targets": [addr.to_string()],
+                "labels": {"job": format!("opg-{job}"), "process": name, "run": run}
+            }))
+        })
+        .collect();
+    let path = run_dir.join("prometheus-targets.json");
+    let tmp = run_dir.join(".prometheus-targets.json.tmp");
+    if std::fs::write(
+        &tmp,
+        serde_json::to_vec_pretty(&targets).unwrap_or_default(),
+    )
+    .is_ok()
+    {
+        let _ = std::fs::rename(&tmp, &path);
+    }
+}

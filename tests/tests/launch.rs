@@ -1,0 +1,248 @@
+//! `opg-launch` end to end on the smoke profile: two actors train with replay and the learner,
+//! an actor killed with SIGKILL is restarted while training goes on, SIGINT stops everything
+//! with a final checkpoint, and `--resume` continues from its iteration.
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use opg_common::metrics::http_get;
+use opg_integration_tests::binary;
+use serde_json::Value;
+
+fn smoke_config(dir: &Path, tag: &str) -> PathBuf {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run through cargo");
+    let smoke =
+        std::fs::read_to_string(PathBuf::from(manifest).join("../configs/smoke.toml")).unwrap();
+    let path = dir.join(format!("{tag}.toml"));
+    std::fs::write(
+        &path,
+        format!(
+            "{smoke}\n[ipc]\nnamespace = \"l{}{tag}\"\n",
+            std::process::id()
+        ),
+    )
+    .unwrap();
+    path
+}
+
+struct Launch {
+    child: Child,
+    log: PathBuf,
+}
+
+impl Launch {
+    fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> Launch {
+        let log = run_dir.with_extension(format!("launch{}.log", extra.len()));
+        let child = Command::new(binary("opg-launch"))
+            .arg("--config")
+            .arg(config)
+            .arg("--run-dir")
+            .arg(run_dir)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(&log).unwrap())
+            .spawn()
+            .unwrap();
+        Launch { child, log }
+    }
+
+    fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Waits for exit; returns the status and the summary line.
+    fn finish(mut self, timeout: Duration) -> (std::process::ExitStatus, Value) {
+        let start = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(
+                start.elapsed() < timeout,
+                "launch did not end; log:\n{}",
+                self.log()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        let mut out = String::new();
+        self.child
+            .stdout
+            .take()
+            .unwrap()
+            .read_to_string(&mut out)
+            .unwrap();
+        let summary = out
+            .lines()
+            .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+            .next_back()
+            .unwrap_or_else(|| panic!("no summary; log:\n{}", self.log()));
+        (status, summary)
+    }
+
+    fn signal(&self, sig: &str) {
+        Command::new("kill")
+            .args([sig, &self.child.id().to_string()])
+            .status()
+            .unwrap();
+    }
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The endpoints the launcher wrote, by process name.
+fn endpoints(run_dir: &Path) -> Vec<(String, String)> {
+    let Ok(text) = std::fs::read_to_string(run_dir.join("prometheus-targets.json")) else {
+        return Vec::new();
+    };
+    let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .map(|t| {
+                    (
+                        t["labels"]["process"].as_str().unwrap_or("").to_string(),
+                        t["targets"][0].as_str().unwrap_or("").to_string(),
+                    )
+                })
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn metric(addr: &str, name: &str) -> f64 {
+    let Ok(text) = http_get(addr.parse().unwrap(), "/metrics") else {
+        return f64::NAN;
+    };
+    text.lines()
+        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with([' ', '{']))
+        .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
+        .sum()
+}
+
+fn wait_for(what: &str, launch: &Launch, timeout: Duration, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(
+            start.elapsed() < timeout,
+            "timed out waiting for {what}; launch log:\n{}",
+            launch.log()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+fn pid_of(pattern: &str) -> Option<u32> {
+    let o = Command::new("pgrep").args(["-f", pattern]).output().ok()?;
+    String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .next()?
+        .trim()
+        .parse()
+        .ok()
+}
+
+#[test]
+fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = smoke_config(dir.path(), "smoke");
+    let run_dir = dir.path().join("run");
+    let launch = Launch::start(&config, &run_dir, &["--actors", "2"]);
+
+    wait_for(
+        "four processes up",
+        &launch,
+        Duration::from_secs(120),
+        || endpoints(&run_dir).len() == 4,
+    );
+    let eps = endpoints(&run_dir);
+    let addr = |name: &str| eps.iter().find(|(n, _)| n == name).unwrap().1.clone();
+    let (learner, replay, actor1) = (addr("learner"), addr("replay"), addr("actor-1"));
+    wait_for(
+        "transitions in replay, learner updates, a newer weight version at an actor",
+        &launch,
+        Duration::from_secs(120),
+        || {
+            metric(&replay, "opg_replay_items") >= 8.0
+                && metric(&learner, "opg_learner_updates_total") >= 5.0
+                && metric(&actor1, "opg_actor_weights_version") >= 2.0
+        },
+    );
+    let before = metric(&learner, "opg_learner_global_iteration");
+    assert!(before > 0.0);
+
+    // SIGKILL actor 0: the launcher restarts it and training goes on.
+    let pattern = format!(
+        "opg-actor --config {} --actor-id 0",
+        run_dir.join("config.toml").display()
+    );
+    let pid = pid_of(&pattern).expect("actor 0 runs");
+    Command::new("kill")
+        .args(["-KILL", &pid.to_string()])
+        .status()
+        .unwrap();
+    wait_for(
+        "actor-0 restarted",
+        &launch,
+        Duration::from_secs(60),
+        || launch.log().contains("actor-0 restarted"),
+    );
+    wait_for(
+        "the iteration to advance after the restart",
+        &launch,
+        Duration::from_secs(60),
+        || metric(&learner, "opg_learner_global_iteration") > before + 5.0,
+    );
+    assert_ne!(pid_of(&pattern), Some(pid), "a new actor 0 process");
+
+    // SIGINT: orderly stop with a final checkpoint.
+    launch.signal("-INT");
+    let (status, summary) = launch.finish(Duration::from_secs(120));
+    assert!(status.success(), "{status}: {summary}");
+    assert_eq!(summary["reason"], "signal");
+    assert_eq!(summary["restarts"]["actor-0"], 1);
+    let stopped_at = summary["learner"]["global_iteration"].as_u64().unwrap();
+    assert!(stopped_at as f64 > before);
+    assert!(run_dir.join("learner/checkpoints/latest").is_file());
+
+    // A second launch without --resume refuses to overwrite the run.
+    let o = Command::new(binary("opg-launch"))
+        .arg("--config")
+        .arg(&config)
+        .arg("--run-dir")
+        .arg(&run_dir)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+
+    // --resume continues from that iteration.
+    let target = stopped_at + 10;
+    let resumed = Launch::start(
+        &config,
+        &run_dir,
+        &[
+            "--actors",
+            "1",
+            "--resume",
+            "--max-iterations",
+            &target.to_string(),
+        ],
+    );
+    let (status, summary) = resumed.finish(Duration::from_secs(180));
+    assert!(status.success(), "{status}: {summary}");
+    assert_eq!(summary["reason"], format!("reached {target} iterations"));
+    assert!(summary["learner"]["global_iteration"].as_u64().unwrap() >= target);
+    assert!(
+        summary["learner"]["updates"].as_u64().unwrap()
+            > summary["learner"]["updates_this_run"].as_u64().unwrap(),
+        "the resumed learner continued its update count: {summary}"
+    );
+}
