@@ -51,6 +51,22 @@ PY
     ) 9>"$OPG_CACHE/.torch-install.lock" || { opg_log "torch install failed"; return 1; }
 }
 
+# Debian's Prometheus, for the monitoring test (a real server scraping a smoke run).
+opg_ensure_prometheus() {
+    if command -v prometheus >/dev/null 2>&1; then
+        return 0
+    fi
+    local sudo=""
+    if [ "$(id -u)" != "0" ]; then sudo="sudo"; fi
+    opg_log "installing Debian's prometheus package (once per machine)"
+    (
+        flock 9
+        command -v prometheus >/dev/null 2>&1 && exit 0
+        $sudo apt-get update -qq && DEBIAN_FRONTEND=noninteractive $sudo apt-get install -y -qq \
+            --no-install-recommends prometheus >/dev/null
+    ) 9>"$OPG_CACHE/.prometheus-install.lock" || { opg_log "prometheus install failed"; return 1; }
+}
+
 opg_env() {
     opg_ensure_torch || return 1
     local torch_dir

@@ -9,6 +9,11 @@ use opg_common::config::Config;
 
 use crate::supervisor::{supervise, Limits, Plan};
 
+/// The Prometheus scrape configuration written into each run directory.
+pub const PROMETHEUS_YML: &str = include_str!("../monitoring/prometheus.yml");
+/// The alert rules written beside it.
+pub const ALERTS_YML: &str = include_str!("../monitoring/alerts.yml");
+
 /// `opg-launch`: train OPG-Policy with N local actors.
 #[derive(Debug, clap::Parser)]
 #[command(
@@ -89,6 +94,14 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
     let config_file = run_dir.join("config.toml");
     std::fs::write(&config_file, config.to_toml_string())
         .with_context(|| format!("writing {}", config_file.display()))?;
+    // Monitoring beside the targets file the supervisor keeps current (see ops/monitoring).
+    for (name, text) in [
+        ("prometheus.yml", PROMETHEUS_YML),
+        ("alerts.yml", ALERTS_YML),
+    ] {
+        std::fs::write(run_dir.join(name), text)
+            .with_context(|| format!("writing {name} into {}", run_dir.display()))?;
+    }
     let cleaned = opg_common::ipc::cleanup_stale(&config.ipc)?;
     if cleaned > 0 {
         eprintln!("opg-launch: removed iceoryx2 resources of {cleaned} crashed process(es)");

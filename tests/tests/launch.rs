@@ -178,6 +178,7 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     );
     let before = metric(&learner, "opg_learner_global_iteration");
     assert!(before > 0.0);
+    prometheus_reads_the_run(&run_dir, dir.path(), &launch);
 
     // SIGKILL actor 0: the launcher restarts it and training goes on.
     let pattern = format!(
@@ -245,4 +246,74 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
             > summary["learner"]["updates_this_run"].as_u64().unwrap(),
         "the resumed learner continued its update count: {summary}"
     );
+}
+
+/// A real Prometheus (Debian's package; `scripts/test.sh` installs it) on the run's own
+/// scrape configuration reads an actor, a replay and a learner metric back, and has loaded the
+/// alert rules.
+fn prometheus_reads_the_run(run_dir: &Path, scratch: &Path, launch: &Launch) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let addr = format!("127.0.0.1:{port}");
+    let mut prometheus = Command::new("prometheus")
+        .arg(format!(
+            "--config.file={}",
+            run_dir.join("prometheus.yml").display()
+        ))
+        .arg(format!(
+            "--storage.tsdb.path={}",
+            scratch.join("prometheus").display()
+        ))
+        .arg(format!("--web.listen-address={addr}"))
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(scratch.join("prometheus.log")).unwrap())
+        .spawn()
+        .expect("prometheus runs (Debian package `prometheus`; scripts/test.sh installs it)");
+    let query = |q: &str| -> Vec<Value> {
+        get_body(&addr, &format!("/api/v1/query?query={q}"))
+            .and_then(|body| serde_json::from_str::<Value>(&body).ok())
+            .and_then(|v| v["data"]["result"].as_array().cloned())
+            .unwrap_or_default()
+    };
+    wait_for(
+        "Prometheus to scrape actor, replay and learner",
+        launch,
+        Duration::from_secs(90),
+        || {
+            let actors = query("opg_actor_actions_total");
+            let replay = query("opg_replay_items");
+            let learner = query("opg_learner_updates_total");
+            actors.len() == 2
+                && !replay.is_empty()
+                && !learner.is_empty()
+                && actors.iter().all(|r| r["metric"]["job"] == "opg-actor")
+        },
+    );
+    let rules = get_body(&addr, "/api/v1/rules").unwrap_or_default();
+    for alert in [
+        "OpgProcessDown",
+        "OpgLearnerNoUpdates",
+        "OpgReplayNotGrowing",
+    ] {
+        assert!(rules.contains(alert), "rule {alert} not loaded: {rules}");
+    }
+    let _ = prometheus.kill();
+    let _ = prometheus.wait();
+}
+
+/// The body of an HTTP/1.0 GET (1.0: no chunked encoding to undo).
+fn get_body(addr: &str, path: &str) -> Option<String> {
+    use std::io::Write;
+    let mut s = std::net::TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").ok()?;
+    let mut out = String::new();
+    s.read_to_string(&mut out).ok()?;
+    let (head, body) = out.split_once("\r\n\r\n")?;
+    head.starts_with("HTTP/1.0 200")
+        .then(|| body.to_string())
+        .or_else(|| head.starts_with("HTTP/1.1 200").then(|| body.to_string()))
 }
