@@ -11,19 +11,19 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use opg_common::config::Config;
 use opg_common::coordinator::coordinator_features;
-use opg_common::learner_protocol::{ActionReport, ControlRecord, Stage};
+use opg_common::learner_protocol::{ActionReport, ControlRecord};
 use opg_common::wire::{
     ActionRecord, Heightmaps, OutcomeFacts, PrimitiveKind, Transition, TransitionMeta,
 };
 use opg_policy::broadcast::{ActionReporter, PolicyListener};
 use opg_policy::device::{resolve, DeviceRequest};
 use opg_policy::input::states_tensor;
-use opg_policy::net::best_action;
 use opg_policy::Policy;
 use opg_replay::client::ReplayAdder;
 use serde::Serialize;
 use tch::Tensor;
 
+use crate::decide::{best_qs, choose, Choice};
 use crate::episode::{AttemptEnd, Episodes};
 use crate::metrics::ActorMetrics;
 use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
@@ -206,8 +206,7 @@ pub fn run(
         };
 
         // Action type, then the argmax of that head.
-        let best_push = best_action(&decision.q, PrimitiveKind::Push).3;
-        let best_grasp = best_action(&decision.q, PrimitiveKind::Grasp).3;
+        let (best_push, best_grasp) = best_qs(&decision.q);
         let occlusion = decision.masks.occlusion_ratio;
         let features = coordinator_features(
             &decision.masks.amodal_heightmap.bits,
@@ -220,29 +219,21 @@ pub fn run(
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let kind = match control.stage {
-            Stage::EpsilonGreedy => {
-                if episodes.uniform() < control.epsilon {
-                    if episodes.uniform() < 0.5 {
-                        PrimitiveKind::Push
-                    } else {
-                        PrimitiveKind::Grasp
-                    }
-                } else if best_grasp >= best_push {
-                    PrimitiveKind::Grasp
-                } else {
-                    PrimitiveKind::Push
-                }
-            }
-            Stage::Coordinator => {
-                if policy.coordinator().should_grasp(&features, device) {
-                    PrimitiveKind::Grasp
-                } else {
-                    PrimitiveKind::Push
-                }
-            }
-        };
-        let (k, row, col, predicted_q) = best_action(&decision.q, kind);
+        let choice = choose(
+            &policy,
+            &decision.q,
+            &features,
+            control.stage,
+            control.epsilon,
+            || episodes.uniform(),
+        );
+        let Choice {
+            primitive: kind,
+            rotation: k,
+            row,
+            col,
+            q: predicted_q,
+        } = choice;
         let action = Action {
             primitive: primitive_of(kind),
             row: row as usize,
@@ -280,12 +271,7 @@ pub fn run(
         } else {
             None
         };
-        let (next_push, next_grasp) = next.as_ref().map_or((0.0, 0.0), |d| {
-            (
-                best_action(&d.q, PrimitiveKind::Push).3,
-                best_action(&d.q, PrimitiveKind::Grasp).3,
-            )
-        });
+        let (next_push, next_grasp) = next.as_ref().map_or((0.0, 0.0), |d| best_qs(&d.q));
         let cell = row as usize * side as usize + col as usize;
         let facts = match kind {
             PrimitiveKind::Grasp => OutcomeFacts::Grasp {

@@ -16,14 +16,21 @@
 //! # Layout
 //! - [`sim`]: scene → physics → camera → heightmap → masks → primitives.
 //! - [`episode`]: scenes from the curriculum, targets, attempts.
+//! - [`decide`]: the action choice (ε-greedy on the type, or the coordinator; argmax pixel).
 //! - [`agent`]: the actor process loop (policy, action choice, transitions, reports).
+//! - [`evaluate`]: fixed-seed evaluation trials (DESIGN §7).
+//! - [`evaluator`]: the learning-curve worker; [`curve`]: `curve.csv` and `curve.png`.
 //! - [`metrics`]: the actor's Prometheus metrics.
 //! - [`sim_cli`]: the `opg-sim` command line (render, step, bench), kept in the library so tests
 //!   reach it.
 //! - [`images`]: PNG writers for frames, masks and heightmaps.
 
 pub mod agent;
+pub mod curve;
+pub mod decide;
 pub mod episode;
+pub mod evaluate;
+pub mod evaluator;
 pub mod images;
 pub mod metrics;
 pub mod sim;

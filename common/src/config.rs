@@ -32,6 +32,8 @@ pub struct Config {
     pub learner: LearnerConfig,
     /// The actor processes.
     pub actor: ActorConfig,
+    /// The learning-curve evaluator.
+    pub eval: EvalConfig,
     /// Local inter-process communication (iceoryx2).
     pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
@@ -299,6 +301,37 @@ impl Default for ActorConfig {
             wait_for_learner_s: 300,
             replay_timeout_s: 60,
             metrics_addr: "127.0.0.1:0".into(),
+        }
+    }
+}
+
+/// Evaluation during training: the learning curve (DESIGN §7's random-15 protocol).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EvalConfig {
+    /// A learning-curve point every this many global iterations; 0: no evaluator. Default 250.
+    pub every_iterations: u64,
+    /// Trials per point. Default 20 (the paper's protocol runs 100; opg-eval does).
+    pub trials: u32,
+    /// Objects per scene. Default 15 (random-15).
+    pub objects: usize,
+    /// Actions per trial at most. Default 5 (paper).
+    pub max_actions: u32,
+    /// A trial ends after this many failed actions in a row. Default 5 (paper).
+    pub max_consecutive_failures: u32,
+    /// Seed of trial 0; trial i uses seed + i, the same at every point. Default 1000.
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        Self {
+            every_iterations: 250,
+            trials: 20,
+            objects: 15,
+            max_actions: 5,
+            max_consecutive_failures: 5,
+            seed: 1000,
         }
     }
 }
@@ -966,6 +999,19 @@ impl Config {
             v.fail(
                 "actor.metrics_addr",
                 "must be an IP address and port, e.g. 127.0.0.1:9102",
+            );
+        }
+        let e = &self.eval;
+        if e.trials == 0 {
+            v.fail("eval.trials", "must be at least 1");
+        }
+        if e.objects == 0 || e.objects > 64 {
+            v.fail("eval.objects", "must be in 1..=64");
+        }
+        if e.max_actions == 0 || e.max_consecutive_failures == 0 {
+            v.fail(
+                "eval.max_actions",
+                "and eval.max_consecutive_failures must be at least 1",
             );
         }
         let ns = &self.ipc.namespace;

@@ -55,6 +55,8 @@ pub enum Role {
     Learner,
     /// `opg-actor --actor-id N`.
     Actor(u32),
+    /// `opg-actor --evaluator`: the learning curve.
+    Evaluator,
 }
 
 impl Role {
@@ -64,6 +66,7 @@ impl Role {
             Role::Replay => "replay".into(),
             Role::Learner => "learner".into(),
             Role::Actor(i) => format!("actor-{i}"),
+            Role::Evaluator => "evaluator".into(),
         }
     }
 }
@@ -126,6 +129,14 @@ impl Plan {
                 ("opg-learner", args)
             }
             Role::Actor(i) => ("opg-actor", vec!["--actor-id".into(), i.to_string()]),
+            Role::Evaluator => (
+                "opg-actor",
+                vec![
+                    "--evaluator".into(),
+                    "--run-dir".into(),
+                    self.run_dir.display().to_string(),
+                ],
+            ),
         };
         let mut c = Command::new(self.bin_dir.join(bin));
         c.arg("--config").arg(&self.config_file).args(args);
@@ -322,6 +333,7 @@ pub async fn supervise(
     let mut procs: Vec<Process> = std::iter::once(Role::Replay)
         .chain(std::iter::once(Role::Learner))
         .chain((0..plan.actors).map(Role::Actor))
+        .chain((config.eval.every_iterations > 0).then_some(Role::Evaluator))
         .map(Process::new)
         .collect();
     for p in procs.iter_mut() {
@@ -414,7 +426,7 @@ pub async fn supervise(
             progress.replay_items = metric_sum(&replay, "opg_replay_items", None);
         }
         let (mut retrieved, mut failed, mut version) = (0.0, 0.0, 0.0f64);
-        for p in procs.iter().skip(2) {
+        for p in procs.iter().filter(|p| matches!(p.role, Role::Actor(_))) {
             let text = scrape(p.metrics.filter(|_| p.child.is_some()));
             retrieved += metric_sum(&text, "opg_actor_attempts_total", Some("retrieved"));
             failed += metric_sum(&text, "opg_actor_attempts_total", Some("failed"));

@@ -158,10 +158,10 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     let launch = Launch::start(&config, &run_dir, &["--actors", "2"]);
 
     wait_for(
-        "four processes up",
+        "five processes up (replay, learner, two actors, evaluator)",
         &launch,
         Duration::from_secs(120),
-        || endpoints(&run_dir).len() == 4,
+        || endpoints(&run_dir).len() == 5,
     );
     let eps = endpoints(&run_dir);
     let addr = |name: &str| eps.iter().find(|(n, _)| n == name).unwrap().1.clone();
@@ -246,6 +246,20 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
             > summary["learner"]["updates_this_run"].as_u64().unwrap(),
         "the resumed learner continued its update count: {summary}"
     );
+    // The learning curve: at least the untrained point (iteration 0), as CSV and PNG.
+    let csv = std::fs::read_to_string(run_dir.join("curve.csv")).unwrap();
+    let rows: Vec<&str> = csv.lines().collect();
+    assert!(
+        rows[0].starts_with("global_iteration,weights_version"),
+        "{csv}"
+    );
+    assert!(rows.len() >= 2, "{csv}");
+    assert!(
+        rows[1].starts_with("0,"),
+        "the first point is the untrained one: {csv}"
+    );
+    let png = std::fs::read(run_dir.join("curve.png")).unwrap();
+    assert_eq!(&png[1..4], b"PNG");
 }
 
 /// A real Prometheus (Debian's package; `scripts/test.sh` installs it) on the run's own

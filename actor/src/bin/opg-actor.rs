@@ -21,6 +21,12 @@ struct Cli {
     /// Stop after this many actions.
     #[arg(long)]
     max_actions: Option<u64>,
+    /// Run the learning-curve evaluator instead of an actor (needs --run-dir).
+    #[arg(long, requires = "run_dir")]
+    evaluator: bool,
+    /// Where the evaluator writes curve.csv and curve.png.
+    #[arg(long)]
+    run_dir: Option<std::path::PathBuf>,
 }
 
 fn main() {
@@ -28,6 +34,22 @@ fn main() {
     init_tracing();
     let config = cli.config.load_or_exit("opg-actor");
     let shutdown = shutdown_on_signals();
+    if cli.evaluator {
+        let run_dir = cli.run_dir.expect("clap requires it");
+        let result = opg_actor::evaluator::run(&config, &run_dir, shutdown, |addr| {
+            let _ = writeln!(
+                std::io::stdout(),
+                "{}",
+                serde_json::json!({"ready": true, "metrics_addr": addr})
+            );
+            let _ = std::io::stdout().flush();
+        });
+        if let Err(e) = result {
+            eprintln!("opg-actor --evaluator: {e:#}");
+            std::process::exit(1);
+        }
+        return;
+    }
     let options = opg_actor::agent::ActorOptions {
         actor_id: cli.actor_id,
         max_actions: cli.max_actions,

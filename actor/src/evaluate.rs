@@ -1,0 +1,204 @@
+//! Evaluation trials (DESIGN §7) with fixed seeds, so every evaluation point and every method
+//! sees the same scenes: a random scene of `objects` blocks, a target (random, or the most
+//! occluded), and the greedy policy (ε = 0) until the target is retrieved, `max_actions` pass,
+//! or `max_consecutive_failures` actions in a row fail (a grasp that does not retrieve the
+//! target, or a push that moves nothing).
+
+use opg_common::config::Config;
+use opg_common::coordinator::coordinator_features;
+use opg_common::learner_protocol::Stage;
+use opg_common::wire::PrimitiveKind;
+use opg_policy::input::states_tensor;
+use opg_policy::Policy;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::decide::{best_qs, choose};
+use crate::sim::masks::occlusion_stats;
+use crate::sim::{Action, Perception, Primitive, SimError, Simulator};
+
+/// Which target a trial asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub enum TrialTarget {
+    /// A random visible object.
+    Random,
+    /// The most occluded visible object.
+    MostOccluded,
+}
+
+/// One protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Protocol {
+    /// Objects per scene.
+    pub objects: usize,
+    /// Target choice.
+    pub target: TrialTarget,
+    /// Actions per trial at most.
+    pub max_actions: u32,
+    /// A trial ends after this many failed actions in a row.
+    pub max_consecutive_failures: u32,
+    /// Trials.
+    pub trials: u32,
+    /// Seed of trial 0 (trial i uses seed + i).
+    pub seed: u64,
+}
+
+/// What one trial did.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TrialResult {
+    /// Trial index.
+    pub trial: u32,
+    /// The target was retrieved.
+    pub success: bool,
+    /// Grasp attempts.
+    pub grasps: u32,
+    /// Push attempts.
+    pub pushes: u32,
+    /// Occlusion ratio of the target at the start.
+    pub initial_occlusion: f32,
+}
+
+/// The protocol's figures.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EvalSummary {
+    /// Trials run.
+    pub trials: u32,
+    /// Fraction of trials that retrieved the target.
+    pub success_rate: f64,
+    /// Mean grasp + push attempts per trial (all trials).
+    pub mean_attempts: f64,
+    /// Mean attempts over the successful trials.
+    pub mean_attempts_successful: f64,
+    /// Every trial.
+    pub results: Vec<TrialResult>,
+}
+
+/// Runs one trial.
+pub fn trial(
+    config: &Config,
+    policy: &Policy,
+    stage: Stage,
+    protocol: &Protocol,
+    index: u32,
+) -> Result<TrialResult, SimError> {
+    let seed = protocol.seed.wrapping_add(index as u64);
+    let perception = Perception::new(&config.sim);
+    let mut sim = Simulator::random(
+        &config.sim,
+        protocol.objects,
+        crate::sim::Palette::Vpg,
+        seed,
+    )?;
+    let obs = perception.observe(&sim);
+    let stats: Vec<_> = occlusion_stats(&sim, &perception.camera, &obs.frame)
+        .into_iter()
+        .filter(|s| s.visible_pixels > 0)
+        .collect();
+    if stats.is_empty() {
+        return Err(SimError::Scene(format!(
+            "trial {index}: no object is visible"
+        )));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+    let pick = match protocol.target {
+        TrialTarget::Random => stats[rng.random_range(0..stats.len())],
+        TrialTarget::MostOccluded => *stats
+            .iter()
+            .max_by(|a, b| a.occlusion_ratio.total_cmp(&b.occlusion_ratio))
+            .expect("non-empty"),
+    };
+    let target = pick.index;
+    let side = config.sim.heightmap_side();
+    let m = &config.method;
+    let mut result = TrialResult {
+        trial: index,
+        success: false,
+        grasps: 0,
+        pushes: 0,
+        initial_occlusion: pick.occlusion_ratio,
+    };
+    let (mut failures_in_row, mut grasp_failures) = (0, 0);
+    for _ in 0..protocol.max_actions {
+        let obs = perception.observe(&sim);
+        let masks = perception.masks(&sim, &obs, target)?;
+        let state = obs.wire_heightmaps(Some(&masks));
+        let q = policy.dqn().infer(&states_tensor(
+            &[&state],
+            config.network.depth_scale_m,
+            policy.device(),
+        ));
+        let (best_push, best_grasp) = best_qs(&q);
+        let features = coordinator_features(
+            &masks.amodal_heightmap.bits,
+            &obs.heightmap.height,
+            side,
+            masks.occlusion_ratio,
+            best_push,
+            best_grasp,
+            grasp_failures,
+            m.boundary_strip_px,
+            m.occupied_height_m,
+        );
+        let c = choose(policy, &q, &features, stage, 0.0, || 1.0);
+        let action = Action {
+            primitive: match c.primitive {
+                PrimitiveKind::Push => Primitive::Push,
+                PrimitiveKind::Grasp => Primitive::Grasp,
+            },
+            row: c.row as usize,
+            col: c.col as usize,
+            rotation: c.rotation as usize,
+        };
+        let outcome = sim.execute(action, &obs.heightmap)?;
+        let failed = match c.primitive {
+            PrimitiveKind::Grasp => {
+                result.grasps += 1;
+                if outcome.grasped == Some(target) {
+                    result.success = true;
+                    break;
+                }
+                grasp_failures += 1;
+                true
+            }
+            PrimitiveKind::Push => {
+                result.pushes += 1;
+                outcome.moved.is_empty()
+            }
+        };
+        if !sim.in_scene().any(|i| i == target) {
+            break; // pushed out: the trial is lost
+        }
+        failures_in_row = if failed { failures_in_row + 1 } else { 0 };
+        if failures_in_row >= protocol.max_consecutive_failures {
+            break;
+        }
+    }
+    Ok(result)
+}
+
+/// Runs every trial of a protocol.
+pub fn run(
+    config: &Config,
+    policy: &Policy,
+    stage: Stage,
+    protocol: &Protocol,
+) -> Result<EvalSummary, SimError> {
+    let results: Vec<TrialResult> = (0..protocol.trials)
+        .map(|i| trial(config, policy, stage, protocol, i))
+        .collect::<Result<_, _>>()?;
+    let n = results.len().max(1) as f64;
+    let attempts = |r: &TrialResult| (r.grasps + r.pushes) as f64;
+    let successes: Vec<&TrialResult> = results.iter().filter(|r| r.success).collect();
+    Ok(EvalSummary {
+        trials: protocol.trials,
+        success_rate: successes.len() as f64 / n,
+        mean_attempts: results.iter().map(attempts).sum::<f64>() / n,
+        mean_attempts_successful: if successes.is_empty() {
+            f64::NAN
+        } else {
+            successes.iter().map(|r| attempts(r)).sum::<f64>() / successes.len() as f64
+        },
+        results,
+    })
+}

@@ -1,0 +1,151 @@
+//! The learning-curve worker: every `eval.every_iterations` global iterations it takes the
+//! newest broadcast weights, runs the random-15 protocol (DESIGN §7) for `eval.trials` fixed-seed
+//! trials, appends the point to `<run>/curve.csv` and redraws `<run>/curve.png`. It evaluates
+//! iteration 0 first (the untrained rate) and, restarted, continues after the last row.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use opg_common::config::Config;
+use opg_common::learner_protocol::ControlRecord;
+use opg_policy::broadcast::{PolicyListener, ReceivedWeights};
+use opg_policy::device::{resolve, DeviceRequest};
+use opg_policy::Policy;
+use prometheus::{Gauge, IntCounter, IntGauge, Registry};
+
+use crate::curve::{self, CurvePoint};
+use crate::evaluate::{self, Protocol, TrialTarget};
+
+/// The random-15 protocol as configured.
+pub fn curve_protocol(config: &Config) -> Protocol {
+    let e = &config.eval;
+    Protocol {
+        objects: e.objects,
+        target: TrialTarget::Random,
+        max_actions: e.max_actions,
+        max_consecutive_failures: e.max_consecutive_failures,
+        trials: e.trials,
+        seed: e.seed,
+    }
+}
+
+/// Runs until `shutdown`. `on_ready` gets the metrics address.
+pub fn run(
+    config: &Config,
+    run_dir: &Path,
+    shutdown: Arc<AtomicBool>,
+    on_ready: impl FnOnce(&str),
+) -> anyhow::Result<()> {
+    let every = config.eval.every_iterations;
+    anyhow::ensure!(
+        every > 0,
+        "eval.every_iterations is 0: no learning curve is configured"
+    );
+    let a = &config.actor;
+    let request: DeviceRequest = a
+        .device
+        .parse()
+        .map_err(|e: String| anyhow::anyhow!("actor.device: {e}"))?;
+    let device = resolve(request).map_err(|e| anyhow::anyhow!("actor.device: {e}"))?;
+    if a.threads > 0 {
+        tch::set_num_threads(a.threads as i32);
+    }
+    let policy = Policy::new(&config.network, config.sim.heightmap_side() as i64, device);
+    let registry = Registry::new();
+    let success = Gauge::new(
+        "opg_eval_success_rate",
+        "Random-15 success rate, last point",
+    )?;
+    let attempts = Gauge::new(
+        "opg_eval_mean_attempts",
+        "Random-15 attempts per trial, last point",
+    )?;
+    let at = IntGauge::new(
+        "opg_eval_global_iteration",
+        "Global iteration of the last point",
+    )?;
+    let points = IntCounter::new("opg_eval_points_total", "Evaluation points")?;
+    for m in [
+        Box::new(success.clone()) as Box<dyn prometheus::core::Collector>,
+        Box::new(attempts.clone()),
+        Box::new(at.clone()),
+        Box::new(points.clone()),
+    ] {
+        registry.register(m)?;
+    }
+    let endpoint = opg_common::metrics::serve(&a.metrics_addr, registry)
+        .with_context(|| format!("serving metrics on {}", a.metrics_addr))?;
+    let mut listener = PolicyListener::connect(config, "opg-evaluator")?;
+    std::fs::create_dir_all(run_dir)?;
+    let csv: PathBuf = run_dir.join("curve.csv");
+    let png = run_dir.join("curve.png");
+    let mut next = if csv.exists() {
+        let rows = curve::read(&csv).map_err(anyhow::Error::msg)?;
+        rows.last()
+            .map_or(0, |p| (p.global_iteration / every + 1) * every)
+    } else {
+        0
+    };
+    on_ready(&endpoint.addr.to_string());
+
+    let protocol = curve_protocol(config);
+    let mut weights: Option<ReceivedWeights> = None;
+    let mut control: Option<ControlRecord> = None;
+    while !shutdown.load(Ordering::Relaxed) {
+        if let Some(w) = listener.latest_weights()? {
+            weights = Some(w);
+        }
+        if let Some(c) = listener.latest_control()? {
+            control = Some(c);
+        }
+        let (Some(w), Some(c)) = (&weights, &control) else {
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        };
+        if c.global_iteration < next {
+            std::thread::sleep(Duration::from_millis(100));
+            continue;
+        }
+        policy
+            .load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
+            .context("loading broadcast weights")?;
+        let started = Instant::now();
+        let summary = evaluate::run(config, &policy, c.stage, &protocol)?;
+        let point = CurvePoint {
+            global_iteration: c.global_iteration,
+            weights_version: w.version,
+            updates: w.updates,
+            trials: summary.trials,
+            success_rate: summary.success_rate,
+            mean_attempts: summary.mean_attempts,
+            mean_attempts_successful: summary.mean_attempts_successful,
+            seconds: started.elapsed().as_secs_f64(),
+        };
+        curve::append(&csv, &point).with_context(|| format!("writing {}", csv.display()))?;
+        let rows = curve::read(&csv).map_err(anyhow::Error::msg)?;
+        if let Err(e) = curve::draw(
+            &rows,
+            &png,
+            &format!("{} random-{}", config.run.name, protocol.objects),
+        ) {
+            tracing::warn!("curve.png not drawn: {e}");
+        }
+        success.set(point.success_rate);
+        attempts.set(point.mean_attempts);
+        at.set(point.global_iteration as i64);
+        points.inc();
+        tracing::info!(
+            iteration = point.global_iteration,
+            version = point.weights_version,
+            success_rate = point.success_rate,
+            mean_attempts = point.mean_attempts,
+            seconds = point.seconds,
+            "learning-curve point"
+        );
+        next = (c.global_iteration / every + 1) * every;
+    }
+    Ok(())
+}
