@@ -309,7 +309,7 @@ impl Default for ActorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EvalConfig {
-    /// A learning-curve point every this many global iterations; 0: no evaluator. Default 250.
+    /// A learning-curve point every this many global iterations; 0: no evaluator. Default 500.
     pub every_iterations: u64,
     /// Trials per point. Default 20 (the paper's protocol runs 100; opg-eval does).
     pub trials: u32,
@@ -326,7 +326,7 @@ pub struct EvalConfig {
 impl Default for EvalConfig {
     fn default() -> Self {
         Self {
-            every_iterations: 250,
+            every_iterations: 500,
             trials: 20,
             objects: 15,
             max_actions: 5,
