@@ -108,7 +108,8 @@ pub fn run(
         config,
         &format!("{name}-replay"),
         Duration::from_secs(a.replay_timeout_s),
-    )?;
+    )?
+    .with_stop_flag(shutdown.clone());
     let incarnation = now_ns() ^ ((std::process::id() as u64) << 32);
 
     // The learner's first weights and control record, before any action.
@@ -314,9 +315,12 @@ pub fn run(
             state: decision.state,
             next_state: next.as_ref().map(|d| d.state.clone()),
         };
-        adder
-            .add(&transition)
-            .context("sending the transition to replay")?;
+        match adder.add(&transition) {
+            Ok(()) => {}
+            // Told to stop while replay (stopping too) was away: this last one is not delivered.
+            Err(opg_replay::client::ClientError::Stopped) => break,
+            Err(e) => return Err(e).context("sending the transition to replay"),
+        }
         summary.actions += 1;
         reporter.report(&ActionReport {
             actor_id: options.actor_id,

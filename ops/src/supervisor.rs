@@ -201,6 +201,8 @@ async fn spawn(
         .stdout(Stdio::piped())
         .stderr(Stdio::from(log.try_clone()?))
         .stdin(Stdio::null())
+        // Stop on their own should this launcher die without stopping them (SIGKILL).
+        .env(opg_common::cli::EXIT_WITH_PARENT_ENV, "1")
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("starting {}", role.name()))?;

@@ -42,6 +42,9 @@ pub enum ClientError {
     /// Replay answered with a malformed batch.
     #[error(transparent)]
     Protocol(#[from] ProtocolError),
+    /// The caller's stop flag was raised while the message waited for replay.
+    #[error("stopped while waiting for replay")]
+    Stopped,
 }
 
 fn now_ns() -> u64 {
@@ -58,6 +61,7 @@ pub struct ReplayAdder {
     notifier: iceoryx2::port::notifier::Notifier<ipc::Ipc>,
     delivery_timeout: Duration,
     sent: u64,
+    stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 impl std::fmt::Debug for ReplayAdder {
@@ -87,7 +91,15 @@ impl ReplayAdder {
             notifier,
             delivery_timeout,
             sent: 0,
+            stop: None,
         })
+    }
+
+    /// Gives up waiting for replay (with [`ClientError::Stopped`]) once `stop` is raised, so a
+    /// process told to stop is not held by a replay that is already gone.
+    pub fn with_stop_flag(mut self, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> Self {
+        self.stop = Some(stop);
+        self
     }
 
     /// Encodes, stamps and delivers a transition.
@@ -111,6 +123,13 @@ impl ReplayAdder {
             }
             if start.elapsed() > self.delivery_timeout {
                 return Err(ClientError::ReplayUnavailable(self.delivery_timeout));
+            }
+            if self
+                .stop
+                .as_ref()
+                .is_some_and(|s| s.load(std::sync::atomic::Ordering::Relaxed))
+            {
+                return Err(ClientError::Stopped);
             }
             let _ = self.notifier.notify();
             std::thread::sleep(RETRY_PAUSE);

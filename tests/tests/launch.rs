@@ -141,7 +141,10 @@ fn wait_for(what: &str, launch: &Launch, timeout: Duration, mut done: impl FnMut
 }
 
 fn pid_of(pattern: &str) -> Option<u32> {
-    let o = Command::new("pgrep").args(["-f", pattern]).output().ok()?;
+    let o = Command::new("pgrep")
+        .args(["-f", "--", pattern])
+        .output()
+        .ok()?;
     String::from_utf8_lossy(&o.stdout)
         .lines()
         .next()?
@@ -246,7 +249,7 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
             > summary["learner"]["updates_this_run"].as_u64().unwrap(),
         "the resumed learner continued its update count: {summary}"
     );
-    // The learning curve: at least the untrained point (iteration 0), as CSV and PNG.
+    // The learning curve: the untrained point first, as CSV and PNG.
     let csv = std::fs::read_to_string(run_dir.join("curve.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().collect();
     assert!(
@@ -254,12 +257,32 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
         "{csv}"
     );
     assert!(rows.len() >= 2, "{csv}");
-    assert!(
-        rows[1].starts_with("0,"),
-        "the first point is the untrained one: {csv}"
+    let first: Vec<&str> = rows[1].split(',').collect();
+    assert_eq!(
+        (first[1], first[2]),
+        ("1", "0"),
+        "the first point evaluates the untrained weights (version 1, no update): {csv}"
     );
     let png = std::fs::read(run_dir.join("curve.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");
+
+    // A launcher killed outright leaves no orphans: its children notice and stop.
+    let killed = Launch::start(&config, &run_dir, &["--actors", "1", "--resume"]);
+    let _ = std::fs::remove_file(run_dir.join("prometheus-targets.json"));
+    wait_for(
+        "the resumed run up",
+        &killed,
+        Duration::from_secs(120),
+        || endpoints(&run_dir).len() == 4,
+    );
+    killed.signal("-KILL");
+    let children = format!("--config {}", run_dir.join("config.toml").display());
+    wait_for(
+        "the children to stop after the launcher was killed",
+        &killed,
+        Duration::from_secs(90),
+        || pid_of(&children).is_none(),
+    );
 }
 
 /// A real Prometheus (Debian's package; `scripts/test.sh` installs it) on the run's own
