@@ -390,6 +390,12 @@ pub struct ReplayConfig {
     pub samples_per_insert: f64,
     /// Allowed deviation from the ratio, in samples, before one side waits. Default 1024.0.
     pub error_buffer: f64,
+    /// Whether the ratio may also hold the actors back (Reverb's two-sided limiter). Default
+    /// false: only the learner waits. Held inserts back-pressure the actors through iceoryx2,
+    /// which serves publishers in connection order, so under a steady hold the first actor's
+    /// transitions always go in and the others' time out (measured: the second of two actors
+    /// starved within minutes).
+    pub block_inserts: bool,
     /// Seconds between snapshots into the run directory; 0 turns periodic snapshots off.
     /// Default 60.
     pub snapshot_interval_s: u64,
@@ -417,6 +423,7 @@ impl Default for ReplayConfig {
             min_size_to_sample: 64,
             samples_per_insert: 8.0,
             error_buffer: 1024.0,
+            block_inserts: false,
             snapshot_interval_s: 60,
             max_publishers: 16,
             max_samplers: 2,

@@ -338,10 +338,11 @@ pub fn run(
                 }
             }
         }
-        // 3. Transitions, while the rate limiter lets inserts through. Held transitions stay in
-        //    iceoryx2's buffer and back-pressure the writers.
+        // 3. Transitions, while the rate limiter lets inserts through (when it may hold them:
+        //    `replay.block_inserts`). Held transitions stay in iceoryx2's buffer and
+        //    back-pressure the writers.
         for _ in 0..DRAIN_PER_ROUND {
-            if limiter.can_insert() != Admission::Go {
+            if r.block_inserts && limiter.can_insert() != Admission::Go {
                 if !insert_waiting {
                     metrics
                         .rate_limiter_waits
