@@ -16,7 +16,7 @@ pub struct ActorMetrics {
     /// Actions taken.
     pub actions: IntCounter,
     /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, masks),
-    /// inference.
+    /// inference, paced (waiting for the learner).
     pub phase_seconds: CounterVec,
     /// Target attempts by result.
     pub attempts: IntCounterVec,
@@ -54,7 +54,7 @@ impl ActorMetrics {
             Opts::new("opg_actor_attempts_total", "Target attempts by result"),
             &["result"]
         ));
-        for p in ["sim", "render", "inference"] {
+        for p in ["sim", "render", "inference", "paced"] {
             phase_seconds.with_label_values(&[p]);
         }
         for r in ["retrieved", "failed"] {

@@ -287,6 +287,9 @@ pub struct ActorConfig {
     pub wait_for_learner_s: u64,
     /// How long a transition may wait for replay before the actor gives up, s. Default 60.
     pub replay_timeout_s: u64,
+    /// Wait while the run's actions are ahead of the learner at `replay.samples_per_insert`
+    /// (beyond `replay.error_buffer`): the ratio kept fairly from the actors' side. Default true.
+    pub pace_to_learner: bool,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
 }
@@ -300,6 +303,7 @@ impl Default for ActorConfig {
             scene_max_failed_attempts: 2,
             wait_for_learner_s: 300,
             replay_timeout_s: 60,
+            pace_to_learner: true,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }
