@@ -251,6 +251,7 @@ pub fn run(
             &decision.q,
             &features,
             control.stage,
+            control.coordinator_ready,
             control.epsilon,
             || episodes.uniform(),
         );

@@ -37,6 +37,7 @@ pub fn choose(
     q: &Tensor,
     features: &CoordinatorFeatures,
     stage: Stage,
+    coordinator_ready: bool,
     epsilon: f32,
     mut coin: impl FnMut() -> f32,
 ) -> Choice {
@@ -50,6 +51,14 @@ pub fn choose(
                     PrimitiveKind::Grasp
                 }
             } else if best_grasp >= best_push {
+                PrimitiveKind::Grasp
+            } else {
+                PrimitiveKind::Push
+            }
+        }
+        // Until the coordinator has seen successful grasps it would only ever say "push".
+        Stage::Coordinator if !coordinator_ready => {
+            if best_grasp >= best_push {
                 PrimitiveKind::Grasp
             } else {
                 PrimitiveKind::Push
@@ -70,5 +79,46 @@ pub fn choose(
         row,
         col,
         q,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opg_common::config::NetworkConfig;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn an_unready_coordinator_is_not_asked_and_a_ready_one_decides() {
+        let policy = Policy::new(&NetworkConfig::default(), 64, Device::Cpu);
+        let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
+        let _ = q.get(3).get(1).get(10).get(20).fill_(1.0); // best grasp
+        let _ = q.get(5).get(0).get(30).get(40).fill_(0.5); // best push
+        let f = CoordinatorFeatures {
+            best_push_q: 0.5,
+            best_grasp_q: 1.0,
+            occlusion: 0.3,
+            boundary_occupancy: 0.2,
+            boundary_to_mask: 0.1,
+            grasp_failures: 0,
+        };
+        let c = choose(&policy, &q, &f, Stage::Coordinator, false, 0.0, || 1.0);
+        assert_eq!(
+            (c.primitive, c.rotation, c.row, c.col, c.q),
+            (PrimitiveKind::Grasp, 3, 10, 20, 1.0)
+        );
+        let asked = choose(&policy, &q, &f, Stage::Coordinator, true, 0.0, || 1.0);
+        let expected = if policy.coordinator().should_grasp(&f, Device::Cpu) {
+            PrimitiveKind::Grasp
+        } else {
+            PrimitiveKind::Push
+        };
+        assert_eq!(asked.primitive, expected);
+        // ε = 1 with a coin below ½ forces a push even though grasping looks better.
+        let explored = choose(&policy, &q, &f, Stage::EpsilonGreedy, false, 1.0, || 0.25);
+        assert_eq!(
+            (explored.primitive, explored.rotation),
+            (PrimitiveKind::Push, 5)
+        );
     }
 }

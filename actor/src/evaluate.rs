@@ -79,6 +79,7 @@ pub fn trial(
     config: &Config,
     policy: &Policy,
     stage: Stage,
+    coordinator_ready: bool,
     protocol: &Protocol,
     index: u32,
 ) -> Result<TrialResult, SimError> {
@@ -140,7 +141,7 @@ pub fn trial(
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let c = choose(policy, &q, &features, stage, 0.0, || 1.0);
+        let c = choose(policy, &q, &features, stage, coordinator_ready, 0.0, || 1.0);
         let action = Action {
             primitive: match c.primitive {
                 PrimitiveKind::Push => Primitive::Push,
@@ -182,10 +183,11 @@ pub fn run(
     config: &Config,
     policy: &Policy,
     stage: Stage,
+    coordinator_ready: bool,
     protocol: &Protocol,
 ) -> Result<EvalSummary, SimError> {
     let results: Vec<TrialResult> = (0..protocol.trials)
-        .map(|i| trial(config, policy, stage, protocol, i))
+        .map(|i| trial(config, policy, stage, coordinator_ready, protocol, i))
         .collect::<Result<_, _>>()?;
     let n = results.len().max(1) as f64;
     let attempts = |r: &TrialResult| (r.grasps + r.pushes) as f64;

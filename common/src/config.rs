@@ -175,6 +175,9 @@ pub struct LearnerConfig {
     pub next_q: NextQSource,
     /// Adam learning rate of the coordinator. Default 1e-3.
     pub coordinator_learning_rate: f64,
+    /// Successful grasps the coordinator must have trained on before the actors ask it (the
+    /// coordinator stage compares Q values until then). Default 20.
+    pub coordinator_min_positives: u64,
     /// Updates between weight broadcasts (K). Default 10.
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown. Default 500.
@@ -201,6 +204,7 @@ impl Default for LearnerConfig {
             huber_delta: 1.0,
             next_q: NextQSource::Recorded,
             coordinator_learning_rate: 1e-3,
+            coordinator_min_positives: 20,
             broadcast_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,

@@ -14,7 +14,7 @@ const WEIGHTS_MAGIC: [u8; 4] = *b"OPGN";
 const CONTROL_MAGIC: [u8; 4] = *b"OPGC";
 const ACTION_MAGIC: [u8; 4] = *b"OPGA";
 /// Version of these three layouts.
-pub const LEARNER_PROTOCOL_VERSION: u16 = 1;
+pub const LEARNER_PROTOCOL_VERSION: u16 = 2;
 /// Largest weights payload accepted, bytes (DenseNet-121 with heads is about 30 MB).
 pub const MAX_WEIGHTS_BYTES: usize = 256 << 20;
 /// Size of an encoded weights header, bytes.
@@ -137,10 +137,14 @@ pub struct ControlRecord {
     pub target_selection: TargetSelection,
     /// The adaptive push threshold T_g.
     pub t_g: f32,
+    /// Whether the coordinator has trained on enough successful grasps to be asked; until then
+    /// the coordinator stage compares the best push and grasp Q instead (a coordinator that only
+    /// ever saw failures says "push" forever, and no grasp would teach it otherwise).
+    pub coordinator_ready: bool,
 }
 
 /// Size of an encoded control record, bytes.
-pub const CONTROL_LEN: usize = 4 + 2 + 8 + 8 + 8 + 1 + 4 + 4 + 4 + 1 + 4;
+pub const CONTROL_LEN: usize = 4 + 2 + 8 + 8 + 8 + 1 + 4 + 4 + 4 + 1 + 4 + 1;
 
 impl ControlRecord {
     /// Encodes the record.
@@ -163,6 +167,7 @@ impl ControlRecord {
             TargetSelection::MostOccluded => 1,
         });
         out.extend_from_slice(&self.t_g.to_le_bytes());
+        out.push(self.coordinator_ready as u8);
         out
     }
 
@@ -192,6 +197,11 @@ impl ControlRecord {
         if !t_g.is_finite() {
             return Err(r.err("T_g is not finite"));
         }
+        let coordinator_ready = match r.u8()? {
+            0 => false,
+            1 => true,
+            other => return Err(r.err(&format!("coordinator-ready code {other}"))),
+        };
         r.finish()?;
         Ok(ControlRecord {
             global_iteration,
@@ -203,6 +213,7 @@ impl ControlRecord {
             obstacles,
             target_selection,
             t_g,
+            coordinator_ready,
         })
     }
 }
@@ -316,6 +327,7 @@ mod tests {
             obstacles: 13,
             target_selection: TargetSelection::MostOccluded,
             t_g: 0.61,
+            coordinator_ready: true,
         };
         let bytes = c.encode();
         assert_eq!(bytes.len(), CONTROL_LEN);

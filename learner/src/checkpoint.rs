@@ -67,6 +67,8 @@ pub struct Counters {
     pub updates: u64,
     /// Last weights version broadcast.
     pub weights_version: u64,
+    /// Successful grasps the coordinator has trained on (counted per sampled item).
+    pub coordinator_positives: u64,
 }
 
 /// `state.json`.
@@ -81,6 +83,9 @@ pub struct CheckpointState {
     pub global_iteration: u64,
     /// Last weights version broadcast.
     pub weights_version: u64,
+    /// Successful grasps the coordinator has trained on.
+    #[serde(default)]
+    pub coordinator_positives: u64,
     /// T_g.
     pub t_g: f32,
     /// Per-actor report cursors.
@@ -169,6 +174,7 @@ pub fn save(
         updates: counters.updates,
         global_iteration: progress.global_iteration(),
         weights_version: counters.weights_version,
+        coordinator_positives: counters.coordinator_positives,
         t_g: progress.t_g(),
         actors: progress.actors().clone(),
         optimizer: trainer.dqn_optimizer().settings().kind,
@@ -370,6 +376,7 @@ pub fn load(
     let counters = Counters {
         updates: state.updates,
         weights_version: state.weights_version,
+        coordinator_positives: state.coordinator_positives,
     };
     Ok((progress, counters, state))
 }

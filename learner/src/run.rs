@@ -216,6 +216,7 @@ pub fn run(
             .update_priorities(&report.priorities)
             .context("sending priorities")?;
         counters.updates += 1;
+        counters.coordinator_positives += report.coordinator_positives;
         metrics.updates.inc();
         metrics.loss.set(report.loss);
         if let Some(c) = report.coordinator_loss {
@@ -288,6 +289,8 @@ pub fn control_record(config: &Config, progress: &Progress, counters: &Counters)
         obstacles: at.obstacles,
         target_selection: at.target_selection,
         t_g: progress.t_g(),
+        coordinator_ready: counters.coordinator_positives
+            >= config.learner.coordinator_min_positives,
     }
 }
 

@@ -76,6 +76,8 @@ pub struct StepReport {
     pub loss: f64,
     /// Binary cross-entropy of the coordinator (None: no grasp in the batch).
     pub coordinator_loss: Option<f64>,
+    /// Successful grasps among the coordinator's examples in this batch.
+    pub coordinator_positives: u64,
     /// (key, |δ|) for replay.
     pub priorities: Vec<(u64, f64)>,
     /// Rewards the items got.
@@ -228,9 +230,22 @@ impl Trainer {
             .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
             .collect();
         let coordinator_loss = self.coordinator_step(items);
+        let coordinator_positives = items
+            .iter()
+            .filter(|i| {
+                matches!(
+                    i.meta.outcome,
+                    OutcomeFacts::Grasp {
+                        target_grasped: true,
+                        ..
+                    }
+                )
+            })
+            .count() as u64;
         StepReport {
             loss: loss.double_value(&[]),
             coordinator_loss,
+            coordinator_positives,
             priorities,
             rewards,
             targets,

@@ -168,6 +168,7 @@ fn resume_continues_counters_t_g_and_training_exactly() {
     let counters = Counters {
         updates: 1,
         weights_version: 3,
+        coordinator_positives: 2,
     };
     let saved = checkpoint::save(dir.path(), &original, &progress, counters, 7, 3).unwrap();
     assert!(saved.ends_with("ckpt-0000000001"));
@@ -259,6 +260,7 @@ fn only_the_newest_checkpoints_are_kept() {
         let c = Counters {
             updates,
             weights_version: updates,
+            coordinator_positives: 0,
         };
         checkpoint::save(dir.path(), &t, &progress, c, 0, 2).unwrap();
     }

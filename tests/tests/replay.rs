@@ -459,6 +459,7 @@ fn learner_trains_from_replay_broadcasts_weights_and_resumes() {
         c.epsilon
     );
     assert_eq!((c.obstacles, c.target_candidates), (3, 7));
+    assert!(!c.coordinator_ready, "no successful grasp trained on yet");
     assert!((c.t_g as f64 - t_g).abs() < 1e-5, "T_g {} vs {t_g}", c.t_g);
 
     // Now data: the learner trains its six updates, broadcasting every two.
