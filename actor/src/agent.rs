@@ -301,6 +301,7 @@ pub fn run(
         };
         let (next_push, next_grasp) = next.as_ref().map_or((0.0, 0.0), |d| best_qs(&d.q));
         let cell = row as usize * side as usize + col as usize;
+        let decision_inside = decision.masks.amodal_heightmap.bits[cell];
         let facts = match kind {
             PrimitiveKind::Grasp => OutcomeFacts::Grasp {
                 target_grasped: grasped_target,
@@ -357,8 +358,17 @@ pub fn run(
             next_best_grasp_q: if terminal { f32::NAN } else { next_grasp },
         })?;
         metrics.actions.inc();
-        if kind == PrimitiveKind::Grasp && !grasped_target {
-            episodes.grasp_failures += 1;
+        if kind == PrimitiveKind::Grasp {
+            let result = match (grasped_target, outcome.grasped, decision_inside) {
+                (true, _, _) => "target",
+                (false, Some(_), _) => "other_object",
+                (false, None, true) => "inside_mask",
+                (false, None, false) => "outside",
+            };
+            metrics.grasps.with_label_values(&[result]).inc();
+            if !grasped_target {
+                episodes.grasp_failures += 1;
+            }
         }
 
         // Attempt bookkeeping.

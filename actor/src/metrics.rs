@@ -20,6 +20,9 @@ pub struct ActorMetrics {
     pub phase_seconds: CounterVec,
     /// Target attempts by result.
     pub attempts: IntCounterVec,
+    /// Grasps by what they did: target (grasped it), other_object (grasped another),
+    /// inside_mask (missed, but inside the target's amodal mask), outside (missed elsewhere).
+    pub grasps: IntCounterVec,
     /// Success rate over the last [`SUCCESS_WINDOW`] attempts.
     pub success_rate: Gauge,
     /// Weights version in use.
@@ -60,10 +63,18 @@ impl ActorMetrics {
         for r in ["retrieved", "failed"] {
             attempts.with_label_values(&[r]);
         }
+        let grasps: IntCounterVec = reg!(IntCounterVec::new(
+            Opts::new("opg_actor_grasps_total", "Grasps by what they did"),
+            &["result"]
+        ));
+        for r in ["target", "other_object", "inside_mask", "outside"] {
+            grasps.with_label_values(&[r]);
+        }
         ActorMetrics {
             actions: reg!(IntCounter::new("opg_actor_actions_total", "Actions taken")),
             phase_seconds,
             attempts,
+            grasps,
             success_rate: reg!(Gauge::new(
                 "opg_actor_success_rate",
                 "Target retrieved, fraction of the last 100 attempts"
