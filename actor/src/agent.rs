@@ -16,7 +16,6 @@ use opg_common::wire::{
     ActionRecord, Heightmaps, OutcomeFacts, PrimitiveKind, Transition, TransitionMeta,
 };
 use opg_policy::broadcast::{ActionReporter, PolicyListener};
-use opg_policy::device::{resolve, DeviceRequest};
 use opg_policy::input::states_tensor;
 use opg_policy::Policy;
 use opg_replay::client::ReplayAdder;
@@ -85,6 +84,35 @@ struct Decision {
     q: Tensor,
 }
 
+/// Observes the scene for `target` and infers its Q maps, booking render and inference time.
+fn observe(
+    sim: &crate::sim::Simulator,
+    perception: &Perception,
+    target: usize,
+    policy: &Policy,
+    depth_scale_m: f32,
+    metrics: &ActorMetrics,
+) -> anyhow::Result<Decision> {
+    let t = Instant::now();
+    let obs = perception.observe(sim);
+    let masks = perception.masks(sim, &obs, target)?;
+    let state = obs.wire_heightmaps(Some(&masks));
+    metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let q = policy
+        .dqn()
+        .infer(&states_tensor(&[&state], depth_scale_m, policy.device()));
+    metrics
+        .seconds("inference")
+        .inc_by(t.elapsed().as_secs_f64());
+    Ok(Decision {
+        obs,
+        masks,
+        state,
+        q,
+    })
+}
+
 fn primitive_of(kind: PrimitiveKind) -> Primitive {
     match kind {
         PrimitiveKind::Push => Primitive::Push,
@@ -106,14 +134,8 @@ pub fn run(
     on_ready: impl FnOnce(&ActorReady),
 ) -> anyhow::Result<ActorSummary> {
     let a = &config.actor;
-    let request: DeviceRequest = a
-        .device
-        .parse()
-        .map_err(|e: String| anyhow::anyhow!("actor.device: {e}"))?;
-    let device = resolve(request).map_err(|e| anyhow::anyhow!("actor.device: {e}"))?;
-    if a.threads > 0 {
-        tch::set_num_threads(a.threads as i32);
-    }
+    let device = opg_policy::device::set_up("actor.device", &a.device, a.threads)
+        .map_err(anyhow::Error::msg)?;
     let side = config.sim.heightmap_side() as i64;
     let policy = Policy::new(&config.network, side, device);
     let metrics = ActorMetrics::new(options.actor_id);
@@ -212,24 +234,7 @@ pub fn run(
         let target = episodes.target;
         let decision = match cached.take() {
             Some((d, v)) if v == version && d.masks.index == target => d,
-            _ => {
-                let t = Instant::now();
-                let obs = episodes.observe(&perception);
-                let masks = perception.masks(&episodes.sim, &obs, target)?;
-                let state = obs.wire_heightmaps(Some(&masks));
-                metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
-                let t = Instant::now();
-                let q = policy.dqn().infer(&states_tensor(&[&state], depth, device));
-                metrics
-                    .seconds("inference")
-                    .inc_by(t.elapsed().as_secs_f64());
-                Decision {
-                    obs,
-                    masks,
-                    state,
-                    q,
-                }
-            }
+            _ => observe(&episodes.sim, &perception, target, &policy, depth, &metrics)?,
         };
 
         // Action type, then the argmax of that head.
@@ -279,23 +284,15 @@ pub fn run(
 
         let grasped_target = outcome.grasped == Some(target);
         let target_in_scene = episodes.sim.in_scene().any(|i| i == target);
-        let t = Instant::now();
         let next = if target_in_scene {
-            let obs = episodes.observe(&perception);
-            let masks = perception.masks(&episodes.sim, &obs, target)?;
-            let state = obs.wire_heightmaps(Some(&masks));
-            metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
-            let t = Instant::now();
-            let q = policy.dqn().infer(&states_tensor(&[&state], depth, device));
-            metrics
-                .seconds("inference")
-                .inc_by(t.elapsed().as_secs_f64());
-            Some(Decision {
-                obs,
-                masks,
-                state,
-                q,
-            })
+            Some(observe(
+                &episodes.sim,
+                &perception,
+                target,
+                &policy,
+                depth,
+                &metrics,
+            )?)
         } else {
             None
         };

@@ -12,7 +12,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::sim::masks::occlusion_stats;
 use crate::sim::scene::Palette;
-use crate::sim::{Observation, Perception, SimError, Simulator};
+use crate::sim::{Perception, SimError, Simulator};
 
 /// How a target attempt ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -162,10 +162,5 @@ impl Episodes {
     /// ε-greedy's coin.
     pub fn uniform(&mut self) -> f32 {
         self.rng.random()
-    }
-
-    /// Observes the scene.
-    pub fn observe(&self, perception: &Perception) -> Observation {
-        perception.observe(&self.sim)
     }
 }

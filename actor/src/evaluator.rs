@@ -12,7 +12,6 @@ use anyhow::Context;
 use opg_common::config::Config;
 use opg_common::learner_protocol::ControlRecord;
 use opg_policy::broadcast::{PolicyListener, ReceivedWeights};
-use opg_policy::device::{resolve, DeviceRequest};
 use opg_policy::Policy;
 use prometheus::{Gauge, IntCounter, IntGauge, Registry};
 
@@ -45,14 +44,8 @@ pub fn run(
         "eval.every_iterations is 0: no learning curve is configured"
     );
     let a = &config.actor;
-    let request: DeviceRequest = a
-        .device
-        .parse()
-        .map_err(|e: String| anyhow::anyhow!("actor.device: {e}"))?;
-    let device = resolve(request).map_err(|e| anyhow::anyhow!("actor.device: {e}"))?;
-    if a.threads > 0 {
-        tch::set_num_threads(a.threads as i32);
-    }
+    let device = opg_policy::device::set_up("actor.device", &a.device, a.threads)
+        .map_err(anyhow::Error::msg)?;
     let policy = Policy::new(&config.network, config.sim.heightmap_side() as i64, device);
     let registry = Registry::new();
     let success = Gauge::new(

@@ -8,7 +8,6 @@ use std::time::Instant;
 use opg_common::config::Config;
 use opg_common::replay_protocol::{Batch, BatchItem, BatchStatus};
 use opg_common::wire::{encode_transition, fixtures};
-use opg_policy::device::{resolve, DeviceRequest};
 use opg_policy::input::states_tensor;
 use serde::Serialize;
 
@@ -84,15 +83,9 @@ fn gpu_mb() -> Option<f64> {
 
 /// Runs the benchmark: `iterations` timed repetitions after `warmup` untimed ones.
 pub fn run(config: &Config, iterations: usize, warmup: usize) -> anyhow::Result<BenchReport> {
-    let request: DeviceRequest = config
-        .learner
-        .device
-        .parse()
-        .map_err(|e: String| anyhow::anyhow!("learner.device: {e}"))?;
-    let device = resolve(request).map_err(|e| anyhow::anyhow!("learner.device: {e}"))?;
-    if config.learner.threads > 0 {
-        tch::set_num_threads(config.learner.threads as i32);
-    }
+    let l = &config.learner;
+    let device = opg_policy::device::set_up("learner.device", &l.device, l.threads)
+        .map_err(anyhow::Error::msg)?;
     let side = config.sim.heightmap_side() as i64;
     tch::manual_seed(config.run.seed as i64);
     let mut trainer = Trainer::new(config, side, device);

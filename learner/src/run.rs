@@ -14,7 +14,6 @@ use opg_common::learner_protocol::{ControlRecord, WeightsMessage};
 use opg_common::replay_protocol::BatchStatus;
 use opg_common::schedule;
 use opg_policy::broadcast::{ActionReportReceiver, Broadcaster};
-use opg_policy::device::{resolve, DeviceRequest};
 use opg_replay::client::{ClientError, ReplaySampler, SampleResult};
 use serde::Serialize;
 
@@ -76,14 +75,8 @@ pub fn run(
     on_ready: impl FnOnce(&ReadyInfo),
 ) -> anyhow::Result<RunSummary> {
     let l = &config.learner;
-    let request: DeviceRequest = l
-        .device
-        .parse()
-        .map_err(|e: String| anyhow::anyhow!("learner.device: {e}"))?;
-    let device = resolve(request).map_err(|e| anyhow::anyhow!("learner.device: {e}"))?;
-    if l.threads > 0 {
-        tch::set_num_threads(l.threads as i32);
-    }
+    let device = opg_policy::device::set_up("learner.device", &l.device, l.threads)
+        .map_err(anyhow::Error::msg)?;
     // Bad input first: a resume path that holds no checkpoint fails before anything is made.
     let resume_dir = options
         .resume

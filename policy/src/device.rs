@@ -48,6 +48,17 @@ pub fn resolve(request: DeviceRequest) -> Result<tch::Device, String> {
     }
 }
 
+/// Resolves a configured device string and applies the configured intra-op thread count
+/// (0 leaves libtorch's default); `field` names the config key in errors, e.g. `actor.device`.
+pub fn set_up(field: &str, device: &str, threads: usize) -> Result<tch::Device, String> {
+    let request: DeviceRequest = device.parse().map_err(|e| format!("{field}: {e}"))?;
+    let device = resolve(request).map_err(|e| format!("{field}: {e}"))?;
+    if threads > 0 {
+        tch::set_num_threads(threads as i32);
+    }
+    Ok(device)
+}
+
 /// What the linked libtorch offers, as `opg-learner info` prints it.
 #[derive(Debug, Clone, Serialize)]
 pub struct RuntimeReport {
