@@ -1,8 +1,9 @@
 //! One actor process (DESIGN §2): observe → amodal mask (the simulator's exact one until the
 //! amodal module lands, #6) → Q maps at 16 rotations → action type (ε-greedy in the first
-//! stage, the coordinator after) → argmax pixel and rotation → primitive in physics → outcome
-//! facts → transition to replay and an action report to the learner; new weights and control
-//! between actions.
+//! stage, the coordinator after) → argmax pixel and rotation (a share of the grasps placed
+//! inside the target's mask instead: `actor.grasp_exploration`) → primitive in physics →
+//! outcome facts → transition to replay and an action report to the learner; new weights and
+//! control between actions.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -22,7 +23,7 @@ use opg_replay::client::ReplayAdder;
 use serde::Serialize;
 use tch::Tensor;
 
-use crate::decide::{best_qs, choose, Choice};
+use crate::decide::{argmax_both_heads, best_qs, choose, explore_grasp, Choice, DecisionContext};
 use crate::episode::{AttemptEnd, Episodes};
 use crate::metrics::ActorMetrics;
 use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
@@ -251,21 +252,33 @@ pub fn run(
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let choice = choose(
-            &policy,
-            &decision.q,
-            &features,
-            control.stage,
-            control.coordinator_ready,
-            control.epsilon,
-            || episodes.uniform(),
-        );
+        let context = DecisionContext {
+            stage: control.stage,
+            coordinator_ready: control.coordinator_ready,
+            epsilon: control.epsilon,
+            t_g: control.t_g,
+        };
+        let mut choice = choose(&policy, &decision.q, &features, context, || {
+            episodes.uniform()
+        });
+        if choice.primitive == PrimitiveKind::Grasp
+            && a.grasp_exploration > 0.0
+            && episodes.uniform() < a.grasp_exploration
+        {
+            let mask = &decision.masks.amodal_heightmap.bits;
+            if let Some(explored) =
+                explore_grasp(&decision.q, mask, side as usize, || episodes.uniform())
+            {
+                choice = explored;
+            }
+        }
         let Choice {
             primitive: kind,
             rotation: k,
             row,
             col,
             q: predicted_q,
+            explored,
         } = choice;
         let action = Action {
             primitive: primitive_of(kind),
@@ -325,10 +338,21 @@ pub fn run(
                 rotation: k as u8,
                 row: row as u16,
                 col: col as u16,
+                explored,
             },
             predicted_q,
             next_best_push_q: next_push,
             next_best_grasp_q: next_grasp,
+            next_argmax: next.as_ref().map_or(
+                ActionRecord {
+                    primitive: PrimitiveKind::Grasp,
+                    rotation: 0,
+                    row: 0,
+                    col: 0,
+                    explored: false,
+                },
+                |d| argmax_both_heads(&d.q),
+            ),
             outcome: facts,
             coordinator: features,
             terminal,
@@ -362,7 +386,8 @@ pub fn run(
                 (false, None, true) => "inside_mask",
                 (false, None, false) => "outside",
             };
-            metrics.grasps.with_label_values(&[result]).inc();
+            let how = if explored { "explored" } else { "argmax" };
+            metrics.grasps.with_label_values(&[result, how]).inc();
             if !grasped_target {
                 episodes.grasp_failures += 1;
             }

@@ -1,10 +1,20 @@
-//! The policy's decision on one state (DESIGN §5): the action type — ε-greedy on the best push
-//! vs best grasp Q during the first stage, the coordinator after it — then the argmax pixel and
-//! rotation of that head. Shared by the training actors and the evaluator.
+//! The policy's decision on one state (DESIGN §5): the action type — ε-greedy during the first
+//! stage, the coordinator after it (in training still a random type with probability
+//! `schedule.coordinator_epsilon`) — then the argmax pixel and rotation of that head. Shared by
+//! the training actors and the evaluator (which decides with ε = 0).
+//!
+//! The greedy action type (first stage, and while the coordinator has not yet seen enough
+//! successful grasps) is "grasp when the best grasp Q exceeds T_g". Comparing the two heads'
+//! best Q instead, the obvious reading, never grasps under the paper's rewards: a push earns 1
+//! whenever the next best grasp Q beats T_g, an EMA of that same value, so about every other
+//! push is rewarded and pushing forever is worth ≈ 1 + γ·V while a successful grasp is worth 1
+//! (terminal). Measured: with the head comparison a 15-minute run pushed at almost every action
+//! and retrieved 0 of 264 targets. T_g is the learner's running "good grasp" level, the
+//! threshold the push reward already uses.
 
 use opg_common::learner_protocol::Stage;
 use opg_common::wire::{CoordinatorFeatures, PrimitiveKind};
-use opg_policy::net::best_action;
+use opg_policy::net::{best_action, head_index};
 use opg_policy::Policy;
 use tch::Tensor;
 
@@ -21,6 +31,8 @@ pub struct Choice {
     pub col: i64,
     /// Q at the chosen action.
     pub q: f32,
+    /// Drawn by exploration rather than the argmax ([`explore_grasp`]).
+    pub explored: bool,
 }
 
 /// Best push and best grasp Q of `[R, 2, S, S]` maps.
@@ -31,39 +43,73 @@ pub fn best_qs(q: &Tensor) -> (f32, f32) {
     )
 }
 
+/// Where the schedule and the learner stand, as far as the decision needs it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DecisionContext {
+    /// ε-greedy or coordinator stage.
+    pub stage: Stage,
+    /// The learner says the coordinator has trained on enough successful grasps.
+    pub coordinator_ready: bool,
+    /// ε (0 outside the ε-greedy stage, and in evaluation).
+    pub epsilon: f32,
+    /// The adaptive threshold T_g.
+    pub t_g: f32,
+}
+
+/// The greedy action type without the coordinator: grasp when the best grasp Q beats T_g.
+pub fn greedy_primitive(best_grasp_q: f32, t_g: f32) -> PrimitiveKind {
+    if best_grasp_q > t_g {
+        PrimitiveKind::Grasp
+    } else {
+        PrimitiveKind::Push
+    }
+}
+
+/// The argmax over both heads of `q` (`[R, 2, S, S]`) as an action record: where the learner's
+/// double-Q target evaluates the next state.
+pub fn argmax_both_heads(q: &Tensor) -> opg_common::wire::ActionRecord {
+    let push = best_action(q, PrimitiveKind::Push);
+    let grasp = best_action(q, PrimitiveKind::Grasp);
+    let (primitive, (rotation, row, col, _)) = if grasp.3 >= push.3 {
+        (PrimitiveKind::Grasp, grasp)
+    } else {
+        (PrimitiveKind::Push, push)
+    };
+    opg_common::wire::ActionRecord {
+        primitive,
+        rotation: rotation as u8,
+        row: row as u16,
+        col: col as u16,
+        explored: false,
+    }
+}
+
 /// Chooses the action on `q` (`[R, 2, S, S]`). `coin` draws uniform numbers in [0, 1) for ε.
 pub fn choose(
     policy: &Policy,
     q: &Tensor,
     features: &CoordinatorFeatures,
-    stage: Stage,
-    coordinator_ready: bool,
-    epsilon: f32,
+    context: DecisionContext,
     mut coin: impl FnMut() -> f32,
 ) -> Choice {
-    let (best_push, best_grasp) = (features.best_push_q, features.best_grasp_q);
+    let DecisionContext {
+        stage,
+        coordinator_ready,
+        epsilon,
+        t_g,
+    } = context;
+    let explore = epsilon > 0.0 && coin() < epsilon;
     let primitive = match stage {
-        Stage::EpsilonGreedy => {
-            if epsilon > 0.0 && coin() < epsilon {
-                if coin() < 0.5 {
-                    PrimitiveKind::Push
-                } else {
-                    PrimitiveKind::Grasp
-                }
-            } else if best_grasp >= best_push {
-                PrimitiveKind::Grasp
-            } else {
+        _ if explore => {
+            if coin() < 0.5 {
                 PrimitiveKind::Push
+            } else {
+                PrimitiveKind::Grasp
             }
         }
+        Stage::EpsilonGreedy => greedy_primitive(features.best_grasp_q, t_g),
         // Until the coordinator has seen successful grasps it would only ever say "push".
-        Stage::Coordinator if !coordinator_ready => {
-            if best_grasp >= best_push {
-                PrimitiveKind::Grasp
-            } else {
-                PrimitiveKind::Push
-            }
-        }
+        Stage::Coordinator if !coordinator_ready => greedy_primitive(features.best_grasp_q, t_g),
         Stage::Coordinator => {
             if policy.coordinator().should_grasp(features, policy.device()) {
                 PrimitiveKind::Grasp
@@ -79,7 +125,39 @@ pub fn choose(
         row,
         col,
         q,
+        explored: false,
     }
+}
+
+/// Training-only grasp exploration: a grasp at a uniformly drawn cell of the target's amodal
+/// mask (`mask`, row-major, `side` × `side`) with a uniformly drawn rotation, its Q read from
+/// `q` (`[R, 2, S, S]`). `None` when the mask is empty. Argmax grasps alone rarely land on a
+/// target that covers 1–2 % of the workspace, and a grasp head that never sees one cannot learn
+/// where the target is (`actor.grasp_exploration`).
+pub fn explore_grasp(
+    q: &Tensor,
+    mask: &[bool],
+    side: usize,
+    mut coin: impl FnMut() -> f32,
+) -> Option<Choice> {
+    let cells: Vec<usize> = (0..mask.len()).filter(|&i| mask[i]).collect();
+    if cells.is_empty() {
+        return None;
+    }
+    let pick = |n: usize, u: f32| ((u * n as f32) as usize).min(n - 1);
+    let cell = cells[pick(cells.len(), coin())];
+    let rotations = q.size()[0] as usize;
+    let rotation = pick(rotations, coin()) as i64;
+    let (row, col) = ((cell / side) as i64, (cell % side) as i64);
+    let value = q.double_value(&[rotation, head_index(PrimitiveKind::Grasp), row, col]) as f32;
+    Some(Choice {
+        primitive: PrimitiveKind::Grasp,
+        rotation,
+        row,
+        col,
+        q: value,
+        explored: true,
+    })
 }
 
 #[cfg(test)]
@@ -102,12 +180,42 @@ mod tests {
             boundary_to_mask: 0.1,
             grasp_failures: 0,
         };
-        let c = choose(&policy, &q, &f, Stage::Coordinator, false, 0.0, || 1.0);
-        assert_eq!(
-            (c.primitive, c.rotation, c.row, c.col, c.q),
-            (PrimitiveKind::Grasp, 3, 10, 20, 1.0)
+        let context = |stage, coordinator_ready, epsilon, t_g| DecisionContext {
+            stage,
+            coordinator_ready,
+            epsilon,
+            t_g,
+        };
+        let c = choose(
+            &policy,
+            &q,
+            &f,
+            context(Stage::Coordinator, false, 0.0, 0.9),
+            || 1.0,
         );
-        let asked = choose(&policy, &q, &f, Stage::Coordinator, true, 0.0, || 1.0);
+        assert_eq!(
+            (c.primitive, c.rotation, c.row, c.col, c.q, c.explored),
+            (PrimitiveKind::Grasp, 3, 10, 20, 1.0, false)
+        );
+        // The same maps with T_g above the best grasp Q: push, at the push head's argmax.
+        let c = choose(
+            &policy,
+            &q,
+            &f,
+            context(Stage::Coordinator, false, 0.0, 1.0),
+            || 1.0,
+        );
+        assert_eq!(
+            (c.primitive, c.rotation, c.row, c.col),
+            (PrimitiveKind::Push, 5, 30, 40)
+        );
+        let asked = choose(
+            &policy,
+            &q,
+            &f,
+            context(Stage::Coordinator, true, 0.0, 0.9),
+            || 1.0,
+        );
         let expected = if policy.coordinator().should_grasp(&f, Device::Cpu) {
             PrimitiveKind::Grasp
         } else {
@@ -115,10 +223,41 @@ mod tests {
         };
         assert_eq!(asked.primitive, expected);
         // ε = 1 with a coin below ½ forces a push even though grasping looks better.
-        let explored = choose(&policy, &q, &f, Stage::EpsilonGreedy, false, 1.0, || 0.25);
+        let explored = choose(
+            &policy,
+            &q,
+            &f,
+            context(Stage::EpsilonGreedy, false, 1.0, 0.0),
+            || 0.25,
+        );
         assert_eq!(
             (explored.primitive, explored.rotation),
             (PrimitiveKind::Push, 5)
         );
+    }
+
+    #[test]
+    fn grasp_exploration_stays_inside_the_mask_and_reads_q_there() {
+        let side = 8;
+        let mut mask = vec![false; side * side];
+        for cell in [9, 10, 17, 42] {
+            mask[cell] = true;
+        }
+        let q = Tensor::arange(16 * 2 * 64, (Kind::Float, Device::Cpu)).view([16, 2, 8, 8]);
+        let mut draws = [0.0f32, 0.0, 0.5, 0.99, 0.999, 0.3].into_iter().cycle();
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..12 {
+            let c = explore_grasp(&q, &mask, side, || draws.next().unwrap()).unwrap();
+            let cell = (c.row * side as i64 + c.col) as usize;
+            assert!(mask[cell], "cell {cell} is outside the mask");
+            assert!((0..16).contains(&c.rotation));
+            assert_eq!(c.primitive, PrimitiveKind::Grasp);
+            assert!(c.explored);
+            let expected = ((c.rotation * 2 + 1) * 64) as usize + cell;
+            assert_eq!(c.q, expected as f32, "Q read at the grasp head's cell");
+            seen.insert(cell);
+        }
+        assert!(seen.len() >= 3, "draws reach different cells: {seen:?}");
+        assert!(explore_grasp(&q, &vec![false; side * side], side, || 0.5).is_none());
     }
 }

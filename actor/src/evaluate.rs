@@ -14,7 +14,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::decide::{best_qs, choose};
+use crate::decide::{best_qs, choose, DecisionContext};
 use crate::sim::masks::occlusion_stats;
 use crate::sim::{Action, Perception, Primitive, SimError, Simulator};
 
@@ -74,12 +74,22 @@ pub struct EvalSummary {
     pub results: Vec<TrialResult>,
 }
 
+/// The greedy decision context of an evaluation: the learner's stage, coordinator readiness
+/// and T_g, with ε = 0.
+pub fn greedy_context(stage: Stage, coordinator_ready: bool, t_g: f32) -> DecisionContext {
+    DecisionContext {
+        stage,
+        coordinator_ready,
+        epsilon: 0.0,
+        t_g,
+    }
+}
+
 /// Runs one trial.
 pub fn trial(
     config: &Config,
     policy: &Policy,
-    stage: Stage,
-    coordinator_ready: bool,
+    context: DecisionContext,
     protocol: &Protocol,
     index: u32,
 ) -> Result<TrialResult, SimError> {
@@ -141,7 +151,7 @@ pub fn trial(
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let c = choose(policy, &q, &features, stage, coordinator_ready, 0.0, || 1.0);
+        let c = choose(policy, &q, &features, context, || 1.0);
         let action = Action {
             primitive: match c.primitive {
                 PrimitiveKind::Push => Primitive::Push,
@@ -182,12 +192,11 @@ pub fn trial(
 pub fn run(
     config: &Config,
     policy: &Policy,
-    stage: Stage,
-    coordinator_ready: bool,
+    context: DecisionContext,
     protocol: &Protocol,
 ) -> Result<EvalSummary, SimError> {
     let results: Vec<TrialResult> = (0..protocol.trials)
-        .map(|i| trial(config, policy, stage, coordinator_ready, protocol, i))
+        .map(|i| trial(config, policy, context, protocol, i))
         .collect::<Result<_, _>>()?;
     let n = results.len().max(1) as f64;
     let attempts = |r: &TrialResult| (r.grasps + r.pushes) as f64;

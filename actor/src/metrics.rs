@@ -64,11 +64,16 @@ impl ActorMetrics {
             attempts.with_label_values(&[r]);
         }
         let grasps: IntCounterVec = reg!(IntCounterVec::new(
-            Opts::new("opg_actor_grasps_total", "Grasps by what they did"),
-            &["result"]
+            Opts::new(
+                "opg_actor_grasps_total",
+                "Grasps by what they did, and whether the argmax or exploration placed them"
+            ),
+            &["result", "placed_by"]
         ));
         for r in ["target", "other_object", "inside_mask", "outside"] {
-            grasps.with_label_values(&[r]);
+            for how in ["argmax", "explored"] {
+                grasps.with_label_values(&[r, how]);
+            }
         }
         ActorMetrics {
             actions: reg!(IntCounter::new("opg_actor_actions_total", "Actions taken")),

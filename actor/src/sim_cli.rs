@@ -629,6 +629,7 @@ fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
             rotation: rotation as u8,
             row: row as u16,
             col: col as u16,
+            explored: true, // drawn at random, not by a policy
         };
         t.meta.outcome = if grasp {
             OutcomeFacts::Grasp {

@@ -115,6 +115,12 @@ pub struct NetworkConfig {
     pub coordinator_hidden: usize,
     /// Depth heightmap scale: the network sees height / this. Default 0.1 m.
     pub depth_scale_m: f32,
+    /// The amodal-mask plane, average-pooled to the trunk's stride, joins the trunk features
+    /// at both heads' input (not in the paper, whose mask enters with the other planes only).
+    /// Default true: through four stride-2 layers of 8–64 channels the mask arrives diluted,
+    /// and the grasp head put its maximum on other graspable blocks (measured: 64 % of argmax
+    /// grasps outside the target's mask after 1,000 updates).
+    pub mask_to_heads: bool,
 }
 
 impl Default for NetworkConfig {
@@ -127,6 +133,7 @@ impl Default for NetworkConfig {
             head_channels: 64,
             coordinator_hidden: 64,
             depth_scale_m: 0.1,
+            mask_to_heads: true,
         }
     }
 }
@@ -161,9 +168,11 @@ pub struct LearnerConfig {
     pub device: String,
     /// Transitions per update. Default 8 (the paper leaves it open; VPG used 1).
     pub batch_size: usize,
-    /// Optimiser of the Q-networks. Default "sgd".
+    /// Optimiser of the Q-networks. Default "adam": the light trunk trains from scratch, and
+    /// SGD at the VPG lineage's 1e-4 (made for a pretrained DenseNet; configs/paper.toml)
+    /// barely moved it in a 15-minute run.
     pub optimizer: OptimizerKind,
-    /// Learning rate of the Q-networks. Default 1e-4 (the VPG lineage).
+    /// Learning rate of the Q-networks. Default 3e-4 (the VPG lineage: SGD at 1e-4).
     pub learning_rate: f64,
     /// SGD momentum (Adam: β1). Default 0.9.
     pub momentum: f64,
@@ -173,11 +182,21 @@ pub struct LearnerConfig {
     pub huber_delta: f64,
     /// Source of max Q(s′) in the TD target. Default "recorded".
     pub next_q: NextQSource,
+    /// Updates between copies of the Q-networks into a target network; 0: none (the paper's
+    /// plain max). With one, s′ is valued by the target network — at the actor's argmax over
+    /// both heads (double Q) with `next_q = "recorded"`, by its own max with "recompute".
+    /// Default 100: the plain max over 16 × 224² cells sat on spikes ≈ 1 above the 99th
+    /// percentile of its map, outside the target, and every TD target bootstrapped from them.
+    pub target_network_every: u64,
     /// Adam learning rate of the coordinator. Default 1e-3.
     pub coordinator_learning_rate: f64,
     /// Successful grasps the coordinator must have trained on before the actors ask it (the
     /// coordinator stage compares Q values until then). Default 20.
     pub coordinator_min_positives: u64,
+    /// Weigh the coordinator's successful grasps by failures / successes so far, so that 0.5
+    /// means "better than the average grasp state" rather than "succeeds more often than not"
+    /// while grasps mostly fail. Default true; false: the paper's plain cross-entropy.
+    pub coordinator_balanced: bool,
     /// Updates between weight broadcasts (K). Default 10.
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown. Default 500.
@@ -197,14 +216,16 @@ impl Default for LearnerConfig {
         Self {
             device: "auto".into(),
             batch_size: 8,
-            optimizer: OptimizerKind::Sgd,
-            learning_rate: 1e-4,
+            optimizer: OptimizerKind::Adam,
+            learning_rate: 3e-4,
             momentum: 0.9,
             weight_decay: 2e-5,
             huber_delta: 1.0,
             next_q: NextQSource::Recorded,
+            target_network_every: 100,
             coordinator_learning_rate: 1e-3,
             coordinator_min_positives: 20,
+            coordinator_balanced: true,
             broadcast_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,
@@ -236,6 +257,13 @@ pub struct ScheduleConfig {
     /// ε at the start and at the end of the ε-greedy stage, linear in between (the paper
     /// leaves the values open). Default [0.5, 0.1].
     pub epsilon: [f32; 2],
+    /// Training only: in the coordinator stage, the probability that the action type is drawn
+    /// at random instead of asked of the coordinator. The coordinator learns only from the
+    /// grasps it is shown; one that has come to say "push" everywhere would otherwise never
+    /// see another (measured: 39 grasps in 631 coordinator-stage actions, the training success
+    /// rate falling from 48 % to 11 %). Default 0.1 (the ε-greedy stage's final ε); 0: the
+    /// paper's coordinator alone.
+    pub coordinator_epsilon: f32,
     /// Target candidates per scene. Paper: 7.
     pub target_candidates: u32,
     /// Obstacle curriculum. Paper: 3 until 1000, 3 → 8 until 3000, 13 until 5000.
@@ -251,6 +279,7 @@ impl Default for ScheduleConfig {
         Self {
             epsilon_greedy_iterations: 1000,
             epsilon: [0.5, 0.1],
+            coordinator_epsilon: 0.1,
             target_candidates: 7,
             curriculum: vec![
                 CurriculumStage {
@@ -294,6 +323,12 @@ pub struct ActorConfig {
     /// Wait while the run's actions are ahead of the learner at `replay.samples_per_insert`
     /// (beyond `replay.error_buffer`): the ratio kept fairly from the actors' side. Default true.
     pub pace_to_learner: bool,
+    /// Training only: the probability that a grasp goes to a uniformly drawn cell of the
+    /// target's amodal mask at a uniformly drawn rotation instead of the grasp head's argmax.
+    /// The paper explores only the action type; argmax grasps alone rarely touch a target
+    /// that covers 1–2 % of the workspace, so the grasp head would never see the reward it
+    /// must learn. Default 0.3; 0 turns it off.
+    pub grasp_exploration: f32,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
 }
@@ -308,6 +343,7 @@ impl Default for ActorConfig {
             wait_for_learner_s: 300,
             replay_timeout_s: 60,
             pace_to_learner: true,
+            grasp_exploration: 0.3,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }
@@ -986,6 +1022,9 @@ impl Config {
         {
             v.fail("schedule.epsilon", "both values must be in [0, 1]");
         }
+        if !(0.0..=1.0).contains(&sc.coordinator_epsilon) {
+            v.fail("schedule.coordinator_epsilon", "must be in [0, 1]");
+        }
         if sc.target_candidates == 0 {
             v.fail("schedule.target_candidates", "must be at least 1");
         }
@@ -1009,6 +1048,9 @@ impl Config {
         }
         if a.scene_max_failed_attempts == 0 {
             v.fail("actor.scene_max_failed_attempts", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&a.grasp_exploration) {
+            v.fail("actor.grasp_exploration", "must be a probability in [0, 1]");
         }
         if a.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
             v.fail(

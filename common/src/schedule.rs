@@ -10,7 +10,7 @@ use crate::learner_protocol::{Stage, TargetSelection};
 pub struct SchedulePoint {
     /// Action-type choice.
     pub stage: Stage,
-    /// ε (0 after the ε-greedy stage).
+    /// ε: linear over the ε-greedy stage, `coordinator_epsilon` after it.
     pub epsilon: f32,
     /// Obstacles per new scene.
     pub obstacles: u32,
@@ -29,7 +29,7 @@ pub fn at(iteration: u64, s: &ScheduleConfig) -> SchedulePoint {
             s.epsilon[0] + (s.epsilon[1] - s.epsilon[0]) * f,
         )
     } else {
-        (Stage::Coordinator, 0.0)
+        (Stage::Coordinator, s.coordinator_epsilon)
     };
     SchedulePoint {
         stage,
@@ -77,7 +77,7 @@ mod tests {
         let p = at(1000, &s);
         assert_eq!(
             (p.stage, p.epsilon, p.obstacles),
-            (Stage::Coordinator, 0.0, 3)
+            (Stage::Coordinator, 0.1, 3)
         );
         // 3 → 8 over 1000..3000: 2000 iterations for 5 obstacles, one more every 400.
         assert_eq!(at(1399, &s).obstacles, 3);

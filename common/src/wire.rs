@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 1;
+pub const WIRE_VERSION: u16 = 2;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -134,6 +134,9 @@ pub struct ActionRecord {
     pub row: u16,
     /// Heightmap column.
     pub col: u16,
+    /// Chosen by training-time exploration rather than the policy's argmax (the coordinator
+    /// does not learn from such grasps: its features describe the argmax grasp).
+    pub explored: bool,
 }
 
 /// The facts the learner turns into a reward with its current `T_g` (DESIGN §5).
@@ -200,6 +203,9 @@ pub struct TransitionMeta {
     pub next_best_push_q: f32,
     /// The actor's best grasp Q at the next state (the push reward and `T_g` use it).
     pub next_best_grasp_q: f32,
+    /// The actor's argmax over both heads at the next state (the learner's double-Q target
+    /// evaluates its target network there; meaningless when terminal).
+    pub next_argmax: ActionRecord,
     /// Outcome facts for the reward.
     pub outcome: OutcomeFacts,
     /// Coordinator features at the state.
@@ -479,6 +485,13 @@ fn validate_meta(meta: &TransitionMeta, header: &WireHeader) -> Result<(), Decod
     if meta.action.rotation >= 16 {
         return bad(format!("rotation {}", meta.action.rotation));
     }
+    let n = &meta.next_argmax;
+    if n.row >= meta.side || n.col >= meta.side || n.rotation >= 16 {
+        return bad(format!(
+            "next-state argmax (rotation {}, pixel {}, {}) outside 16 rotations and side {}",
+            n.rotation, n.row, n.col, meta.side
+        ));
+    }
     if meta.terminal == meta.has_next_state {
         return bad("a transition carries a next state exactly when it is not terminal".into());
     }
@@ -575,10 +588,18 @@ pub mod fixtures {
                 rotation: (seed % 16) as u8,
                 row: (seed % side as u64) as u16,
                 col: ((seed / 3) % side as u64) as u16,
+                explored: seed % 3 == 0,
             },
             predicted_q: 0.3,
             next_best_push_q: 0.2,
             next_best_grasp_q: 0.6,
+            next_argmax: ActionRecord {
+                primitive: PrimitiveKind::Grasp,
+                rotation: ((seed + 5) % 16) as u8,
+                row: ((seed + 1) % side as u64) as u16,
+                col: ((seed + 2) % side as u64) as u16,
+                explored: false,
+            },
             outcome: if seed % 2 == 0 {
                 OutcomeFacts::Push {
                     occlusion_before: 0.6,
@@ -754,6 +775,13 @@ mod tests {
         t.meta.action.rotation = 16;
         let bytes = encode_transition(&t).unwrap();
         assert_eq!(reason(&bytes), RejectReason::BadMetadata);
+        let mut t = fixtures::transition(64, 4, false);
+        t.meta.next_argmax.col = 64;
+        assert_eq!(
+            reason(&encode_transition(&t).unwrap()),
+            RejectReason::BadMetadata,
+            "the next-state argmax is checked like the action"
+        );
         let mut t = fixtures::transition(64, 4, false);
         t.meta.predicted_q = f32::NAN;
         assert_eq!(

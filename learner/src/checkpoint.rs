@@ -4,6 +4,7 @@
 //! ```text
 //! <run>/checkpoints/ckpt-0000000500/policy.safetensors     DQN + coordinator (strict load)
 //!                                  /optimizer.safetensors  momentum / Adam moments
+//!                                  /target.safetensors     target network (when configured)
 //!                                  /state.json             counters, T_g, cursors, sizes + CRCs
 //! <run>/checkpoints/latest                                 name of the newest complete one
 //! ```
@@ -29,6 +30,7 @@ use crate::trainer::Trainer;
 pub const CHECKPOINT_FORMAT: u32 = 1;
 const POLICY_FILE: &str = "policy.safetensors";
 const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+const TARGET_FILE: &str = "target.safetensors";
 const STATE_FILE: &str = "state.json";
 const LATEST_FILE: &str = "latest";
 /// Largest `state.json` read.
@@ -69,6 +71,8 @@ pub struct Counters {
     pub weights_version: u64,
     /// Successful grasps the coordinator has trained on (counted per sampled item).
     pub coordinator_positives: u64,
+    /// Grasps the coordinator has trained on (counted per sampled item).
+    pub coordinator_examples: u64,
 }
 
 /// `state.json`.
@@ -86,6 +90,9 @@ pub struct CheckpointState {
     /// Successful grasps the coordinator has trained on.
     #[serde(default)]
     pub coordinator_positives: u64,
+    /// Grasps the coordinator has trained on.
+    #[serde(default)]
+    pub coordinator_examples: u64,
     /// T_g.
     pub t_g: f32,
     /// Per-actor report cursors.
@@ -161,6 +168,15 @@ pub fn save(
         .map_err(|e| err(&tmp.join(OPTIMIZER_FILE), e.to_string()))?;
 
     let mut files = BTreeMap::new();
+    if let Some(target) = trainer.target() {
+        let bytes = target
+            .to_safetensors()
+            .map_err(|e| err(&tmp.join(TARGET_FILE), e.to_string()))?;
+        files.insert(
+            TARGET_FILE.to_string(),
+            write_synced(&tmp.join(TARGET_FILE), &bytes)?,
+        );
+    }
     files.insert(
         POLICY_FILE.to_string(),
         write_synced(&tmp.join(POLICY_FILE), &policy_bytes)?,
@@ -175,6 +191,7 @@ pub fn save(
         global_iteration: progress.global_iteration(),
         weights_version: counters.weights_version,
         coordinator_positives: counters.coordinator_positives,
+        coordinator_examples: counters.coordinator_examples,
         t_g: progress.t_g(),
         actors: progress.actors().clone(),
         optimizer: trainer.dqn_optimizer().settings().kind,
@@ -331,6 +348,10 @@ pub fn load(
             .ok_or_else(|| err(&dir.join(STATE_FILE), format!("lists no {name}")))
     };
     let policy_bytes = read_checked(dir, POLICY_FILE, &record(POLICY_FILE)?)?;
+    let target_bytes = match trainer.target() {
+        Some(_) => Some(read_checked(dir, TARGET_FILE, &record(TARGET_FILE)?)?),
+        None => None,
+    };
     let optimizer_bytes = read_checked(dir, OPTIMIZER_FILE, &record(OPTIMIZER_FILE)?)?;
     let optimizer_origin = dir.join(OPTIMIZER_FILE).display().to_string();
     let optimizer_file = from_safetensors(&optimizer_bytes, &optimizer_origin)
@@ -356,6 +377,11 @@ pub fn load(
         .policy()
         .load_safetensors(&policy_bytes, &dir.join(POLICY_FILE).display().to_string())
         .map_err(|e| err(&dir.join(POLICY_FILE), e.to_string()))?;
+    if let (Some(target), Some(bytes)) = (trainer.target(), &target_bytes) {
+        target
+            .load_safetensors(bytes, &dir.join(TARGET_FILE).display().to_string())
+            .map_err(|e| err(&dir.join(TARGET_FILE), e.to_string()))?;
+    }
     let (dqn_opt, coord_opt) = trainer.optimizers_mut();
     dqn_opt
         .restore(&dqn_state, state.dqn_optimizer_steps, &optimizer_origin)
@@ -377,6 +403,7 @@ pub fn load(
         updates: state.updates,
         weights_version: state.weights_version,
         coordinator_positives: state.coordinator_positives,
+        coordinator_examples: state.coordinator_examples,
     };
     Ok((progress, counters, state))
 }

@@ -71,13 +71,30 @@ impl GraspThreshold {
     }
 }
 
+/// The largest return any policy can earn: the largest reward every step, discounted,
+/// max r / (1 − γ) (2 with the paper's rewards and γ = 0.5).
+pub fn value_ceiling(m: &MethodConfig) -> f32 {
+    let r_max = [
+        m.reward_grasp_target,
+        m.reward_grasp_inside_amodal,
+        m.reward_push_enables_grasp,
+        m.reward_push_reveals,
+    ]
+    .into_iter()
+    .fold(0.0f32, f32::max);
+    r_max / (1.0 - m.gamma)
+}
+
 /// The TD target R + γ · max over both heads of Q(s′); no future term when the target was
-/// grasped (terminal).
-pub fn td_target(reward: f32, next_best_q: f32, terminal: bool, gamma: f32) -> f32 {
+/// grasped (terminal). The bootstrapped max is clamped to [0, [`value_ceiling`]]: no true value
+/// lies outside it, and a max over 16 × 224² cells of which only executed ones are ever
+/// trained overestimates — measured without the clamp: T_g, an average of that max, reached
+/// 2.7 within 360 updates, above the ceiling of 2, and every target bootstraps from it.
+pub fn td_target(reward: f32, next_best_q: f32, terminal: bool, m: &MethodConfig) -> f32 {
     if terminal {
         reward
     } else {
-        reward + gamma * next_best_q
+        reward + m.gamma * next_best_q.clamp(0.0, value_ceiling(m))
     }
 }
 
@@ -140,8 +157,23 @@ mod tests {
 
     #[test]
     fn terminal_transitions_carry_no_future_term() {
-        assert_eq!(td_target(1.0, 5.0, true, 0.5), 1.0);
-        assert_eq!(td_target(0.25, 0.8, false, 0.5), 0.65);
-        assert_eq!(td_target(0.0, 0.8, false, 0.0), 0.0);
+        assert_eq!(td_target(1.0, 5.0, true, &m()), 1.0);
+        assert_eq!(td_target(0.25, 0.8, false, &m()), 0.65);
+        let no_future = MethodConfig { gamma: 0.0, ..m() };
+        assert_eq!(td_target(0.0, 0.8, false, &no_future), 0.0);
+    }
+
+    #[test]
+    fn the_bootstrapped_value_is_clamped_to_what_any_policy_can_earn() {
+        assert_eq!(value_ceiling(&m()), 2.0, "max reward 1 / (1 − 0.5)");
+        // 0.5 + 0.5 · min(2.7, 2) and 0.25 + 0.5 · max(−0.4, 0).
+        assert_eq!(td_target(0.5, 2.7, false, &m()), 1.5);
+        assert_eq!(td_target(0.25, -0.4, false, &m()), 0.25);
+        let bigger = MethodConfig {
+            reward_push_reveals: 3.0,
+            gamma: 0.75,
+            ..m()
+        };
+        assert_eq!(value_ceiling(&bigger), 12.0);
     }
 }

@@ -204,12 +204,17 @@ pub fn run(
         if items.is_empty() {
             continue;
         }
+        trainer.balance_coordinator(
+            counters.coordinator_positives,
+            counters.coordinator_examples,
+        );
         let report = trainer.step(&items, progress.t_g());
         sampler
             .update_priorities(&report.priorities)
             .context("sending priorities")?;
         counters.updates += 1;
         counters.coordinator_positives += report.coordinator_positives;
+        counters.coordinator_examples += report.coordinator_examples;
         metrics.updates.inc();
         metrics.loss.set(report.loss);
         if let Some(c) = report.coordinator_loss {

@@ -2,7 +2,13 @@
 //! T_g → TD target R + γ·max over both heads of Q(s′) (no future term once the target is
 //! grasped) → Huber loss at the executed pixel and rotation, importance-weighted → optimiser
 //! step → |δ| as new priorities. The coordinator trains alongside with binary cross-entropy
-//! on the batch's grasp transitions only.
+//! on the batch's grasp transitions only (argmax grasps, not explored ones).
+//!
+//! With a target network (`learner.target_network_every`), max Q(s′) is the target network's
+//! value at the actor's argmax over both heads (double Q): the plain max of a map of 16 × 224²
+//! cells, of which only executed ones are ever trained, sits on spikes, and with γ = 0.5 and
+//! terminal success a bootstrapped value near the ceiling makes a failed grasp look as good as
+//! a successful one.
 
 use opg_common::config::{Config, LearnerConfig, MethodConfig, NextQSource};
 use opg_common::replay_protocol::Batch;
@@ -78,6 +84,8 @@ pub struct StepReport {
     pub coordinator_loss: Option<f64>,
     /// Successful grasps among the coordinator's examples in this batch.
     pub coordinator_positives: u64,
+    /// The coordinator's examples (argmax grasps) in this batch.
+    pub coordinator_examples: u64,
     /// (key, |δ|) for replay.
     pub priorities: Vec<(u64, f64)>,
     /// Rewards the items got.
@@ -88,10 +96,23 @@ pub struct StepReport {
     pub q: Vec<f32>,
 }
 
+/// What the TD target needs from s′.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct NextValues {
+    /// Best grasp Q at s′, for the push reward (compared with T_g).
+    grasp_q: f32,
+    /// The bootstrapped value: max over both heads, or the target network's double-Q value.
+    value: f32,
+}
+
 /// The networks with their optimisers and the method's constants.
 #[derive(Debug)]
 pub struct Trainer {
     policy: Policy,
+    /// A lagging copy of the Q-networks that values s′ (None: the recorded plain max).
+    target: Option<Policy>,
+    /// Weight of a successful grasp in the coordinator's cross-entropy.
+    coordinator_pos_weight: f64,
     dqn_optimizer: Optimizer,
     coordinator_optimizer: Optimizer,
     method: MethodConfig,
@@ -104,6 +125,11 @@ impl Trainer {
     pub fn new(config: &Config, side: i64, device: Device) -> Self {
         let policy = Policy::new(&config.network, side, device);
         let l = &config.learner;
+        let target = (l.target_network_every > 0).then(|| {
+            let target = Policy::new(&config.network, side, device);
+            copy_parameters(&policy, &target);
+            target
+        });
         let dqn_optimizer = Optimizer::new(
             policy.dqn_vars(),
             OptimizerSettings {
@@ -124,6 +150,8 @@ impl Trainer {
         );
         Trainer {
             policy,
+            target,
+            coordinator_pos_weight: 1.0,
             dqn_optimizer,
             coordinator_optimizer,
             method: config.method.clone(),
@@ -135,6 +163,25 @@ impl Trainer {
     /// The networks.
     pub fn policy(&self) -> &Policy {
         &self.policy
+    }
+
+    /// Balances the coordinator's classes from the counts of its examples so far
+    /// (`learner.coordinator_balanced`): a success weighs (failures + 1) / (successes + 1).
+    /// Unbalanced, with about one argmax grasp in ten succeeding, the coordinator learned
+    /// P(success) < 0.5 everywhere and the coordinator stage pushed at every action (measured:
+    /// the learning curve fell from 25 % to 0 % at the stage switch).
+    pub fn balance_coordinator(&mut self, successes: u64, examples: u64) {
+        let failures = examples.saturating_sub(successes);
+        self.coordinator_pos_weight = if self.learner.coordinator_balanced {
+            ((failures + 1) as f64 / (successes + 1) as f64).max(1.0)
+        } else {
+            1.0
+        };
+    }
+
+    /// The target network, when configured.
+    pub fn target(&self) -> Option<&Policy> {
+        self.target.as_ref()
     }
 
     /// The Q-networks' optimiser.
@@ -152,25 +199,70 @@ impl Trainer {
         &self.coordinator_optimizer
     }
 
-    /// Best (push, grasp) Q at each item's next state, from the configured source; `None`
-    /// for terminal items.
-    fn next_q(&self, items: &[TrainingItem]) -> Vec<Option<(f32, f32)>> {
-        match self.learner.next_q {
-            NextQSource::Recorded => items
+    /// What each item's TD target needs from its next state; `None` for terminal items.
+    fn next_values(&self, items: &[TrainingItem]) -> Vec<Option<NextValues>> {
+        let device = self.policy.device();
+        match (self.learner.next_q, &self.target) {
+            (NextQSource::Recorded, None) => items
                 .iter()
                 .map(|i| {
-                    (!i.meta.terminal)
-                        .then_some((i.meta.next_best_push_q, i.meta.next_best_grasp_q))
+                    (!i.meta.terminal).then_some(NextValues {
+                        grasp_q: i.meta.next_best_grasp_q,
+                        value: i.meta.next_best_push_q.max(i.meta.next_best_grasp_q),
+                    })
                 })
                 .collect(),
-            NextQSource::Recompute => {
-                let device = self.policy.device();
+            (NextQSource::Recorded, Some(target)) => {
+                // Double Q: the actor's argmax, the target network's value there.
+                let live_items: Vec<&TrainingItem> =
+                    items.iter().filter(|i| live(i).is_some()).collect();
+                let mut values = Vec::new();
+                if !live_items.is_empty() {
+                    let states: Vec<&Heightmaps> =
+                        live_items.iter().filter_map(|i| live(i)).collect();
+                    let x = states_tensor(&states, self.depth_scale_m, device);
+                    let rotations: Vec<i64> = live_items
+                        .iter()
+                        .map(|i| i.meta.next_argmax.rotation as i64)
+                        .collect();
+                    let maps = tch::no_grad(|| target.dqn().q_maps(&x, &rotations, false));
+                    let side = target.dqn().shape().side;
+                    let index: Vec<i64> = live_items
+                        .iter()
+                        .enumerate()
+                        .map(|(b, i)| {
+                            let a = &i.meta.next_argmax;
+                            ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side
+                                + a.col as i64
+                        })
+                        .collect();
+                    let picked = maps
+                        .flatten(0, -1)
+                        .index_select(0, &Tensor::from_slice(&index).to_device(device));
+                    values = Vec::try_from(picked.to_device(Device::Cpu)).expect("values");
+                }
+                let mut values = values.into_iter();
                 items
                     .iter()
                     .map(|i| {
-                        let next = i.next_state.as_ref().filter(|_| !i.meta.terminal)?;
-                        let s = states_tensor(&[next], self.depth_scale_m, device);
-                        Some(self.policy.dqn().best_q(&s, RECOMPUTE_CHUNK)[0])
+                        live(i).map(|_| NextValues {
+                            grasp_q: i.meta.next_best_grasp_q,
+                            value: values.next().expect("one value per live item"),
+                        })
+                    })
+                    .collect()
+            }
+            (NextQSource::Recompute, valuer) => {
+                let net = valuer.as_ref().unwrap_or(&self.policy);
+                items
+                    .iter()
+                    .map(|i| {
+                        let s = states_tensor(&[live(i)?], self.depth_scale_m, device);
+                        let (p, g) = net.dqn().best_q(&s, RECOMPUTE_CHUNK)[0];
+                        Some(NextValues {
+                            grasp_q: g,
+                            value: p.max(g),
+                        })
                     })
                     .collect()
             }
@@ -182,16 +274,16 @@ impl Trainer {
         assert!(!items.is_empty(), "an update needs items");
         let device = self.policy.device();
         let m = &self.method;
-        let next = self.next_q(items);
+        let next = self.next_values(items);
         let mut rewards = Vec::with_capacity(items.len());
         let mut targets = Vec::with_capacity(items.len());
         for (item, next) in items.iter().zip(&next) {
             // A terminal transition has no s′: its push reward cannot depend on one.
-            let next_grasp_q = next.map_or(f32::NEG_INFINITY, |(_, g)| g);
+            let next_grasp_q = next.map_or(f32::NEG_INFINITY, |n| n.grasp_q);
             let r = reward(&item.meta.outcome, next_grasp_q, t_g, m);
-            let best_next = next.map_or(0.0, |(p, g)| p.max(g));
+            let best_next = next.map_or(0.0, |n| n.value);
             rewards.push(r);
-            targets.push(td_target(r, best_next, next.is_none(), m.gamma));
+            targets.push(td_target(r, best_next, next.is_none(), m));
         }
 
         let states: Vec<&Heightmaps> = items.iter().map(|i| &i.state).collect();
@@ -222,6 +314,12 @@ impl Trainer {
         self.dqn_optimizer.zero_grad();
         loss.backward();
         self.dqn_optimizer.step();
+        let every = self.learner.target_network_every;
+        if let Some(target) = &self.target {
+            if every > 0 && self.dqn_optimizer.steps() % every == 0 {
+                copy_parameters(&self.policy, target);
+            }
+        }
 
         let q_values: Vec<f32> = Vec::try_from(q.detach().to_device(Device::Cpu)).expect("q");
         let priorities = items
@@ -230,22 +328,28 @@ impl Trainer {
             .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
             .collect();
         let coordinator_loss = self.coordinator_step(items);
+        let coordinator_examples = items
+            .iter()
+            .filter(|i| i.meta.action.primitive == PrimitiveKind::Grasp && !i.meta.action.explored)
+            .count() as u64;
         let coordinator_positives = items
             .iter()
             .filter(|i| {
-                matches!(
-                    i.meta.outcome,
-                    OutcomeFacts::Grasp {
-                        target_grasped: true,
-                        ..
-                    }
-                )
+                !i.meta.action.explored
+                    && matches!(
+                        i.meta.outcome,
+                        OutcomeFacts::Grasp {
+                            target_grasped: true,
+                            ..
+                        }
+                    )
             })
             .count() as u64;
         StepReport {
             loss: loss.double_value(&[]),
             coordinator_loss,
             coordinator_positives,
+            coordinator_examples,
             priorities,
             rewards,
             targets,
@@ -258,8 +362,10 @@ impl Trainer {
         let (features, labels): (Vec<_>, Vec<f32>) = items
             .iter()
             .filter_map(|i| match i.meta.outcome {
+                // Explored grasps did not go where the features' best grasp Q points.
                 OutcomeFacts::Grasp { target_grasped, .. }
-                    if i.meta.action.primitive == PrimitiveKind::Grasp =>
+                    if i.meta.action.primitive == PrimitiveKind::Grasp
+                        && !i.meta.action.explored =>
                 {
                     Some((i.meta.coordinator, if target_grasped { 1.0 } else { 0.0 }))
                 }
@@ -273,11 +379,32 @@ impl Trainer {
         let x = features_tensor(&features, device);
         let y = Tensor::from_slice(&labels).to_device(device);
         let logits = self.policy.coordinator().logits(&x);
-        let loss =
-            logits.binary_cross_entropy_with_logits::<Tensor>(&y, None, None, Reduction::Mean);
+        let pos_weight =
+            Tensor::from_slice(&[self.coordinator_pos_weight as f32]).to_device(device);
+        let loss = logits.binary_cross_entropy_with_logits::<Tensor>(
+            &y,
+            None,
+            Some(pos_weight),
+            Reduction::Mean,
+        );
         self.coordinator_optimizer.zero_grad();
         loss.backward();
         self.coordinator_optimizer.step();
         Some(loss.double_value(&[]))
     }
+}
+
+/// s′ of a non-terminal item.
+fn live(i: &TrainingItem) -> Option<&Heightmaps> {
+    i.next_state.as_ref().filter(|_| !i.meta.terminal)
+}
+
+/// Copies every parameter of `from` into `to` (same architecture).
+fn copy_parameters(from: &Policy, to: &Policy) {
+    let src = from.named_tensors();
+    tch::no_grad(|| {
+        for (name, mut dst) in to.named_tensors() {
+            dst.copy_(&src[&name]);
+        }
+    });
 }

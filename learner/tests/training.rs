@@ -31,7 +31,8 @@ fn trainer(config: &Config, seed: i64) -> Trainer {
 
 #[test]
 fn rewards_use_the_current_t_g_and_terminal_items_have_no_future_term() {
-    let config = Config::default();
+    let mut config = Config::default();
+    config.learner.target_network_every = 0; // the paper's plain recorded max
     let mut t = trainer(&config, 1);
     // Fixture pushes: occlusion 0.6 → 0.4 (a 0.2 drop).
     let mut push = item(0, false);
@@ -83,6 +84,7 @@ fn priorities_are_the_absolute_td_errors() {
 #[test]
 fn the_configured_learning_rate_reaches_the_optimiser() {
     let mut config = Config::default();
+    config.learner.optimizer = OptimizerKind::Sgd;
     config.learner.learning_rate = 0.0123;
     config.learner.momentum = 0.0;
     config.learner.weight_decay = 0.0;
@@ -141,6 +143,21 @@ fn the_coordinator_trains_on_grasps_only() {
     assert_eq!(t.step(&pushes, 0.5).coordinator_loss, None);
     let grasps = [item(1, true), item(3, false)];
     assert!(t.step(&grasps, 0.5).coordinator_loss.is_some());
+    // Item 3's grasp was placed by exploration (the fixture marks every third seed): its
+    // outcome says nothing about the argmax grasp the features describe.
+    let explored = item(3, false);
+    assert!(explored.meta.action.explored);
+    assert_eq!(t.step(&[explored], 0.5).coordinator_loss, None);
+
+    // Balanced: with 1 success in 10 grasps so far, a success weighs (9 + 1) / (1 + 1) = 5.
+    let success = item(1, true);
+    let mut plain = trainer(&config, 5);
+    let mut balanced = trainer(&config, 5);
+    balanced.balance_coordinator(1, 10);
+    let a = plain.step(std::slice::from_ref(&success), 0.5);
+    let b = balanced.step(std::slice::from_ref(&success), 0.5);
+    let (a, b) = (a.coordinator_loss.unwrap(), b.coordinator_loss.unwrap());
+    assert!((b - 5.0 * a).abs() < 1e-5 * b, "loss {b} is not 5 × {a}");
 }
 
 fn report(sequence: u64, push_q: f32) -> ActionReport {
@@ -169,6 +186,7 @@ fn resume_continues_counters_t_g_and_training_exactly() {
         updates: 1,
         weights_version: 3,
         coordinator_positives: 2,
+        coordinator_examples: 5,
     };
     let saved = checkpoint::save(dir.path(), &original, &progress, counters, 7, 3).unwrap();
     assert!(saved.ends_with("ckpt-0000000001"));
@@ -219,16 +237,29 @@ fn broken_or_mismatched_checkpoints_are_named() {
     );
 
     // Another optimiser.
-    let mut adam = config.clone();
-    adam.learner.optimizer = OptimizerKind::Adam;
-    let mut t3 = trainer(&adam, 9);
+    let mut sgd = config.clone();
+    sgd.learner.optimizer = OptimizerKind::Sgd;
+    let mut t3 = trainer(&sgd, 9);
     let e = checkpoint::load(&saved, &mut t3, &config.method)
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("optimizer Sgd in the checkpoint, Adam configured"),
+        e.contains("optimizer Adam in the checkpoint, Sgd configured"),
         "{e}"
     );
+
+    // Written without a target network, loaded by a learner that has one.
+    let mut plain = config.clone();
+    plain.learner.target_network_every = 0;
+    let other_dir = tempfile::tempdir().unwrap();
+    let t5 = trainer(&plain, 9);
+    let no_target =
+        checkpoint::save(other_dir.path(), &t5, &progress, Counters::default(), 0, 3).unwrap();
+    let mut t6 = trainer(&config, 9);
+    let e = checkpoint::load(&no_target, &mut t6, &config.method)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("lists no target.safetensors"), "{e}");
 
     // A truncated weights file.
     let policy = saved.join("policy.safetensors");
@@ -261,6 +292,7 @@ fn only_the_newest_checkpoints_are_kept() {
             updates,
             weights_version: updates,
             coordinator_positives: 0,
+            coordinator_examples: 0,
         };
         checkpoint::save(dir.path(), &t, &progress, c, 0, 2).unwrap();
     }
@@ -278,6 +310,7 @@ fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
     use opg_policy::input::states_tensor;
     let mut config = Config::default();
     config.learner.next_q = NextQSource::Recompute;
+    config.learner.target_network_every = 0;
     let mut t = trainer(&config, 11);
     let push = item(0, false);
     let next = states_tensor(
@@ -289,7 +322,8 @@ fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
     // T_g far above any Q: the push earns the reveal reward (0.6 → 0.4) only.
     let r = t.step(&[push, item(1, true)], 10.0);
     assert_eq!(r.rewards, vec![0.5, 1.0]);
-    let expected = 0.5 + 0.5 * best_push.max(best_grasp);
+    // The bootstrapped value is clamped to [0, 2] (max reward 1 / (1 − γ)).
+    let expected = 0.5 + 0.5 * best_push.max(best_grasp).clamp(0.0, 2.0);
     assert!(
         (r.targets[0] - expected).abs() < 1e-5,
         "{} vs {expected}",
@@ -299,4 +333,53 @@ fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
         r.targets[1], 1.0,
         "terminal: no future term, nothing recomputed"
     );
+}
+
+#[test]
+fn double_q_values_the_actors_argmax_with_the_target_network_which_lags() {
+    use opg_policy::input::states_tensor;
+    use opg_policy::net::head_index;
+    let mut config = Config::default();
+    config.learner.target_network_every = 3;
+    let mut t = trainer(&config, 12);
+    let tensors = |p: &opg_policy::Policy| p.named_tensors();
+    let same = |t: &Trainer| {
+        let (a, b) = (tensors(t.policy()), tensors(t.target().unwrap()));
+        a.iter().all(|(n, x)| x.equal(&b[n]))
+    };
+    assert!(same(&t), "the target network starts as a copy");
+
+    // A push with the actor's next-state argmax at grasp head, rotation 5, pixel (7, 9).
+    let mut push = item(0, false);
+    push.meta.next_argmax.primitive = PrimitiveKind::Grasp;
+    push.meta.next_argmax.rotation = 5;
+    push.meta.next_argmax.row = 7;
+    push.meta.next_argmax.col = 9;
+    let next = states_tensor(
+        &[push.next_state.as_ref().unwrap()],
+        config.network.depth_scale_m,
+        Device::Cpu,
+    );
+    let value_at_argmax = |t: &Trainer| {
+        let maps = tch::no_grad(|| t.target().unwrap().dqn().q_maps(&next, &[5], false));
+        maps.double_value(&[0, head_index(PrimitiveKind::Grasp), 7, 9]) as f32
+    };
+    // T_g far above the recorded grasp Q: the reveal reward (0.6 → 0.4) only.
+    let r = t.step(&[push.clone(), item(1, true)], 10.0);
+    let expected = 0.5 + 0.5 * value_at_argmax(&t).clamp(0.0, 2.0);
+    assert!(
+        (r.targets[0] - expected).abs() < 1e-5,
+        "{} vs {expected}",
+        r.targets[0]
+    );
+    assert_eq!(r.targets[1], 1.0, "terminal: no future term");
+    // Not the recorded plain max.
+    assert_ne!(r.targets[0], 0.5 + 0.5 * 0.6);
+
+    // The target lags: still the initial copy after two updates, synced at the third.
+    assert!(!same(&t), "the online network moved, the target did not");
+    t.step(&[push.clone()], 10.0);
+    assert!(!same(&t));
+    t.step(&[push], 10.0);
+    assert!(same(&t), "synced after target_network_every updates");
 }

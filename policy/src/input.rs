@@ -6,6 +6,8 @@ use tch::{Device, Kind, Tensor};
 
 /// Planes per state.
 pub const INPUT_CHANNELS: i64 = 5;
+/// Index of the amodal-mask plane A.
+pub const MASK_PLANE: i64 = 4;
 /// ImageNet colour statistics (torchvision's), applied to colour in [0, 1].
 pub const IMAGENET_MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// See [`IMAGENET_MEAN`].

@@ -19,7 +19,7 @@ use tch::nn::{self, ModuleT};
 use tch::Tensor;
 
 use crate::densenet::{self, DenseNetFeatures};
-use crate::input::INPUT_CHANNELS;
+use crate::input::{INPUT_CHANNELS, MASK_PLANE};
 use crate::rotation::{self, Direction};
 
 /// Output channel of a primitive's Q map.
@@ -125,6 +125,8 @@ pub struct QNetwork {
     trunk: Trunk,
     push_head: Head,
     grasp_head: Head,
+    /// The mask plane, pooled to the trunk's stride, joins the heads' input.
+    mask_to_heads: bool,
     shape: NetShape,
 }
 
@@ -157,11 +159,13 @@ impl QNetwork {
             ),
         };
         let h = cfg.head_channels as i64;
+        let head_in = trunk_out + cfg.mask_to_heads as i64;
         QNetwork {
             input_layers,
             trunk,
-            push_head: Head::new(p / "push_head", trunk_out, h),
-            grasp_head: Head::new(p / "grasp_head", trunk_out, h),
+            push_head: Head::new(p / "push_head", head_in, h),
+            grasp_head: Head::new(p / "grasp_head", head_in, h),
+            mask_to_heads: cfg.mask_to_heads,
             shape: NetShape {
                 side,
                 padded: rotation::padded_side(side, stride),
@@ -181,10 +185,23 @@ impl QNetwork {
     pub fn forward_canonical(&self, x: &Tensor, train: bool) -> Tensor {
         let mut y = self.input_layers[0].forward_t(x, train);
         y = self.input_layers[1].forward_t(&y, train);
-        let features = match &self.trunk {
+        let mut features = match &self.trunk {
             Trunk::Light(layers) => layers.iter().fold(y, |y, l| l.forward_t(&y, train)),
             Trunk::DenseNet(d) => d.forward_t(&y, train),
         };
+        if self.mask_to_heads {
+            // The fraction of each output cell's footprint the target covers.
+            let s = self.shape.stride;
+            let mask = x.narrow(1, MASK_PLANE, 1).avg_pool2d(
+                [s, s],
+                [s, s],
+                [0, 0],
+                false,
+                true,
+                None::<i64>,
+            );
+            features = Tensor::cat(&[features, mask], 1);
+        }
         Tensor::cat(
             &[
                 self.push_head.forward_t(&features, train),

@@ -36,6 +36,9 @@ pub struct Architecture {
     pub side: i64,
     /// Depth input scale.
     pub depth_scale_m: f32,
+    /// The mask plane joins the heads' input (files from before the option have none).
+    #[serde(default)]
+    pub mask_to_heads: bool,
 }
 
 impl Architecture {
@@ -48,6 +51,7 @@ impl Architecture {
             rotations: cfg.rotations,
             side,
             depth_scale_m: cfg.depth_scale_m,
+            mask_to_heads: cfg.mask_to_heads,
         }
     }
 }
@@ -240,6 +244,11 @@ fn describe_difference(a: &Architecture, b: &Architecture) -> (String, String) {
             "depth_scale_m",
             a.depth_scale_m.to_string(),
             b.depth_scale_m.to_string(),
+        ),
+        (
+            "mask_to_heads",
+            a.mask_to_heads.to_string(),
+            b.mask_to_heads.to_string(),
         ),
     ];
     fields
