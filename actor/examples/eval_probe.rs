@@ -1,0 +1,46 @@
+//! Diagnostic: the learning curve's random-15 protocol on a policy file, with the decision
+//! context given on the command line, printing each trial's grasps and pushes.
+//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`
+use opg_actor::evaluate::{self, Protocol, TrialTarget};
+use opg_common::config::Config;
+use opg_common::learner_protocol::Stage;
+use opg_policy::Policy;
+use tch::Device;
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let usage = "usage: eval_probe POLICY T_G READY(0|1) [TRIALS]";
+    let path = args.get(1).expect(usage);
+    let t_g: f32 = args.get(2).expect(usage).parse()?;
+    let ready = args.get(3).expect(usage) == "1";
+    let trials: u32 = args.get(4).map_or(Ok(20), |s| s.parse())?;
+    let config = Config::default();
+    let policy = Policy::new(
+        &config.network,
+        config.sim.heightmap_side() as i64,
+        Device::Cpu,
+    );
+    policy.load_file(std::path::Path::new(path))?;
+    let e = &config.eval;
+    let protocol = Protocol {
+        objects: e.objects,
+        target: TrialTarget::Random,
+        max_actions: e.max_actions,
+        max_consecutive_failures: e.max_consecutive_failures,
+        trials,
+        seed: e.seed,
+    };
+    let context = evaluate::greedy_context(Stage::Coordinator, ready, t_g);
+    let summary = evaluate::run(&config, &policy, context, &protocol)?;
+    for r in &summary.results {
+        println!(
+            "trial {:2}: success {} grasps {} pushes {} occlusion {:.2}",
+            r.trial, r.success, r.grasps, r.pushes, r.initial_occlusion
+        );
+    }
+    println!(
+        "success {:.2} mean attempts {:.2}",
+        summary.success_rate, summary.mean_attempts
+    );
+    Ok(())
+}
