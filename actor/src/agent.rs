@@ -23,7 +23,7 @@ use opg_replay::client::ReplayAdder;
 use serde::Serialize;
 use tch::Tensor;
 
-use crate::decide::{argmax_both_heads, best_qs, choose, explore_grasp, Choice, DecisionContext};
+use crate::decide::{best_qs, choose, explore_grasp, next_state_best, Choice, DecisionContext};
 use crate::episode::{AttemptEnd, Episodes};
 use crate::metrics::ActorMetrics;
 use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
@@ -309,13 +309,15 @@ pub fn run(
         } else {
             None
         };
-        let (next_push, next_grasp) = next.as_ref().map_or((0.0, 0.0), |d| best_qs(&d.q));
+        // A terminal transition records zeros: nothing reads them.
+        let next_best = next.as_ref().map(|d| next_state_best(&d.q));
+        let (next_push, next_grasp) = next_best.map_or((0.0, 0.0), |b| (b.push_q, b.grasp_q));
         let cell = row as usize * side as usize + col as usize;
         let decision_inside = decision.masks.amodal_heightmap.bits[cell];
         let facts = match kind {
             PrimitiveKind::Grasp => OutcomeFacts::Grasp {
                 target_grasped: grasped_target,
-                inside_amodal: decision.masks.amodal_heightmap.bits[cell],
+                inside_amodal: decision_inside,
             },
             PrimitiveKind::Push => OutcomeFacts::Push {
                 occlusion_before: occlusion,
@@ -343,7 +345,7 @@ pub fn run(
             predicted_q,
             next_best_push_q: next_push,
             next_best_grasp_q: next_grasp,
-            next_argmax: next.as_ref().map_or(
+            next_argmax: next_best.map_or(
                 ActionRecord {
                     primitive: PrimitiveKind::Grasp,
                     rotation: 0,
@@ -351,7 +353,7 @@ pub fn run(
                     col: 0,
                     explored: false,
                 },
-                |d| argmax_both_heads(&d.q),
+                |b| b.argmax,
             ),
             outcome: facts,
             coordinator: features,

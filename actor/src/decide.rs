@@ -65,9 +65,20 @@ pub fn greedy_primitive(best_grasp_q: f32, t_g: f32) -> PrimitiveKind {
     }
 }
 
-/// The argmax over both heads of `q` (`[R, 2, S, S]`) as an action record: where the learner's
-/// double-Q target evaluates the next state.
-pub fn argmax_both_heads(q: &Tensor) -> opg_common::wire::ActionRecord {
+/// What a transition records about its next state's maps `q` (`[R, 2, S, S]`), from one
+/// argmax per head.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NextStateBest {
+    /// Best push Q.
+    pub push_q: f32,
+    /// Best grasp Q.
+    pub grasp_q: f32,
+    /// The argmax over both heads: where the learner's double-Q target values the next state.
+    pub argmax: opg_common::wire::ActionRecord,
+}
+
+/// Best Q of each head and the argmax over both heads of `q`.
+pub fn next_state_best(q: &Tensor) -> NextStateBest {
     let push = best_action(q, PrimitiveKind::Push);
     let grasp = best_action(q, PrimitiveKind::Grasp);
     let (primitive, (rotation, row, col, _)) = if grasp.3 >= push.3 {
@@ -75,12 +86,16 @@ pub fn argmax_both_heads(q: &Tensor) -> opg_common::wire::ActionRecord {
     } else {
         (PrimitiveKind::Push, push)
     };
-    opg_common::wire::ActionRecord {
-        primitive,
-        rotation: rotation as u8,
-        row: row as u16,
-        col: col as u16,
-        explored: false,
+    NextStateBest {
+        push_q: push.3,
+        grasp_q: grasp.3,
+        argmax: opg_common::wire::ActionRecord {
+            primitive,
+            rotation: rotation as u8,
+            row: row as u16,
+            col: col as u16,
+            explored: false,
+        },
     }
 }
 

@@ -12,7 +12,9 @@
 
 use opg_common::config::{Config, LearnerConfig, MethodConfig, NextQSource};
 use opg_common::replay_protocol::Batch;
-use opg_common::wire::{self, Heightmaps, OutcomeFacts, PrimitiveKind, TransitionMeta};
+use opg_common::wire::{
+    self, ActionRecord, Heightmaps, OutcomeFacts, PrimitiveKind, TransitionMeta,
+};
 use opg_policy::coordinator::features_tensor;
 use opg_policy::input::states_tensor;
 use opg_policy::net::head_index;
@@ -226,19 +228,7 @@ impl Trainer {
                         .map(|i| i.meta.next_argmax.rotation as i64)
                         .collect();
                     let maps = tch::no_grad(|| target.dqn().q_maps(&x, &rotations, false));
-                    let side = target.dqn().shape().side;
-                    let index: Vec<i64> = live_items
-                        .iter()
-                        .enumerate()
-                        .map(|(b, i)| {
-                            let a = &i.meta.next_argmax;
-                            ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side
-                                + a.col as i64
-                        })
-                        .collect();
-                    let picked = maps
-                        .flatten(0, -1)
-                        .index_select(0, &Tensor::from_slice(&index).to_device(device));
+                    let picked = q_at(&maps, live_items.iter().map(|i| &i.meta.next_argmax));
                     values = Vec::try_from(picked.to_device(Device::Cpu)).expect("values");
                 }
                 let mut values = values.into_iter();
@@ -293,19 +283,7 @@ impl Trainer {
             .map(|i| i.meta.action.rotation as i64)
             .collect();
         let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [B, 2, S, S]
-        let side = self.policy.dqn().shape().side;
-        let flat_index: Vec<i64> = items
-            .iter()
-            .enumerate()
-            .map(|(b, i)| {
-                let a = &i.meta.action;
-                ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side
-                    + a.col as i64
-            })
-            .collect();
-        let q = q_maps
-            .flatten(0, -1)
-            .index_select(0, &Tensor::from_slice(&flat_index).to_device(device));
+        let q = q_at(&q_maps, items.iter().map(|i| &i.meta.action));
         let y = Tensor::from_slice(&targets).to_device(device);
         let w = Tensor::from_slice(&items.iter().map(|i| i.weight).collect::<Vec<_>>())
             .to_device(device);
@@ -392,6 +370,20 @@ impl Trainer {
         self.coordinator_optimizer.step();
         Some(loss.double_value(&[]))
     }
+}
+
+/// Item b's Q at `actions[b]` (head, row, column) in `[B, 2, S, S]` maps: `[B]`, with the
+/// maps' gradient.
+fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a ActionRecord>) -> Tensor {
+    let side = maps.size()[3];
+    let index: Vec<i64> = actions
+        .enumerate()
+        .map(|(b, a)| {
+            ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side + a.col as i64
+        })
+        .collect();
+    maps.flatten(0, -1)
+        .index_select(0, &Tensor::from_slice(&index).to_device(maps.device()))
 }
 
 /// s′ of a non-terminal item.
