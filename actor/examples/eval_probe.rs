@@ -1,6 +1,7 @@
 //! Diagnostic: the learning curve's random-15 protocol on a policy file, with the decision
 //! context given on the command line, printing each trial's grasps and pushes.
-//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`
+//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`;
+//! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
 use opg_actor::evaluate::{self, Protocol, TrialTarget};
 use opg_common::config::Config;
 use opg_common::learner_protocol::Stage;
@@ -14,7 +15,10 @@ fn main() -> anyhow::Result<()> {
     let t_g: f32 = args.get(2).expect(usage).parse()?;
     let ready = args.get(3).expect(usage) == "1";
     let trials: u32 = args.get(4).map_or(Ok(20), |s| s.parse())?;
-    let config = Config::default();
+    let config = match std::env::var("OPG_CONFIG") {
+        Ok(file) => Config::from_file(std::path::Path::new(&file))?,
+        Err(_) => Config::default(),
+    };
     let policy = Policy::new(
         &config.network,
         config.sim.heightmap_side() as i64,

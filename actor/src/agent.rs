@@ -18,6 +18,7 @@ use opg_common::wire::{
 };
 use opg_policy::broadcast::{ActionReporter, PolicyListener};
 use opg_policy::input::states_tensor;
+use opg_policy::net::grasps_inside_mask;
 use opg_policy::Policy;
 use opg_replay::client::ReplayAdder;
 use serde::Serialize;
@@ -85,13 +86,14 @@ struct Decision {
     q: Tensor,
 }
 
-/// Observes the scene for `target` and infers its Q maps, booking render and inference time.
+/// Observes the scene for `target` and infers its Q maps (grasps restricted to the target's
+/// mask under `method.grasp_inside_mask`), booking render and inference time.
 fn observe(
     sim: &crate::sim::Simulator,
     perception: &Perception,
     target: usize,
     policy: &Policy,
-    depth_scale_m: f32,
+    config: &Config,
     metrics: &ActorMetrics,
 ) -> anyhow::Result<Decision> {
     let t = Instant::now();
@@ -100,9 +102,11 @@ fn observe(
     let state = obs.wire_heightmaps(Some(&masks));
     metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
     let t = Instant::now();
-    let q = policy
-        .dqn()
-        .infer(&states_tensor(&[&state], depth_scale_m, policy.device()));
+    let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
+    let mut q = policy.dqn().infer(&x);
+    if config.method.grasp_inside_mask {
+        q = grasps_inside_mask(&q, &x);
+    }
     metrics
         .seconds("inference")
         .inc_by(t.elapsed().as_secs_f64());
@@ -193,7 +197,6 @@ pub fn run(
     let t = Instant::now();
     let mut episodes = Episodes::new(config, options.actor_id, &control, &perception)?;
     metrics.seconds("sim").inc_by(t.elapsed().as_secs_f64());
-    let depth = config.network.depth_scale_m;
     let m = &config.method;
     let mut summary = ActorSummary {
         actions: 0,
@@ -235,7 +238,14 @@ pub fn run(
         let target = episodes.target;
         let decision = match cached.take() {
             Some((d, v)) if v == version && d.masks.index == target => d,
-            _ => observe(&episodes.sim, &perception, target, &policy, depth, &metrics)?,
+            _ => observe(
+                &episodes.sim,
+                &perception,
+                target,
+                &policy,
+                config,
+                &metrics,
+            )?,
         };
 
         // Action type, then the argmax of that head.
@@ -303,7 +313,7 @@ pub fn run(
                 &perception,
                 target,
                 &policy,
-                depth,
+                config,
                 &metrics,
             )?)
         } else {

@@ -9,6 +9,7 @@ use opg_common::coordinator::coordinator_features;
 use opg_common::learner_protocol::Stage;
 use opg_common::wire::PrimitiveKind;
 use opg_policy::input::states_tensor;
+use opg_policy::net::grasps_inside_mask;
 use opg_policy::Policy;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -134,11 +135,11 @@ pub fn trial(
         let obs = perception.observe(&sim);
         let masks = perception.masks(&sim, &obs, target)?;
         let state = obs.wire_heightmaps(Some(&masks));
-        let q = policy.dqn().infer(&states_tensor(
-            &[&state],
-            config.network.depth_scale_m,
-            policy.device(),
-        ));
+        let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
+        let mut q = policy.dqn().infer(&x);
+        if config.method.grasp_inside_mask {
+            q = grasps_inside_mask(&q, &x);
+        }
         let (best_push, best_grasp) = best_qs(&q);
         let features = coordinator_features(
             &masks.amodal_heightmap.bits,

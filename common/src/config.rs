@@ -47,6 +47,14 @@ pub struct Config {
 pub struct MethodConfig {
     /// Discount γ of the TD target. Paper: 0.5.
     pub gamma: f32,
+    /// Discount of a grasp's TD target (a push's uses `gamma`). The paper's is γ = 0.5 for
+    /// both. Default 0: a grasp is valued by its own outcome. With γ = 0.5 a failed grasp
+    /// inside the mask leaves the scene as it was, and its target 0.25 + γ·V(s′) — V(s′) the
+    /// best push, ≈ 1.5, since a push earns 1 whenever the next best grasp Q beats its own
+    /// running mean T_g — equals a successful grasp's 1: the grasp head could not tell success
+    /// from failure (measured: T_g 1.2–1.5, argmax grasps retrieving one time in four, and a
+    /// greedy policy repeating a failed grasp on unoccluded targets).
+    pub grasp_gamma: f32,
     /// Smoothing β of the adaptive push threshold: T_g ← β·T_g + (1 − β)·Q_g. Paper: 0.95.
     pub t_g_beta: f32,
     /// T_g before the first push (the paper leaves it open). Default 0.5.
@@ -66,12 +74,20 @@ pub struct MethodConfig {
     /// A strip cell higher than this above the table is occupied by another object, m.
     /// Default 0.005.
     pub occupied_height_m: f32,
+    /// The best grasp — the argmax an actor executes, the next state's best grasp Q that the
+    /// push reward, T_g and the TD target read — is taken over the cells of the target's
+    /// amodal mask only (when the mask has any). Not the paper's, which takes it over the whole
+    /// map and teaches the location with the 0.25 inside-the-mask reward. Default true:
+    /// measured over a one-hour run, 51 % of the argmax grasps landed outside the mask or on
+    /// another block, and a greedy policy that grasps elsewhere cannot retrieve the target.
+    pub grasp_inside_mask: bool,
 }
 
 impl Default for MethodConfig {
     fn default() -> Self {
         Self {
             gamma: 0.5,
+            grasp_gamma: 0.0,
             t_g_beta: 0.95,
             t_g_initial: 0.5,
             reward_grasp_target: 1.0,
@@ -81,6 +97,7 @@ impl Default for MethodConfig {
             occlusion_drop: 0.1,
             boundary_strip_px: 10,
             occupied_height_m: 0.005,
+            grasp_inside_mask: true,
         }
     }
 }
@@ -89,7 +106,8 @@ impl Default for MethodConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TrunkKind {
-    /// A small stride-8 convolutional stack sized for CPU runs (the default profile).
+    /// A small convolutional stack sized for CPU runs (the default profile): stride 16, or 8
+    /// with `network.light_decoder`.
     Light,
     /// DenseNet-121 features (the paper's), ImageNet weights from `network.pretrained`.
     Densenet121,
@@ -121,6 +139,15 @@ pub struct NetworkConfig {
     /// and the grasp head put its maximum on other graspable blocks (measured: 64 % of argmax
     /// grasps outside the target's mask after 1,000 updates).
     pub mask_to_heads: bool,
+    /// Light trunk only: a decoder step brings the heads to stride 8 — the stride-16 output
+    /// upsampled ×2 beside the stride-8 layer's (a skip), fused by a 1×1 convolution to that
+    /// layer's channels. Not the paper's (DenseNet, stride 32). Default true: the upsampled Q
+    /// maps are bilinear, so their maxima sit on the coarse grid, every 16 cells = 3.2 cm at
+    /// stride 16 — coarser than the 2.5–5 cm blocks. Measured, 12-minute runs with grasps
+    /// inside the mask: training success (last 100 attempts) at 500 iterations 65 % at stride
+    /// 16, 78 % at stride 8; random-15 at 500 iterations 30 % and 50 % (20 trials); at the cost
+    /// of 3.2 → 2.4 actions/s.
+    pub light_decoder: bool,
 }
 
 impl Default for NetworkConfig {
@@ -134,6 +161,7 @@ impl Default for NetworkConfig {
             coordinator_hidden: 64,
             depth_scale_m: 0.1,
             mask_to_heads: true,
+            light_decoder: true,
         }
     }
 }
@@ -197,6 +225,13 @@ pub struct LearnerConfig {
     /// means "better than the average grasp state" rather than "succeeds more often than not"
     /// while grasps mostly fail. Default true; false: the paper's plain cross-entropy.
     pub coordinator_balanced: bool,
+    /// Each grasp in a batch also trains its twin turned 180° (rotation k + R/2 at the same
+    /// cell, same target): for a parallel-jaw gripper the same physical grasp, which the
+    /// network sees as a different input. Not the paper's. Default true: at the centroid of a
+    /// random-15 target only 1–3 of 8 distinct rotations retrieve it (measured over 20
+    /// scenes: 44 of 160), so the rotation is most of what the grasp head must learn, and each
+    /// grasp then teaches both of its rotations.
+    pub grasp_twins: bool,
     /// Updates between weight broadcasts (K). Default 10.
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown. Default 500.
@@ -226,6 +261,7 @@ impl Default for LearnerConfig {
             coordinator_learning_rate: 1e-3,
             coordinator_min_positives: 20,
             coordinator_balanced: true,
+            grasp_twins: true,
             broadcast_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,
@@ -926,7 +962,11 @@ impl Config {
         v.positive("sim.grasp.lift_speed", g.lift_speed);
         v.non_negative("sim.grasp.hold_seconds", g.hold_seconds);
         let m = &self.method;
-        for (name, value) in [("method.gamma", m.gamma), ("method.t_g_beta", m.t_g_beta)] {
+        for (name, value) in [
+            ("method.gamma", m.gamma),
+            ("method.grasp_gamma", m.grasp_gamma),
+            ("method.t_g_beta", m.t_g_beta),
+        ] {
             if !(value.is_finite() && (0.0..1.0).contains(&value)) {
                 v.fail(name, "must be in [0, 1)");
             }

@@ -5,7 +5,7 @@
 //! actor saw.
 
 use opg_common::config::MethodConfig;
-use opg_common::wire::OutcomeFacts;
+use opg_common::wire::{OutcomeFacts, PrimitiveKind};
 
 /// The reward of a transition.
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
@@ -82,19 +82,30 @@ pub fn value_ceiling(m: &MethodConfig) -> f32 {
     ]
     .into_iter()
     .fold(0.0f32, f32::max);
-    r_max / (1.0 - m.gamma)
+    r_max / (1.0 - m.gamma.max(m.grasp_gamma))
 }
 
-/// The TD target R + γ · max over both heads of Q(s′); no future term when the target was
-/// grasped (terminal). The bootstrapped max is clamped to [0, [`value_ceiling`]]: no true value
+/// The TD target R + γ · max over both heads of Q(s′), γ the primitive's discount (`gamma`
+/// for a push, `grasp_gamma` for a grasp); no future term when the target was grasped
+/// (terminal). The bootstrapped max is clamped to [0, [`value_ceiling`]]: no true value
 /// lies outside it, and a max over 16 × 224² cells of which only executed ones are ever
 /// trained overestimates — measured without the clamp: T_g, an average of that max, reached
 /// 2.7 within 360 updates, above the ceiling of 2, and every target bootstraps from it.
-pub fn td_target(reward: f32, next_best_q: f32, terminal: bool, m: &MethodConfig) -> f32 {
+pub fn td_target(
+    reward: f32,
+    next_best_q: f32,
+    terminal: bool,
+    primitive: PrimitiveKind,
+    m: &MethodConfig,
+) -> f32 {
+    let gamma = match primitive {
+        PrimitiveKind::Push => m.gamma,
+        PrimitiveKind::Grasp => m.grasp_gamma,
+    };
     if terminal {
         reward
     } else {
-        reward + m.gamma * next_best_q.clamp(0.0, value_ceiling(m))
+        reward + gamma * next_best_q.clamp(0.0, value_ceiling(m))
     }
 }
 
@@ -155,20 +166,39 @@ mod tests {
         assert_eq!(GraspThreshold::with_value(&m(), 0.3).value(), 0.3);
     }
 
+    const PUSH: PrimitiveKind = PrimitiveKind::Push;
+    const GRASP: PrimitiveKind = PrimitiveKind::Grasp;
+
     #[test]
     fn terminal_transitions_carry_no_future_term() {
-        assert_eq!(td_target(1.0, 5.0, true, &m()), 1.0);
-        assert_eq!(td_target(0.25, 0.8, false, &m()), 0.65);
+        assert_eq!(td_target(1.0, 5.0, true, GRASP, &m()), 1.0);
+        assert_eq!(td_target(0.5, 5.0, true, PUSH, &m()), 0.5);
+        assert_eq!(td_target(0.25, 0.8, false, PUSH, &m()), 0.65);
         let no_future = MethodConfig { gamma: 0.0, ..m() };
-        assert_eq!(td_target(0.0, 0.8, false, &no_future), 0.0);
+        assert_eq!(td_target(0.0, 0.8, false, PUSH, &no_future), 0.0);
+    }
+
+    #[test]
+    fn a_failed_grasp_is_worth_its_own_reward_and_less_than_a_success() {
+        // Default grasp_gamma 0: whatever the next state is worth.
+        assert_eq!(td_target(0.25, 1.5, false, GRASP, &m()), 0.25);
+        assert_eq!(td_target(0.0, 2.0, false, GRASP, &m()), 0.0);
+        assert!(td_target(0.25, 2.0, false, GRASP, &m()) < td_target(1.0, 0.0, true, GRASP, &m()));
+        // The paper's single γ: a failed grasp before a good push is worth a success.
+        let paper = MethodConfig {
+            grasp_gamma: 0.5,
+            ..m()
+        };
+        assert_eq!(td_target(0.25, 1.5, false, GRASP, &paper), 1.0);
+        assert_eq!(td_target(0.25, 1.5, false, PUSH, &m()), 1.0);
     }
 
     #[test]
     fn the_bootstrapped_value_is_clamped_to_what_any_policy_can_earn() {
         assert_eq!(value_ceiling(&m()), 2.0, "max reward 1 / (1 − 0.5)");
         // 0.5 + 0.5 · min(2.7, 2) and 0.25 + 0.5 · max(−0.4, 0).
-        assert_eq!(td_target(0.5, 2.7, false, &m()), 1.5);
-        assert_eq!(td_target(0.25, -0.4, false, &m()), 0.25);
+        assert_eq!(td_target(0.5, 2.7, false, PUSH, &m()), 1.5);
+        assert_eq!(td_target(0.25, -0.4, false, PUSH, &m()), 0.25);
         let bigger = MethodConfig {
             reward_push_reveals: 3.0,
             gamma: 0.75,

@@ -244,11 +244,12 @@ impl Trainer {
             }
             (NextQSource::Recompute, valuer) => {
                 let net = valuer.as_ref().unwrap_or(&self.policy);
+                let grasp_inside_mask = self.method.grasp_inside_mask;
                 items
                     .iter()
                     .map(|i| {
                         let s = states_tensor(&[live(i)?], self.depth_scale_m, device);
-                        let (p, g) = net.dqn().best_q(&s, RECOMPUTE_CHUNK)[0];
+                        let (p, g) = net.dqn().best_q(&s, RECOMPUTE_CHUNK, grasp_inside_mask)[0];
                         Some(NextValues {
                             grasp_q: g,
                             value: p.max(g),
@@ -273,22 +274,26 @@ impl Trainer {
             let r = reward(&item.meta.outcome, next_grasp_q, t_g, m);
             let best_next = next.map_or(0.0, |n| n.value);
             rewards.push(r);
-            targets.push(td_target(r, best_next, next.is_none(), m));
+            let primitive = item.meta.action.primitive;
+            targets.push(td_target(r, best_next, next.is_none(), primitive, m));
         }
 
-        let states: Vec<&Heightmaps> = items.iter().map(|i| &i.state).collect();
+        let executed: Vec<ActionRecord> = items.iter().map(|i| i.meta.action).collect();
+        let rotations = self.policy.dqn().shape().rotations as u8;
+        let (actions, source) = training_rows(&executed, rotations, self.learner.grasp_twins);
+        let states: Vec<&Heightmaps> = source.iter().map(|&b| &items[b].state).collect();
         let x = states_tensor(&states, self.depth_scale_m, device);
-        let rotations: Vec<i64> = items
-            .iter()
-            .map(|i| i.meta.action.rotation as i64)
-            .collect();
-        let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [B, 2, S, S]
-        let q = q_at(&q_maps, items.iter().map(|i| &i.meta.action));
-        let y = Tensor::from_slice(&targets).to_device(device);
-        let w = Tensor::from_slice(&items.iter().map(|i| i.weight).collect::<Vec<_>>())
+        let rotations: Vec<i64> = actions.iter().map(|a| a.rotation as i64).collect();
+        let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [rows, 2, S, S]
+        let q_rows = q_at(&q_maps, actions.iter());
+        let y = Tensor::from_slice(&source.iter().map(|&b| targets[b]).collect::<Vec<_>>())
             .to_device(device);
-        let per_item = q.huber_loss(&y, Reduction::None, self.learner.huber_delta);
-        let loss = (&per_item * &w).mean(Kind::Float);
+        let w = Tensor::from_slice(&source.iter().map(|&b| items[b].weight).collect::<Vec<_>>())
+            .to_device(device);
+        let per_row = q_rows.huber_loss(&y, Reduction::None, self.learner.huber_delta);
+        let loss = (&per_row * &w).mean(Kind::Float);
+        // Priorities and the report: the executed actions.
+        let q = q_rows.narrow(0, 0, items.len() as i64);
         self.dqn_optimizer.zero_grad();
         loss.backward();
         self.dqn_optimizer.step();
@@ -384,6 +389,30 @@ fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a ActionRecord>) -> T
         .collect();
     maps.flatten(0, -1)
         .index_select(0, &Tensor::from_slice(&index).to_device(maps.device()))
+}
+
+/// The rows an update trains: every executed action, then with `twins` each grasp's twin
+/// turned 180° (rotation k + R/2 mod R, same cell: the same physical grasp for a parallel-jaw
+/// gripper; `learner.grasp_twins`). Returns the rows and, per row, the index of the action it
+/// comes from (whose target and weight it takes).
+pub fn training_rows(
+    executed: &[ActionRecord],
+    rotations: u8,
+    twins: bool,
+) -> (Vec<ActionRecord>, Vec<usize>) {
+    let mut rows = executed.to_vec();
+    let mut source: Vec<usize> = (0..executed.len()).collect();
+    if twins {
+        for (b, a) in executed.iter().enumerate() {
+            if a.primitive == PrimitiveKind::Grasp {
+                let rotation =
+                    ((a.rotation as u16 + rotations as u16 / 2) % rotations as u16) as u8;
+                rows.push(ActionRecord { rotation, ..*a });
+                source.push(b);
+            }
+        }
+    }
+    (rows, source)
 }
 
 /// s′ of a non-terminal item.

@@ -55,8 +55,17 @@ fn rewards_use_the_current_t_g_and_terminal_items_have_no_future_term() {
     // T_g 0.5: the push's next grasp Q 0.6 exceeds it → 1.
     let r: StepReport = t.step(&items, 0.5);
     assert_eq!(r.rewards, vec![1.0, 1.0, 0.25, 0.0]);
-    // γ = 0.5, max over both heads of Q(s′) = 0.6; the grasped target has no future term.
-    assert_eq!(r.targets, vec![1.3, 1.0, 0.55, 0.3]);
+    // Push: γ = 0.5, max over both heads of Q(s′) = 0.6. Grasps: grasp_gamma = 0, their own
+    // reward (the grasped target has no future term in any case).
+    assert_eq!(r.targets, vec![1.3, 1.0, 0.25, 0.0]);
+    let mut paper = config.clone();
+    paper.method.grasp_gamma = 0.5;
+    let r = trainer(&paper, 1).step(&items, 0.5);
+    assert_eq!(
+        r.targets,
+        vec![1.3, 1.0, 0.55, 0.3],
+        "one γ for both primitives"
+    );
     // T_g 0.7: the push only revealed (0.2 ≥ 0.1) → 0.5.
     push.meta.next_best_push_q = 0.2;
     push.meta.next_best_grasp_q = 0.6;
@@ -318,7 +327,10 @@ fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
         config.network.depth_scale_m,
         Device::Cpu,
     );
-    let (best_push, best_grasp) = t.policy().dqn().best_q(&next, 16)[0];
+    let (best_push, best_grasp) =
+        t.policy()
+            .dqn()
+            .best_q(&next, 16, config.method.grasp_inside_mask)[0];
     // T_g far above any Q: the push earns the reveal reward (0.6 → 0.4) only.
     let r = t.step(&[push, item(1, true)], 10.0);
     assert_eq!(r.rewards, vec![0.5, 1.0]);
@@ -382,4 +394,47 @@ fn double_q_values_the_actors_argmax_with_the_target_network_which_lags() {
     assert!(!same(&t));
     t.step(&[push], 10.0);
     assert!(same(&t), "synced after target_network_every updates");
+}
+
+#[test]
+fn each_grasp_also_trains_its_twin_turned_half_a_turn() {
+    use opg_common::wire::ActionRecord;
+    use opg_learner::trainer::training_rows;
+    let action = |primitive, rotation, row, col| ActionRecord {
+        primitive,
+        rotation,
+        row,
+        col,
+        explored: false,
+    };
+    let executed = [
+        action(PrimitiveKind::Push, 3, 10, 11),
+        action(PrimitiveKind::Grasp, 3, 20, 21),
+        action(PrimitiveKind::Grasp, 12, 30, 31),
+    ];
+    let (rows, source) = training_rows(&executed, 16, true);
+    assert_eq!(
+        &rows[..3],
+        &executed,
+        "the executed actions come first, in order"
+    );
+    assert_eq!(
+        &rows[3..],
+        &[
+            action(PrimitiveKind::Grasp, 11, 20, 21),
+            action(PrimitiveKind::Grasp, 4, 30, 31), // 12 + 8 wraps to 4
+        ]
+    );
+    assert_eq!(
+        source,
+        vec![0, 1, 2, 1, 2],
+        "a twin takes its grasp's target and weight"
+    );
+    let (rows, source) = training_rows(&executed, 16, false);
+    assert_eq!((rows.as_slice(), source), (&executed[..], vec![0, 1, 2]));
+    assert_eq!(
+        training_rows(&executed[1..2], 8, true).0[1].rotation,
+        7,
+        "R/2 of 8 rotations"
+    );
 }

@@ -7,7 +7,8 @@
 //! ```
 //!
 //! One trunk is shared by both heads; each head is three convolutions (3×3, 1×1, 1×1). The
-//! light trunk (CPU runs) is four stride-2 3×3 convolutions counting the two input layers;
+//! light trunk (CPU runs) is four stride-2 3×3 convolutions counting the two input layers,
+//! optionally followed by a decoder step back to stride 8 (`network.light_decoder`);
 //! the paper's trunk is DenseNet-121 behind two stride-1 input layers that map the five
 //! planes to the three channels its ImageNet weights expect.
 //!
@@ -77,7 +78,12 @@ impl ConvBn {
 
 #[derive(Debug)]
 enum Trunk {
-    Light(Vec<ConvBn>),
+    /// The stride-8 and stride-16 layers, and the optional decoder's fusing convolution.
+    Light {
+        stride8: ConvBn,
+        stride16: ConvBn,
+        decoder: Option<ConvBn>,
+    },
     DenseNet(Box<DenseNetFeatures>),
 }
 
@@ -140,12 +146,15 @@ impl QNetwork {
                     ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, c0, 3, 2, true),
                     ConvBn::new(p / "input" / "conv2", c0, c1, 3, 2, true),
                 ],
-                Trunk::Light(vec![
-                    ConvBn::new(p / "trunk" / "conv3", c1, c2, 3, 2, true),
-                    ConvBn::new(p / "trunk" / "conv4", c2, c3, 3, 2, true),
-                ]),
-                c3,
-                16,
+                Trunk::Light {
+                    stride8: ConvBn::new(p / "trunk" / "conv3", c1, c2, 3, 2, true),
+                    stride16: ConvBn::new(p / "trunk" / "conv4", c2, c3, 3, 2, true),
+                    decoder: cfg
+                        .light_decoder
+                        .then(|| ConvBn::new(p / "trunk" / "decoder", c3 + c2, c2, 1, 1, true)),
+                },
+                if cfg.light_decoder { c2 } else { c3 },
+                if cfg.light_decoder { 8 } else { 16 },
             ),
             TrunkKind::Densenet121 => (
                 [
@@ -186,7 +195,22 @@ impl QNetwork {
         let mut y = self.input_layers[0].forward_t(x, train);
         y = self.input_layers[1].forward_t(&y, train);
         let mut features = match &self.trunk {
-            Trunk::Light(layers) => layers.iter().fold(y, |y, l| l.forward_t(&y, train)),
+            Trunk::Light {
+                stride8,
+                stride16,
+                decoder,
+            } => {
+                let fine = stride8.forward_t(&y, train);
+                let coarse = stride16.forward_t(&fine, train);
+                match decoder {
+                    None => coarse,
+                    Some(fuse) => {
+                        let size = fine.size();
+                        let up = coarse.upsample_nearest2d([size[2], size[3]], None, None);
+                        fuse.forward_t(&Tensor::cat(&[up, fine], 1), train)
+                    }
+                }
+            }
             Trunk::DenseNet(d) => d.forward_t(&y, train),
         };
         if self.mask_to_heads {
@@ -244,12 +268,16 @@ impl QNetwork {
     }
 
     /// Best (push, grasp) Q over every rotation and every cell, for each of `states`
-    /// (`[N, 5, S, S]`), `chunk` rotations per forward pass. No gradients, eval mode.
-    pub fn best_q(&self, states: &Tensor, chunk: i64) -> Vec<(f32, f32)> {
+    /// (`[N, 5, S, S]`), `chunk` rotations per forward pass; the grasp over the target's mask
+    /// only with `grasp_inside_mask` ([`grasps_inside_mask`]). No gradients, eval mode.
+    pub fn best_q(&self, states: &Tensor, chunk: i64, grasp_inside_mask: bool) -> Vec<(f32, f32)> {
         let n = states.size()[0];
         (0..n)
             .map(|i| {
-                let q = self.infer_chunked(&states.get(i), chunk);
+                let mut q = self.infer_chunked(&states.get(i), chunk);
+                if grasp_inside_mask {
+                    q = grasps_inside_mask(&q, &states.get(i));
+                }
                 let best = |head: i64| q.select(1, head).max().double_value(&[]) as f32;
                 (best(0), best(1))
             })
@@ -272,6 +300,28 @@ impl QNetwork {
             .collect();
         Tensor::cat(&parts, 0)
     }
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every grasp cell outside the state's amodal-mask plane at −∞, so that no grasp argmax lands
+/// off the target (`method.grasp_inside_mask`). Push maps are untouched; a state with an empty
+/// mask keeps its maps (there is nothing to restrict to).
+pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
+    let state = if state.dim() == 4 {
+        state.get(0)
+    } else {
+        state.shallow_clone()
+    };
+    let outside = state.get(MASK_PLANE).le(0.5);
+    if outside.all().int64_value(&[]) != 0 {
+        return q.shallow_clone();
+    }
+    let grasp = q
+        .select(1, head_index(PrimitiveKind::Grasp))
+        .masked_fill(&outside, f64::NEG_INFINITY);
+    let push = q.select(1, head_index(PrimitiveKind::Push));
+    // Channel order as `head_index`: push 0, grasp 1.
+    Tensor::stack(&[push, grasp], 1)
 }
 
 /// The argmax of `[R, 2, S, S]` Q maps for one primitive: (rotation, row, col, Q).

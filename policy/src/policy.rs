@@ -39,6 +39,9 @@ pub struct Architecture {
     /// The mask plane joins the heads' input (files from before the option have none).
     #[serde(default)]
     pub mask_to_heads: bool,
+    /// The light trunk's stride-8 decoder (files from before the option have none).
+    #[serde(default)]
+    pub light_decoder: bool,
 }
 
 impl Architecture {
@@ -52,6 +55,7 @@ impl Architecture {
             side,
             depth_scale_m: cfg.depth_scale_m,
             mask_to_heads: cfg.mask_to_heads,
+            light_decoder: cfg.light_decoder && cfg.trunk == TrunkKind::Light,
         }
     }
 }
@@ -249,6 +253,11 @@ fn describe_difference(a: &Architecture, b: &Architecture) -> (String, String) {
             "mask_to_heads",
             a.mask_to_heads.to_string(),
             b.mask_to_heads.to_string(),
+        ),
+        (
+            "light_decoder",
+            a.light_decoder.to_string(),
+            b.light_decoder.to_string(),
         ),
     ];
     fields

@@ -10,7 +10,7 @@ use opg_common::learner_protocol::WeightsMessage;
 use opg_common::wire::PrimitiveKind;
 use opg_policy::broadcast::{Broadcaster, PolicyListener};
 use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
-use opg_policy::net::best_action;
+use opg_policy::net::{best_action, grasps_inside_mask};
 use opg_policy::params::to_safetensors;
 use opg_policy::rotation::rotate_world_90;
 use opg_policy::Policy;
@@ -319,4 +319,36 @@ fn a_late_subscriber_gets_the_latest_weights_at_once() {
         .unwrap();
     drop((listener, broadcaster));
     opg_common::ipc::remove_namespace_files(&config.ipc);
+}
+
+#[test]
+fn grasps_restricted_to_the_mask_take_their_argmax_inside_it_and_leave_pushes_alone() {
+    let side = 16;
+    // Q rises towards the bottom-right corner; the mask is a 3 × 3 block far from it.
+    let ramp = Tensor::arange(side * side, (Kind::Float, Device::Cpu)).view([1, 1, side, side]);
+    let q = Tensor::cat(&[&ramp * 0.5, ramp.shallow_clone()], 1).repeat([4, 1, 1, 1]);
+    let state = Tensor::zeros([1, 5, side, side], (Kind::Float, Device::Cpu));
+    let _ = state
+        .get(0)
+        .get(4)
+        .narrow(0, 2, 3)
+        .narrow(1, 5, 3)
+        .fill_(1.0);
+    let restricted = grasps_inside_mask(&q, &state);
+    let (_, row, col, value) = best_action(&restricted, PrimitiveKind::Grasp);
+    assert_eq!((row, col), (4, 7), "the mask cell with the highest Q");
+    assert_eq!(value, (4 * side + 7) as f32);
+    let outside = restricted.get(0).get(1).get(0).get(0).double_value(&[]);
+    assert_eq!(outside, f64::NEG_INFINITY);
+    assert_eq!(
+        best_action(&restricted, PrimitiveKind::Push),
+        best_action(&q, PrimitiveKind::Push)
+    );
+    // An empty mask restricts nothing.
+    let empty = Tensor::zeros([5, side, side], (Kind::Float, Device::Cpu));
+    let same = grasps_inside_mask(&q, &empty);
+    assert_eq!(
+        best_action(&same, PrimitiveKind::Grasp),
+        best_action(&q, PrimitiveKind::Grasp)
+    );
 }

@@ -1,0 +1,64 @@
+//! Diagnostic: how well can a grasp do on the learning curve's random-15 scenes at all? For
+//! each trial's scene and target (as `evaluate::trial` picks them) a grasp at the centroid of
+//! the target's visible heightmap mask, at each of 8 rotations (the other 8 are the same grasp
+//! turned 180°), each on a fresh copy of the scene. Prints per trial the rotations that
+//! retrieved the target, and the totals.
+//! `cargo run --release -p opg-actor --example grasp_ceiling -- [TRIALS]`
+use opg_actor::sim::masks::occlusion_stats;
+use opg_actor::sim::{Action, Palette, Perception, Primitive, Simulator};
+use opg_common::config::Config;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn main() -> anyhow::Result<()> {
+    let trials: u64 = std::env::args().nth(1).map_or(Ok(20), |s| s.parse())?;
+    let config = Config::default();
+    let perception = Perception::new(&config.sim);
+    let side = config.sim.heightmap_side();
+    let (mut any, mut total, mut hits) = (0, 0, 0);
+    for i in 0..trials {
+        let seed = config.eval.seed + i;
+        let fresh = || Simulator::random(&config.sim, config.eval.objects, Palette::Vpg, seed);
+        let sim = fresh()?;
+        let obs = perception.observe(&sim);
+        let stats: Vec<_> = occlusion_stats(&sim, &perception.camera, &obs.frame)
+            .into_iter()
+            .filter(|s| s.visible_pixels > 0)
+            .collect();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
+        let pick = stats[rng.random_range(0..stats.len())];
+        let masks = perception.masks(&sim, &obs, pick.index)?;
+        let cells: Vec<usize> = (0..side * side)
+            .filter(|&c| masks.visible_heightmap.bits[c])
+            .collect();
+        if cells.is_empty() {
+            println!("trial {i:2}: target not visible from above");
+            continue;
+        }
+        let row = cells.iter().map(|c| c / side).sum::<usize>() / cells.len();
+        let col = cells.iter().map(|c| c % side).sum::<usize>() / cells.len();
+        let mut ok = Vec::new();
+        for k in 0..8 {
+            let mut s = fresh()?;
+            let o = perception.observe(&s);
+            let action = Action {
+                primitive: Primitive::Grasp,
+                row,
+                col,
+                rotation: k,
+            };
+            if s.execute(action, &o.heightmap)?.grasped == Some(pick.index) {
+                ok.push(k);
+            }
+        }
+        total += 8;
+        hits += ok.len();
+        any += !ok.is_empty() as usize;
+        println!(
+            "trial {i:2}: occlusion {:.2} centroid ({row}, {col}) retrieved at rotations {ok:?}",
+            pick.occlusion_ratio
+        );
+    }
+    println!("{hits}/{total} grasps retrieved; {any}/{trials} trials have a retrieving rotation");
+    Ok(())
+}
