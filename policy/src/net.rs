@@ -79,12 +79,17 @@ impl ConvBn {
 #[derive(Debug)]
 enum Trunk {
     /// The stride-8 and stride-16 layers, and the optional decoder's fusing convolution.
-    Light {
-        stride8: ConvBn,
-        stride16: ConvBn,
-        decoder: Option<ConvBn>,
-    },
+    Light(Box<LightTrunk>),
     DenseNet(Box<DenseNetFeatures>),
+}
+
+/// The light trunk's layers after the input convolutions.
+#[derive(Debug)]
+struct LightTrunk {
+    stride8: ConvBn,
+    stride16: ConvBn,
+    /// `network.light_decoder`: fuses the upsampled stride-16 output with the stride-8 one.
+    decoder: Option<ConvBn>,
 }
 
 /// A push or grasp head: conv 3×3 → BN → ReLU → conv 1×1 → BN → ReLU → conv 1×1 → one map.
@@ -146,13 +151,13 @@ impl QNetwork {
                     ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, c0, 3, 2, true),
                     ConvBn::new(p / "input" / "conv2", c0, c1, 3, 2, true),
                 ],
-                Trunk::Light {
+                Trunk::Light(Box::new(LightTrunk {
                     stride8: ConvBn::new(p / "trunk" / "conv3", c1, c2, 3, 2, true),
                     stride16: ConvBn::new(p / "trunk" / "conv4", c2, c3, 3, 2, true),
                     decoder: cfg
                         .light_decoder
                         .then(|| ConvBn::new(p / "trunk" / "decoder", c3 + c2, c2, 1, 1, true)),
-                },
+                })),
                 if cfg.light_decoder { c2 } else { c3 },
                 if cfg.light_decoder { 8 } else { 16 },
             ),
@@ -195,14 +200,10 @@ impl QNetwork {
         let mut y = self.input_layers[0].forward_t(x, train);
         y = self.input_layers[1].forward_t(&y, train);
         let mut features = match &self.trunk {
-            Trunk::Light {
-                stride8,
-                stride16,
-                decoder,
-            } => {
-                let fine = stride8.forward_t(&y, train);
-                let coarse = stride16.forward_t(&fine, train);
-                match decoder {
+            Trunk::Light(light) => {
+                let fine = light.stride8.forward_t(&y, train);
+                let coarse = light.stride16.forward_t(&fine, train);
+                match &light.decoder {
                     None => coarse,
                     Some(fuse) => {
                         let size = fine.size();
