@@ -232,6 +232,14 @@ pub struct LearnerConfig {
     /// scenes: 44 of 160), so the rotation is most of what the grasp head must learn, and each
     /// grasp then teaches both of its rotations.
     pub grasp_twins: bool,
+    /// With each grasp row, this many cells outside the target's amodal mask within 12 cells of
+    /// the grasp are trained towards 0 at the same rotation — their value under the paper's
+    /// reward (outside the mask, not the target, and a grasp's own reward with
+    /// `method.grasp_gamma` = 0). Read from the maps the update computes anyway. Not the
+    /// paper's. Default 4: with `method.grasp_inside_mask` no grasp outside the mask is ever
+    /// executed, so nothing trained the map down there; it stayed high beside the target and 8
+    /// of 20 best grasps of a trained policy sat on the mask's outermost ring of cells.
+    pub grasp_outside_negatives: usize,
     /// Updates between weight broadcasts (K). Default 10.
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown. Default 500.
@@ -262,6 +270,7 @@ impl Default for LearnerConfig {
             coordinator_min_positives: 20,
             coordinator_balanced: true,
             grasp_twins: true,
+            grasp_outside_negatives: 4,
             broadcast_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,
@@ -1088,6 +1097,9 @@ impl Config {
         }
         if a.scene_max_failed_attempts == 0 {
             v.fail("actor.scene_max_failed_attempts", "must be at least 1");
+        }
+        if self.learner.grasp_outside_negatives > 64 {
+            v.fail("learner.grasp_outside_negatives", "must be at most 64");
         }
         if !(0.0..=1.0).contains(&a.grasp_exploration) {
             v.fail("actor.grasp_exploration", "must be a probability in [0, 1]");

@@ -291,7 +291,50 @@ impl Trainer {
         let w = Tensor::from_slice(&source.iter().map(|&b| items[b].weight).collect::<Vec<_>>())
             .to_device(device);
         let per_row = q_rows.huber_loss(&y, Reduction::None, self.learner.huber_delta);
-        let loss = (&per_row * &w).mean(Kind::Float);
+        let mut loss_sum = (&per_row * &w).sum(Kind::Float);
+        let mut terms = actions.len();
+        // Grasp cells just outside the target's mask, towards 0 (`learner.grasp_outside_negatives`).
+        let mut outside = Vec::new();
+        let step = self.dqn_optimizer.steps();
+        for (row, (a, &b)) in actions.iter().zip(&source).enumerate() {
+            if a.primitive != PrimitiveKind::Grasp {
+                continue;
+            }
+            let seed = items[b].key ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (row as u64) << 56;
+            let state = &items[b].state;
+            for (r, c) in outside_mask_cells(
+                &state.amodal,
+                state.side as usize,
+                (a.row, a.col),
+                self.learner.grasp_outside_negatives,
+                seed,
+            ) {
+                outside.push((row, r, c, items[b].weight));
+            }
+        }
+        if !outside.is_empty() {
+            let side = q_maps.size()[3];
+            let grasp = head_index(PrimitiveKind::Grasp);
+            let index: Vec<i64> = outside
+                .iter()
+                .map(|&(row, r, c, _)| {
+                    ((row as i64 * 2 + grasp) * side + r as i64) * side + c as i64
+                })
+                .collect();
+            let q_out = q_maps
+                .flatten(0, -1)
+                .index_select(0, &Tensor::from_slice(&index).to_device(device));
+            let w_out = Tensor::from_slice(&outside.iter().map(|o| o.3).collect::<Vec<_>>())
+                .to_device(device);
+            let per_cell = q_out.huber_loss(
+                &q_out.zeros_like(),
+                Reduction::None,
+                self.learner.huber_delta,
+            );
+            loss_sum += (per_cell * w_out).sum(Kind::Float);
+            terms += outside.len();
+        }
+        let loss = loss_sum / terms as f64;
         // Priorities and the report: the executed actions.
         let q = q_rows.narrow(0, 0, items.len() as i64);
         self.dqn_optimizer.zero_grad();
@@ -413,6 +456,44 @@ pub fn training_rows(
         }
     }
     (rows, source)
+}
+
+/// Up to `k` distinct cells outside the amodal mask `mask` (0/1, `side` × `side`) within 12 cells
+/// (Chebyshev) of `at`, drawn deterministically from `seed` (a resumed run draws the same).
+pub fn outside_mask_cells(
+    mask: &[u8],
+    side: usize,
+    at: (u16, u16),
+    k: usize,
+    seed: u64,
+) -> Vec<(u16, u16)> {
+    const RADIUS: i64 = 12;
+    let mut state = seed;
+    let mut next = move || {
+        // splitmix64
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        z ^ (z >> 31)
+    };
+    let mut cells = Vec::with_capacity(k);
+    for _ in 0..8 * k {
+        if cells.len() == k {
+            break;
+        }
+        let span = (2 * RADIUS + 1) as u64;
+        let r = at.0 as i64 + (next() % span) as i64 - RADIUS;
+        let c = at.1 as i64 + (next() % span) as i64 - RADIUS;
+        if r < 0 || c < 0 || r >= side as i64 || c >= side as i64 {
+            continue;
+        }
+        let cell = (r as u16, c as u16);
+        if mask[r as usize * side + c as usize] == 0 && !cells.contains(&cell) {
+            cells.push(cell);
+        }
+    }
+    cells
 }
 
 /// s′ of a non-terminal item.

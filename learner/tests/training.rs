@@ -438,3 +438,30 @@ fn each_grasp_also_trains_its_twin_turned_half_a_turn() {
         "R/2 of 8 rotations"
     );
 }
+
+#[test]
+fn outside_negatives_lie_outside_the_mask_near_the_grasp_and_repeat_for_a_seed() {
+    use opg_learner::trainer::outside_mask_cells;
+    let side = 40usize;
+    let mut mask = vec![0u8; side * side];
+    for r in 15..25 {
+        for c in 15..25 {
+            mask[r * side + c] = 1;
+        }
+    }
+    let cells = outside_mask_cells(&mask, side, (20, 20), 6, 7);
+    assert_eq!(cells.len(), 6);
+    for &(r, c) in &cells {
+        assert_eq!(
+            mask[r as usize * side + c as usize],
+            0,
+            "({r}, {c}) is in the mask"
+        );
+        assert!((r as i64 - 20).abs() <= 12 && (c as i64 - 20).abs() <= 12);
+    }
+    assert_eq!(cells, outside_mask_cells(&mask, side, (20, 20), 6, 7));
+    assert_ne!(cells, outside_mask_cells(&mask, side, (20, 20), 6, 8));
+    // A grasp in a mask that fills its whole window gets none; k = 0 gets none.
+    assert!(outside_mask_cells(&vec![1u8; side * side], side, (20, 20), 4, 1).is_empty());
+    assert!(outside_mask_cells(&mask, side, (20, 20), 0, 1).is_empty());
+}
