@@ -4,15 +4,14 @@
 //! mask's edge grasps the rim of the target.
 //! `cargo run --release -p opg-actor --example argmax_edges -- POLICY [TRIALS]`
 //! (`OPG_CONFIG=F` for another configuration).
-use opg_actor::sim::masks::occlusion_stats;
-use opg_actor::sim::{Palette, Perception, Simulator};
+use opg_actor::evaluate::{trial_scene, Protocol};
+use opg_actor::evaluator::curve_protocol;
+use opg_actor::sim::Perception;
 use opg_common::config::Config;
 use opg_common::wire::PrimitiveKind;
 use opg_policy::input::states_tensor;
 use opg_policy::net::{best_action, grasps_inside_mask};
 use opg_policy::Policy;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 use tch::Device;
 
 /// Chebyshev distance of every cell to the nearest cell outside the mask (0 outside).
@@ -44,7 +43,7 @@ fn edge_distance(mask: &[bool], side: usize) -> Vec<usize> {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let path = args.get(1).expect("usage: argmax_edges POLICY [TRIALS]");
-    let trials: u64 = args.get(2).map_or(Ok(20), |s| s.parse())?;
+    let trials: u32 = args.get(2).map_or(Ok(20), |s| s.parse())?;
     let config = match std::env::var("OPG_CONFIG") {
         Ok(file) => Config::from_file(std::path::Path::new(&file))?,
         Err(_) => Config::default(),
@@ -52,18 +51,15 @@ fn main() -> anyhow::Result<()> {
     let side = config.sim.heightmap_side();
     let policy = Policy::new(&config.network, side as i64, Device::Cpu);
     policy.load_file(std::path::Path::new(path))?;
+    let protocol = Protocol {
+        trials,
+        ..curve_protocol(&config)
+    };
     let perception = Perception::new(&config.sim);
     let (mut at_argmax, mut mean_cell) = (0.0, 0.0);
     for i in 0..trials {
-        let seed = config.eval.seed + i;
-        let sim = Simulator::random(&config.sim, config.eval.objects, Palette::Vpg, seed)?;
+        let (sim, pick) = trial_scene(&config, &perception, &protocol, i)?;
         let obs = perception.observe(&sim);
-        let stats: Vec<_> = occlusion_stats(&sim, &perception.camera, &obs.frame)
-            .into_iter()
-            .filter(|s| s.visible_pixels > 0)
-            .collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-        let pick = stats[rng.random_range(0..stats.len())];
         let masks = perception.masks(&sim, &obs, pick.index)?;
         let state = obs.wire_heightmaps(Some(&masks));
         let x = states_tensor(&[&state], config.network.depth_scale_m, Device::Cpu);

@@ -2,7 +2,8 @@
 //! context given on the command line, printing each trial's grasps and pushes.
 //! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
-use opg_actor::evaluate::{self, Protocol, TrialTarget};
+use opg_actor::evaluate::{self, Protocol};
+use opg_actor::evaluator::curve_protocol;
 use opg_common::config::Config;
 use opg_common::learner_protocol::Stage;
 use opg_policy::Policy;
@@ -25,14 +26,9 @@ fn main() -> anyhow::Result<()> {
         Device::Cpu,
     );
     policy.load_file(std::path::Path::new(path))?;
-    let e = &config.eval;
     let protocol = Protocol {
-        objects: e.objects,
-        target: TrialTarget::Random,
-        max_actions: e.max_actions,
-        max_consecutive_failures: e.max_consecutive_failures,
         trials,
-        seed: e.seed,
+        ..curve_protocol(&config)
     };
     let context = evaluate::greedy_context(Stage::Coordinator, ready, t_g);
     let summary = evaluate::run(&config, &policy, context, &protocol)?;

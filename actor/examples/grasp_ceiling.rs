@@ -4,29 +4,25 @@
 //! turned 180°), each on a fresh copy of the scene. Prints per trial the rotations that
 //! retrieved the target, and the totals.
 //! `cargo run --release -p opg-actor --example grasp_ceiling -- [TRIALS]`
-use opg_actor::sim::masks::occlusion_stats;
-use opg_actor::sim::{Action, Palette, Perception, Primitive, Simulator};
+use opg_actor::evaluate::{trial_scene, Protocol};
+use opg_actor::evaluator::curve_protocol;
+use opg_actor::sim::{Action, Perception, Primitive};
 use opg_common::config::Config;
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 fn main() -> anyhow::Result<()> {
-    let trials: u64 = std::env::args().nth(1).map_or(Ok(20), |s| s.parse())?;
+    let trials: u32 = std::env::args().nth(1).map_or(Ok(20), |s| s.parse())?;
     let config = Config::default();
+    let protocol = Protocol {
+        trials,
+        ..curve_protocol(&config)
+    };
     let perception = Perception::new(&config.sim);
     let side = config.sim.heightmap_side();
     let (mut any, mut total, mut hits) = (0, 0, 0);
     for i in 0..trials {
-        let seed = config.eval.seed + i;
-        let fresh = || Simulator::random(&config.sim, config.eval.objects, Palette::Vpg, seed);
-        let sim = fresh()?;
+        let fresh = || trial_scene(&config, &perception, &protocol, i).map(|(s, _)| s);
+        let (sim, pick) = trial_scene(&config, &perception, &protocol, i)?;
         let obs = perception.observe(&sim);
-        let stats: Vec<_> = occlusion_stats(&sim, &perception.camera, &obs.frame)
-            .into_iter()
-            .filter(|s| s.visible_pixels > 0)
-            .collect();
-        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed);
-        let pick = stats[rng.random_range(0..stats.len())];
         let masks = perception.masks(&sim, &obs, pick.index)?;
         let cells: Vec<usize> = (0..side * side)
             .filter(|&c| masks.visible_heightmap.bits[c])

@@ -16,7 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
 use crate::decide::{best_qs, choose, DecisionContext};
-use crate::sim::masks::occlusion_stats;
+use crate::sim::masks::{occlusion_stats, OcclusionStats};
 use crate::sim::{Action, Perception, Primitive, SimError, Simulator};
 
 /// Which target a trial asks for.
@@ -86,17 +86,16 @@ pub fn greedy_context(stage: Stage, coordinator_ready: bool, t_g: f32) -> Decisi
     }
 }
 
-/// Runs one trial.
-pub fn trial(
+/// Trial `index`'s scene (seed `protocol.seed + index`) and its target, as every method and
+/// every diagnostic sees them.
+pub fn trial_scene(
     config: &Config,
-    policy: &Policy,
-    context: DecisionContext,
+    perception: &Perception,
     protocol: &Protocol,
     index: u32,
-) -> Result<TrialResult, SimError> {
+) -> Result<(Simulator, OcclusionStats), SimError> {
     let seed = protocol.seed.wrapping_add(index as u64);
-    let perception = Perception::new(&config.sim);
-    let mut sim = Simulator::random(
+    let sim = Simulator::random(
         &config.sim,
         protocol.objects,
         crate::sim::Palette::Vpg,
@@ -120,6 +119,19 @@ pub fn trial(
             .max_by(|a, b| a.occlusion_ratio.total_cmp(&b.occlusion_ratio))
             .expect("non-empty"),
     };
+    Ok((sim, pick))
+}
+
+/// Runs one trial.
+pub fn trial(
+    config: &Config,
+    policy: &Policy,
+    context: DecisionContext,
+    protocol: &Protocol,
+    index: u32,
+) -> Result<TrialResult, SimError> {
+    let perception = Perception::new(&config.sim);
+    let (mut sim, pick) = trial_scene(config, &perception, protocol, index)?;
     let target = pick.index;
     let side = config.sim.heightmap_side();
     let m = &config.method;
