@@ -2,22 +2,26 @@
 //! sees the same scenes: a random scene of `objects` blocks, a target (random, or the most
 //! occluded), and the greedy policy (ε = 0) until the target is retrieved, `max_actions` pass,
 //! or `max_consecutive_failures` actions in a row fail (a grasp that does not retrieve the
-//! target, or a push that moves nothing).
+//! target, or a push that moves nothing). With `eval.test_time_learning_rate` > 0 the policy
+//! learns from each of the trial's own actions as it goes ([`crate::test_time`]).
 
 use opg_common::config::Config;
 use opg_common::coordinator::coordinator_features;
 use opg_common::learner_protocol::Stage;
-use opg_common::wire::PrimitiveKind;
+use opg_common::rewards::{reward, td_target};
+use opg_common::wire::{ActionRecord, OutcomeFacts, PrimitiveKind};
 use opg_policy::input::states_tensor;
 use opg_policy::net::grasps_inside_mask;
 use opg_policy::Policy;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
+use tch::Tensor;
 
 use crate::decide::{best_qs, choose, DecisionContext};
 use crate::sim::masks::{occlusion_stats, OcclusionStats};
 use crate::sim::{Action, Perception, Primitive, SimError, Simulator};
+use crate::test_time::TestTimeLearner;
 
 /// Which target a trial asks for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -122,6 +126,25 @@ pub fn trial_scene(
     Ok((sim, pick))
 }
 
+/// Q maps of one state `[1, 5, S, S]`, grasps restricted to the target's mask under
+/// `method.grasp_inside_mask`.
+fn q_maps(config: &Config, policy: &Policy, x: &Tensor) -> Tensor {
+    let q = policy.dqn().infer(x);
+    if config.method.grasp_inside_mask {
+        grasps_inside_mask(&q, x)
+    } else {
+        q
+    }
+}
+
+/// The previous action of a trial, kept for test-time learning until its next state is seen.
+struct Pending {
+    state: Tensor,
+    action: ActionRecord,
+    inside_amodal: bool,
+    occlusion_before: f32,
+}
+
 /// Runs one trial.
 pub fn trial(
     config: &Config,
@@ -130,6 +153,10 @@ pub fn trial(
     protocol: &Protocol,
     index: u32,
 ) -> Result<TrialResult, SimError> {
+    let learner =
+        (config.eval.test_time_learning_rate > 0.0).then(|| TestTimeLearner::new(config, policy));
+    let policy = learner.as_ref().map_or(policy, |l| l.policy());
+    let mut pending: Option<Pending> = None;
     let perception = Perception::new(&config.sim);
     let (mut sim, pick) = trial_scene(config, &perception, protocol, index)?;
     let target = pick.index;
@@ -148,9 +175,25 @@ pub fn trial(
         let masks = perception.masks(&sim, &obs, target)?;
         let state = obs.wire_heightmaps(Some(&masks));
         let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
-        let mut q = policy.dqn().infer(&x);
-        if config.method.grasp_inside_mask {
-            q = grasps_inside_mask(&q, &x);
+        let mut q = q_maps(config, policy, &x);
+        if let (Some(learner), Some(p)) = (&learner, pending.take()) {
+            // The previous action's TD target as the learner would form it (the trial goes on,
+            // so it was not terminal), one step, and this state's maps again.
+            let (next_push, next_grasp) = best_qs(&q);
+            let facts = match p.action.primitive {
+                PrimitiveKind::Grasp => OutcomeFacts::Grasp {
+                    target_grasped: false,
+                    inside_amodal: p.inside_amodal,
+                },
+                PrimitiveKind::Push => OutcomeFacts::Push {
+                    occlusion_before: p.occlusion_before,
+                    occlusion_after: masks.occlusion_ratio,
+                },
+            };
+            let r = reward(&facts, next_grasp, context.t_g, m);
+            let y = td_target(r, next_push.max(next_grasp), false, p.action.primitive, m);
+            learner.learn(&p.state, &p.action, y);
+            q = q_maps(config, policy, &x);
         }
         let (best_push, best_grasp) = best_qs(&q);
         let features = coordinator_features(
@@ -175,6 +218,20 @@ pub fn trial(
             rotation: c.rotation as usize,
         };
         let outcome = sim.execute(action, &obs.heightmap)?;
+        if learner.is_some() {
+            pending = Some(Pending {
+                state: x,
+                action: ActionRecord {
+                    primitive: c.primitive,
+                    rotation: c.rotation as u8,
+                    row: c.row as u16,
+                    col: c.col as u16,
+                    explored: false,
+                },
+                inside_amodal: masks.amodal_heightmap.bits[action.row * side + action.col],
+                occlusion_before: masks.occlusion_ratio,
+            });
+        }
         let failed = match c.primitive {
             PrimitiveKind::Grasp => {
                 result.grasps += 1;
@@ -225,4 +282,44 @@ pub fn run(
         },
         results,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn test_time_learning_keeps_trials_independent_and_the_base_policy_unchanged() {
+        let mut config = Config::default();
+        config.eval.test_time_learning_rate = 0.01;
+        tch::manual_seed(0);
+        let side = config.sim.heightmap_side() as i64;
+        let policy = Policy::new(&config.network, side, Device::Cpu);
+        let base = policy.to_safetensors().expect("weights");
+        let protocol = Protocol {
+            objects: 4,
+            target: TrialTarget::Random,
+            max_actions: 3,
+            max_consecutive_failures: 3,
+            trials: 2,
+            seed: 7,
+        };
+        let context = greedy_context(Stage::EpsilonGreedy, false, 0.5);
+        let first = trial(&config, &policy, context, &protocol, 1).expect("trial 1");
+        assert!(
+            first.grasps + first.pushes >= 2 || first.success,
+            "it learned at least once"
+        );
+        trial(&config, &policy, context, &protocol, 0).expect("trial 0");
+        let again = trial(&config, &policy, context, &protocol, 1).expect("trial 1 again");
+        assert_eq!(
+            first, again,
+            "trial 1 does not depend on what ran before it"
+        );
+        assert!(
+            policy.to_safetensors().expect("weights") == base,
+            "the trials learned on their own copies"
+        );
+    }
 }

@@ -10,7 +10,8 @@
 //! [`sim::Perception`] (camera + heightmap projector), [`sim::Observation`], [`sim::Action`] and
 //! [`sim::Outcome`].
 //!
-//! Depends on `opg-common`, `opg-policy` (the networks, inference only) and `opg-replay`'s
+//! Depends on `opg-common`, `opg-policy` (the networks: inference, and the one SGD step of
+//! test-time learning in evaluation trials) and `opg-replay`'s
 //! client (the only path from an actor to replay); must not depend on the learner.
 //!
 //! # Layout
@@ -18,7 +19,8 @@
 //! - [`episode`]: scenes from the curriculum, targets, attempts.
 //! - [`decide`]: the action choice (ε-greedy on the type, or the coordinator; argmax pixel).
 //! - [`agent`]: the actor process loop (policy, action choice, transitions, reports).
-//! - [`evaluate`]: fixed-seed evaluation trials (DESIGN §7).
+//! - [`evaluate`]: fixed-seed evaluation trials (DESIGN §7); [`test_time`]: their optional
+//!   test-time learning.
 //! - [`evaluator`]: the learning-curve worker; [`curve`]: `curve.csv` and `curve.png`.
 //! - [`metrics`]: the actor's Prometheus metrics.
 //! - [`sim_cli`]: the `opg-sim` command line (render, step, bench), kept in the library so tests
@@ -35,3 +37,4 @@ pub mod images;
 pub mod metrics;
 pub mod sim;
 pub mod sim_cli;
+pub mod test_time;

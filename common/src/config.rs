@@ -410,6 +410,13 @@ pub struct EvalConfig {
     pub max_consecutive_failures: u32,
     /// Seed of trial 0; trial i uses seed + i, the same at every point. Default 1000.
     pub seed: u64,
+    /// Test-time learning, as the VPG lineage tests: after each action of a trial, one plain
+    /// SGD step at this rate on that action's TD target (the training reward with the
+    /// learner's T_g; grasp twins as `learner.grasp_twins`), on a copy of the weights that
+    /// lives for that trial only, so trials stay independent and reproducible. Without it a
+    /// greedy policy repeats a failed grasp on an unchanged scene until the trial ends. 0: the
+    /// weights stay frozen. Default 0.
+    pub test_time_learning_rate: f64,
 }
 
 impl Default for EvalConfig {
@@ -421,6 +428,7 @@ impl Default for EvalConfig {
             max_actions: 5,
             max_consecutive_failures: 5,
             seed: 1000,
+            test_time_learning_rate: 0.0,
         }
     }
 }
@@ -1123,6 +1131,11 @@ impl Config {
                 "and eval.max_consecutive_failures must be at least 1",
             );
         }
+        if !(e.test_time_learning_rate.is_finite()
+            && (0.0..=1.0).contains(&e.test_time_learning_rate))
+        {
+            v.fail("eval.test_time_learning_rate", "must be a number in [0, 1]");
+        }
         let ns = &self.ipc.namespace;
         if ns.is_empty()
             || ns.len() > 32
@@ -1311,6 +1324,14 @@ mod tests {
         let err =
             Config::from_toml_str("[sim.workspace]\nx = [0.1, -0.1]\n", "w.toml").unwrap_err();
         assert!(err.to_string().contains("sim.workspace.x"), "{err}");
+        for bad in ["-0.01", "2.0", "nan"] {
+            let text = format!("[eval]\ntest_time_learning_rate = {bad}\n");
+            let err = Config::from_toml_str(&text, "e.toml").unwrap_err();
+            assert!(
+                err.to_string().contains("eval.test_time_learning_rate"),
+                "{bad}: {err}"
+            );
+        }
     }
 
     #[test]

@@ -16,6 +16,7 @@
 //! - [`ipc`]: iceoryx2 service names, QoS, namespaces, stale-resource cleanup.
 //! - [`replay_protocol`]: sample requests, batches, priority updates.
 //! - [`learner_protocol`]: weights and control broadcasts, actors' action reports.
+//! - [`rewards`]: rewards, the adaptive threshold T_g and the TD target.
 //! - [`schedule`]: stage, ε, curriculum and target selection at a global iteration.
 //! - [`metrics`]: the Prometheus `/metrics` endpoint every process serves.
 //! - [`wire`]: the transition wire format and its bounded codec.
@@ -28,6 +29,7 @@ pub mod ipc;
 pub mod learner_protocol;
 pub mod metrics;
 pub mod replay_protocol;
+pub mod rewards;
 pub mod schedule;
 pub mod wire;
 

@@ -10,7 +10,8 @@
 //!
 //! # Layout (the data path of one update)
 //! - [`progress`]: action reports → global iteration and T_g.
-//! - [`rewards`]: rewards from outcome facts, the adaptive threshold T_g, the TD target.
+//! - `opg_common::rewards`: rewards from outcome facts, the adaptive threshold T_g, the TD
+//!   target (shared with the evaluator's test-time learning).
 //! - [`trainer`]: batch → rewards → TD targets → Huber loss → step → priorities; coordinator.
 //! - [`optimizer`]: SGD and Adam with checkpointable state.
 //! - [`checkpoint`]: atomic checkpoints and strict resume.
@@ -24,7 +25,6 @@ pub mod checkpoint;
 pub mod metrics;
 pub mod optimizer;
 pub mod progress;
-pub mod rewards;
 pub mod run;
 pub mod trainer;
 

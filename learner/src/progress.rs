@@ -13,7 +13,7 @@ use opg_common::learner_protocol::ActionReport;
 use opg_common::wire::PrimitiveKind;
 use serde::{Deserialize, Serialize};
 
-use crate::rewards::GraspThreshold;
+use opg_common::rewards::GraspThreshold;
 
 /// Where one actor stands.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -22,7 +22,7 @@ use opg_policy::Policy;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::optimizer::{Optimizer, OptimizerSettings};
-use crate::rewards::{reward, td_target};
+use opg_common::rewards::{reward, td_target};
 
 /// Rotations evaluated per forward pass when the learner recomputes max Q(s′).
 const RECOMPUTE_CHUNK: i64 = 16;
@@ -129,7 +129,7 @@ impl Trainer {
         let l = &config.learner;
         let target = (l.target_network_every > 0).then(|| {
             let target = Policy::new(&config.network, side, device);
-            copy_parameters(&policy, &target);
+            target.copy_weights_from(&policy);
             target
         });
         let dqn_optimizer = Optimizer::new(
@@ -343,7 +343,7 @@ impl Trainer {
         let every = self.learner.target_network_every;
         if let Some(target) = &self.target {
             if every > 0 && self.dqn_optimizer.steps() % every == 0 {
-                copy_parameters(&self.policy, target);
+                target.copy_weights_from(&self.policy);
             }
         }
 
@@ -499,14 +499,4 @@ pub fn outside_mask_cells(
 /// s′ of a non-terminal item.
 fn live(i: &TrainingItem) -> Option<&Heightmaps> {
     i.next_state.as_ref().filter(|_| !i.meta.terminal)
-}
-
-/// Copies every parameter of `from` into `to` (same architecture).
-fn copy_parameters(from: &Policy, to: &Policy) {
-    let src = from.named_tensors();
-    tch::no_grad(|| {
-        for (name, mut dst) in to.named_tensors() {
-            dst.copy_(&src[&name]);
-        }
-    });
 }

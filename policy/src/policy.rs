@@ -106,6 +106,25 @@ impl Policy {
             .map(Some)
     }
 
+    /// Copies every parameter and buffer of `other` (the same architecture) into this
+    /// policy's own tensors, both networks.
+    ///
+    /// # Panics
+    /// If the architectures differ: a programming error, not bad input (files are checked on
+    /// load).
+    pub fn copy_weights_from(&self, other: &Policy) {
+        assert_eq!(
+            self.architecture, other.architecture,
+            "copying weights between different architectures"
+        );
+        let src = other.named_tensors();
+        tch::no_grad(|| {
+            for (name, mut dst) in self.named_tensors() {
+                dst.copy_(&src[&name]);
+            }
+        });
+    }
+
     /// The Q-networks.
     pub fn dqn(&self) -> &QNetwork {
         &self.dqn

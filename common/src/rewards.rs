@@ -2,10 +2,11 @@
 //!
 //! The learner computes rewards from the outcome facts with its *current* T_g, so a
 //! transition's reward follows the threshold as it adapts rather than freezing the value the
-//! actor saw.
+//! actor saw. They live here, not in the learner, because test-time learning in an evaluation
+//! trial (`eval.test_time_learning_rate`) trains on the same targets.
 
-use opg_common::config::MethodConfig;
-use opg_common::wire::{OutcomeFacts, PrimitiveKind};
+use crate::config::MethodConfig;
+use crate::wire::{OutcomeFacts, PrimitiveKind};
 
 /// The reward of a transition.
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
