@@ -73,7 +73,7 @@ fn main() -> anyhow::Result<()> {
         let summary = evaluate::run(
             &config,
             &policy,
-            evaluate::greedy_context(stage, ready, t_g),
+            evaluate::greedy_context(&config, stage, ready, t_g),
             &protocol,
         )?;
         println!(

@@ -30,7 +30,7 @@ fn main() -> anyhow::Result<()> {
         trials,
         ..curve_protocol(&config)
     };
-    let context = evaluate::greedy_context(Stage::Coordinator, ready, t_g);
+    let context = evaluate::greedy_context(&config, Stage::Coordinator, ready, t_g);
     let summary = evaluate::run(&config, &policy, context, &protocol)?;
     for r in &summary.results {
         println!(

@@ -262,12 +262,13 @@ pub fn run(
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let context = DecisionContext {
-            stage: control.stage,
-            coordinator_ready: control.coordinator_ready,
-            epsilon: control.epsilon,
-            t_g: control.t_g,
-        };
+        let context = DecisionContext::new(
+            m,
+            control.stage,
+            control.coordinator_ready,
+            control.epsilon,
+            control.t_g,
+        );
         let mut choice = choose(&policy, &decision.q, &features, context, || {
             episodes.uniform()
         });

@@ -3,6 +3,11 @@
 //! `schedule.coordinator_epsilon`) — then the argmax pixel and rotation of that head. Shared by
 //! the training actors and the evaluator (which decides with ε = 0).
 //!
+//! In the coordinator stage `method.action_type` says who decides: the coordinator alone (the
+//! paper's), the T_g rule below alone, or either (the default: grasp when the coordinator or
+//! the T_g rule says grasp). The coordinator predicts only whether a grasp now succeeds; alone,
+//! it kept pushing where grasping was already the better bet (config.rs has the figures).
+//!
 //! The greedy action type (first stage, and while the coordinator has not yet seen enough
 //! successful grasps) is "grasp when the best grasp Q exceeds T_g". Comparing the two heads'
 //! best Q instead, the obvious reading, never grasps under the paper's rewards: a push earns 1
@@ -12,6 +17,7 @@
 //! and retrieved 0 of 264 targets. T_g is the learner's running "good grasp" level, the
 //! threshold the push reward already uses.
 
+use opg_common::config::ActionTypeRule;
 use opg_common::learner_protocol::Stage;
 use opg_common::wire::{CoordinatorFeatures, PrimitiveKind};
 use opg_policy::net::{best_action, head_index};
@@ -54,6 +60,30 @@ pub struct DecisionContext {
     pub epsilon: f32,
     /// The adaptive threshold T_g.
     pub t_g: f32,
+    /// The ready coordinator stage's rule (`method.action_type`).
+    pub rule: ActionTypeRule,
+    /// The coordinator's grasp threshold (`method.coordinator_grasp_probability`).
+    pub grasp_probability: f32,
+}
+
+impl DecisionContext {
+    /// The context of `config`'s decision rule at this point of the schedule.
+    pub fn new(
+        config: &opg_common::config::MethodConfig,
+        stage: Stage,
+        coordinator_ready: bool,
+        epsilon: f32,
+        t_g: f32,
+    ) -> Self {
+        DecisionContext {
+            stage,
+            coordinator_ready,
+            epsilon,
+            t_g,
+            rule: config.action_type,
+            grasp_probability: config.coordinator_grasp_probability,
+        }
+    }
 }
 
 /// The greedy action type without the coordinator: grasp when the best grasp Q beats T_g.
@@ -112,7 +142,16 @@ pub fn choose(
         coordinator_ready,
         epsilon,
         t_g,
+        rule,
+        grasp_probability,
     } = context;
+    let coordinator_says_grasp = || {
+        policy
+            .coordinator()
+            .grasp_probability(features, policy.device())
+            > f64::from(grasp_probability)
+    };
+    let t_g_says_grasp = features.best_grasp_q > t_g;
     let explore = epsilon > 0.0 && coin() < epsilon;
     let primitive = match stage {
         _ if explore => {
@@ -126,7 +165,12 @@ pub fn choose(
         // Until the coordinator has seen successful grasps it would only ever say "push".
         Stage::Coordinator if !coordinator_ready => greedy_primitive(features.best_grasp_q, t_g),
         Stage::Coordinator => {
-            if policy.coordinator().should_grasp(features, policy.device()) {
+            let grasp = match rule {
+                ActionTypeRule::Coordinator => coordinator_says_grasp(),
+                ActionTypeRule::TG => t_g_says_grasp,
+                ActionTypeRule::CoordinatorOrTG => t_g_says_grasp || coordinator_says_grasp(),
+            };
+            if grasp {
                 PrimitiveKind::Grasp
             } else {
                 PrimitiveKind::Push
@@ -178,7 +222,7 @@ pub fn explore_grasp(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use opg_common::config::NetworkConfig;
+    use opg_common::config::{MethodConfig, NetworkConfig};
     use tch::{Device, Kind};
 
     #[test]
@@ -195,11 +239,13 @@ mod tests {
             boundary_to_mask: 0.1,
             grasp_failures: 0,
         };
-        let context = |stage, coordinator_ready, epsilon, t_g| DecisionContext {
-            stage,
-            coordinator_ready,
-            epsilon,
-            t_g,
+        // The paper's rule: a ready coordinator alone decides.
+        let method = MethodConfig {
+            action_type: ActionTypeRule::Coordinator,
+            ..MethodConfig::default()
+        };
+        let context = |stage, coordinator_ready, epsilon, t_g| {
+            DecisionContext::new(&method, stage, coordinator_ready, epsilon, t_g)
         };
         let c = choose(
             &policy,
@@ -231,7 +277,7 @@ mod tests {
             context(Stage::Coordinator, true, 0.0, 0.9),
             || 1.0,
         );
-        let expected = if policy.coordinator().should_grasp(&f, Device::Cpu) {
+        let expected = if policy.coordinator().grasp_probability(&f, Device::Cpu) > 0.5 {
             PrimitiveKind::Grasp
         } else {
             PrimitiveKind::Push
@@ -249,6 +295,69 @@ mod tests {
             (explored.primitive, explored.rotation),
             (PrimitiveKind::Push, 5)
         );
+    }
+
+    #[test]
+    fn each_action_type_rule_combines_the_coordinator_and_t_g_as_documented() {
+        let policy = Policy::new(&NetworkConfig::default(), 64, Device::Cpu);
+        let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
+        let _ = q.get(2).get(1).get(7).get(8).fill_(0.6); // best grasp
+        let _ = q.get(4).get(0).get(9).get(3).fill_(0.4); // best push
+        let f = CoordinatorFeatures {
+            best_push_q: 0.4,
+            best_grasp_q: 0.6,
+            occlusion: 0.5,
+            boundary_occupancy: 0.4,
+            boundary_to_mask: 0.2,
+            grasp_failures: 1,
+        };
+        let p = policy.coordinator().grasp_probability(&f, Device::Cpu) as f32;
+        // Thresholds just either side of this (untrained) coordinator's probability make it
+        // say grasp or push; T_g either side of the best grasp Q does the same for the rule.
+        let decide = |rule, coordinator_grasps: bool, t_g_grasps: bool| {
+            let method = MethodConfig {
+                action_type: rule,
+                coordinator_grasp_probability: if coordinator_grasps {
+                    (p - 1e-3).max(1e-4)
+                } else {
+                    (p + 1e-3).min(1.0 - 1e-4)
+                },
+                ..MethodConfig::default()
+            };
+            let t_g = if t_g_grasps { 0.5 } else { 0.7 };
+            let context = DecisionContext::new(&method, Stage::Coordinator, true, 0.0, t_g);
+            let c = choose(&policy, &q, &f, context, || 1.0);
+            let at = match c.primitive {
+                PrimitiveKind::Grasp => (2, 7, 8),
+                PrimitiveKind::Push => (4, 9, 3),
+            };
+            assert_eq!((c.rotation, c.row, c.col), at, "the chosen head's argmax");
+            c.primitive == PrimitiveKind::Grasp
+        };
+        for coordinator_grasps in [false, true] {
+            for t_g_grasps in [false, true] {
+                let case = format!("coordinator {coordinator_grasps}, T_g {t_g_grasps}");
+                assert_eq!(
+                    decide(ActionTypeRule::Coordinator, coordinator_grasps, t_g_grasps),
+                    coordinator_grasps,
+                    "{case}"
+                );
+                assert_eq!(
+                    decide(ActionTypeRule::TG, coordinator_grasps, t_g_grasps),
+                    t_g_grasps,
+                    "{case}"
+                );
+                assert_eq!(
+                    decide(
+                        ActionTypeRule::CoordinatorOrTG,
+                        coordinator_grasps,
+                        t_g_grasps
+                    ),
+                    coordinator_grasps || t_g_grasps,
+                    "{case}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -79,15 +79,15 @@ pub struct EvalSummary {
     pub results: Vec<TrialResult>,
 }
 
-/// The greedy decision context of an evaluation: the learner's stage, coordinator readiness
-/// and T_g, with ε = 0.
-pub fn greedy_context(stage: Stage, coordinator_ready: bool, t_g: f32) -> DecisionContext {
-    DecisionContext {
-        stage,
-        coordinator_ready,
-        epsilon: 0.0,
-        t_g,
-    }
+/// The greedy decision context of an evaluation under `config`'s rule: the learner's stage,
+/// coordinator readiness and T_g, with ε = 0.
+pub fn greedy_context(
+    config: &Config,
+    stage: Stage,
+    coordinator_ready: bool,
+    t_g: f32,
+) -> DecisionContext {
+    DecisionContext::new(&config.method, stage, coordinator_ready, 0.0, t_g)
 }
 
 /// Trial `index`'s scene (seed `protocol.seed + index`) and its target, as every method and
@@ -305,7 +305,7 @@ mod tests {
             trials: 2,
             seed: 7,
         };
-        let context = greedy_context(Stage::EpsilonGreedy, false, 0.5);
+        let context = greedy_context(&config, Stage::EpsilonGreedy, false, 0.5);
         let first = trial(&config, &policy, context, &protocol, 1).expect("trial 1");
         assert!(
             first.grasps + first.pushes >= 2 || first.success,

@@ -106,7 +106,7 @@ pub fn run(
             .load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
             .context("loading broadcast weights")?;
         let started = Instant::now();
-        let context = evaluate::greedy_context(c.stage, c.coordinator_ready, c.t_g);
+        let context = evaluate::greedy_context(config, c.stage, c.coordinator_ready, c.t_g);
         let summary = evaluate::run(config, &policy, context, &protocol)?;
         let point = CurvePoint {
             global_iteration: c.global_iteration,

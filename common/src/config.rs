@@ -81,6 +81,31 @@ pub struct MethodConfig {
     /// measured over a one-hour run, 51 % of the argmax grasps landed outside the mask or on
     /// another block, and a greedy policy that grasps elsewhere cannot retrieve the target.
     pub grasp_inside_mask: bool,
+    /// How the coordinator stage picks push or grasp once the coordinator is ready (before,
+    /// and in the ε-greedy stage, it is always "best grasp Q > T_g"). Paper: `coordinator`.
+    /// Default `coordinator_or_t_g`: the coordinator models only whether a grasp now succeeds,
+    /// and where it says push its pushes rarely make a grasp succeed within the protocol's
+    /// five actions. Measured on a one-hour run's last checkpoint, 100 random-15 trials on the
+    /// curve's seeds / held-out seeds: coordinator 46 / 37 %, T_g rule 58 / 56 %, either
+    /// 61 / 59 %, coordinator at probability 0.3 60 / 50 %; under the coordinator alone 29 of
+    /// 100 trials pushed five times and never grasped.
+    pub action_type: ActionTypeRule,
+    /// The coordinator says grasp when its success probability exceeds this. Paper: 0.5.
+    pub coordinator_grasp_probability: f32,
+}
+
+/// The coordinator stage's action-type decision (`method.action_type`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionTypeRule {
+    /// The paper's: grasp when the coordinator's probability exceeds
+    /// `coordinator_grasp_probability`.
+    Coordinator,
+    /// Grasp when the best grasp Q exceeds T_g; the coordinator is trained but not asked.
+    TG,
+    /// Grasp when either says grasp: the coordinator can add grasps the T_g rule would push
+    /// through, never take one away.
+    CoordinatorOrTG,
 }
 
 impl Default for MethodConfig {
@@ -98,6 +123,8 @@ impl Default for MethodConfig {
             boundary_strip_px: 10,
             occupied_height_m: 0.005,
             grasp_inside_mask: true,
+            action_type: ActionTypeRule::CoordinatorOrTG,
+            coordinator_grasp_probability: 0.5,
         }
     }
 }
@@ -988,6 +1015,9 @@ impl Config {
                 v.fail(name, "must be in [0, 1)");
             }
         }
+        if !(m.coordinator_grasp_probability > 0.0 && m.coordinator_grasp_probability < 1.0) {
+            v.fail("method.coordinator_grasp_probability", "must be in (0, 1)");
+        }
         for (name, value) in [
             ("method.t_g_initial", m.t_g_initial),
             ("method.reward_grasp_target", m.reward_grasp_target),
@@ -1332,6 +1362,20 @@ mod tests {
                 "{bad}: {err}"
             );
         }
+        for bad in ["0.0", "1.0", "nan"] {
+            let text = format!("[method]\ncoordinator_grasp_probability = {bad}\n");
+            let err = Config::from_toml_str(&text, "m.toml").unwrap_err();
+            assert!(
+                err.to_string()
+                    .contains("method.coordinator_grasp_probability"),
+                "{bad}: {err}"
+            );
+        }
+        let err =
+            Config::from_toml_str("[method]\naction_type = \"pushy\"\n", "m.toml").unwrap_err();
+        assert!(err.to_string().contains("action_type"), "{err}");
+        let c = Config::from_toml_str("[method]\naction_type = \"t_g\"\n", "m.toml").unwrap();
+        assert_eq!(c.method.action_type, ActionTypeRule::TG);
     }
 
     #[test]

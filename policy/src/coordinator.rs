@@ -1,6 +1,6 @@
 //! The coordinator (DESIGN §5, paper §III-F): a 3-layer MLP that reads
 //! (q_p, q_g, o, a_b, a_n, f_c) and outputs the probability that grasping now succeeds; the
-//! actor grasps when it exceeds 0.5. Trained with binary cross-entropy on grasp outcomes only.
+//! actor grasps when it exceeds `method.coordinator_grasp_probability` (paper: 0.5). Trained with binary cross-entropy on grasp outcomes only.
 //!
 //! The features themselves are computed once, in `opg_common::coordinator`, for the actor
 //! that decides and the transition it records.
@@ -14,8 +14,6 @@ pub const FEATURES: i64 = 6;
 /// f_c enters the network capped at this count: beyond it more failures tell nothing new
 /// and an unbounded input would dominate the others.
 pub const MAX_GRASP_FAILURES: u32 = 10;
-/// Grasp when the predicted success probability exceeds this (paper).
-pub const GRASP_THRESHOLD: f64 = 0.5;
 
 /// The feature vector in the network's order.
 pub fn feature_vector(f: &CoordinatorFeatures) -> [f32; FEATURES as usize] {
@@ -69,10 +67,5 @@ impl Coordinator {
                 .sigmoid()
                 .double_value(&[0])
         })
-    }
-
-    /// The paper's decision: grasp when the probability exceeds 0.5.
-    pub fn should_grasp(&self, f: &CoordinatorFeatures, device: Device) -> bool {
-        self.grasp_probability(f, device) > GRASP_THRESHOLD
     }
 }
