@@ -4,6 +4,8 @@
 //! colour, depth and amodal-mask heightmaps at 16 rotations ([`QNetwork`]), the coordinator
 //! MLP ([`Coordinator`]), both bundled with their parameter files as a [`Policy`], and the
 //! iceoryx2 broadcast that carries weights and the learner's control record to the actors.
+//! Also the amodal completion network ([`amodal::AmodalNet`]) that predicts a target's whole
+//! mask from the camera frame, shared by the actors and `opg-amodal`.
 //!
 //! Depends on `opg-common` and `tch`; must not depend on the simulator, on replay or on any
 //! process crate (actor and learner both depend on this one).
@@ -18,7 +20,9 @@
 //! - [`policy`]: the DQN and the coordinator together, as actors and learner hold them.
 //! - [`broadcast`]: weights and control out to the actors, action reports back.
 //! - [`device`]: `auto | cpu | cuda[:N]` resolution and a runtime report.
+//! - [`amodal`]: the window around a target's visible part and the amodal completion network.
 
+pub mod amodal;
 pub mod broadcast;
 pub mod coordinator;
 pub mod densenet;

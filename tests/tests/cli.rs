@@ -228,7 +228,13 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
     std::fs::write(&bad, "[sim.camera]\nfx = -3.0\n").unwrap();
     let unknown = dir.path().join("unknown.toml");
     std::fs::write(&unknown, "[sim]\nfriction = 1.0\n").unwrap();
-    for bin in ["opg-sim", "opg-learner", "opg-launch", "opg-replay"] {
+    for bin in [
+        "opg-sim",
+        "opg-learner",
+        "opg-launch",
+        "opg-replay",
+        "opg-amodal",
+    ] {
         let o = run(bin, &["--print-config"]);
         assert!(o.status.success(), "{bin}: {}", stderr(&o));
         let printed = String::from_utf8(o.stdout).unwrap();
@@ -344,4 +350,125 @@ fn launch_refuses_bad_input_with_exit_2_and_touches_nothing() {
         stderr(&o)
     );
     assert!(!run_dir.exists(), "a refused launch creates nothing");
+}
+
+#[test]
+fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let data_s = data.to_str().unwrap();
+    let o = run(
+        "opg-amodal",
+        &[
+            "generate",
+            "--scenes",
+            "3",
+            "--objects",
+            "5-6",
+            "--seed",
+            "2",
+            "--out",
+            data_s,
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let manifest = read_json(&data.join("manifest.json"));
+    assert_eq!(manifest["scenes"].as_array().unwrap().len(), 3);
+    // A second generation into the same directory would overwrite it: refused.
+    let o = run(
+        "opg-amodal",
+        &["generate", "--scenes", "1", "--out", data_s],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("already holds a dataset"),
+        "{}",
+        stderr(&o)
+    );
+
+    let ckpt = dir.path().join("model").join("amodal.safetensors");
+    std::fs::create_dir_all(ckpt.parent().unwrap()).unwrap();
+    let ckpt_s = ckpt.to_str().unwrap();
+    let o = run(
+        "opg-amodal",
+        &[
+            "train",
+            "--data",
+            data_s,
+            "--out",
+            ckpt_s,
+            "--epochs",
+            "2",
+            "--input-side",
+            "16",
+            "--window-px",
+            "64",
+            "--channels",
+            "4",
+            "--held-out-fraction",
+            "0.34",
+            "--device",
+            "cpu",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("best epoch"), "{stdout}");
+    let o = run(
+        "opg-amodal",
+        &[
+            "eval",
+            "--data",
+            data_s,
+            "--checkpoint",
+            ckpt_s,
+            "--device",
+            "cpu",
+        ],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let report = read_json(&ckpt.parent().unwrap().join("eval.json"));
+    assert_eq!(report["visible_baseline"]["overall"]["invisible_iou"], 0.0);
+    assert!(report["samples"].as_u64().unwrap() > 0);
+    assert!(ckpt.parent().unwrap().join("examples.png").exists());
+
+    for (args, named) in [
+        (
+            vec![
+                "generate",
+                "--scenes",
+                "1",
+                "--objects",
+                "9-3",
+                "--out",
+                "x",
+            ],
+            "objects",
+        ),
+        (
+            vec!["train", "--data", "no-such-dir", "--out", "y"],
+            "manifest.json",
+        ),
+        (
+            vec![
+                "train",
+                "--data",
+                data_s,
+                "--out",
+                "y",
+                "--input-side",
+                "20",
+            ],
+            "input_side",
+        ),
+        (
+            vec!["eval", "--data", data_s, "--checkpoint", data_s],
+            "data",
+        ),
+        (vec![], "subcommand"),
+    ] {
+        let o = run("opg-amodal", &args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
+    }
 }

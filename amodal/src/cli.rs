@@ -1,0 +1,319 @@
+//! The `opg-amodal` command line.
+//!
+//! ```text
+//! opg-amodal generate --scenes N --out DIR [--seed S] [--objects 15-30] [--max-occlusion 0.9]
+//! opg-amodal train    --data DIR --out CKPT [--epochs N] [--batch-size B] [--learning-rate LR]
+//!                     [--input-side S] [--window-px W] [--channels C] [--seed S] [--device D]
+//! opg-amodal eval     --data DIR --checkpoint CKPT [--out DIR] [--device D]
+//! ```
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+
+use crate::dataset::Dataset;
+use crate::error::AmodalError;
+use crate::generate::GenerateOptions;
+use crate::train::TrainOptions;
+use opg_policy::amodal::NetShape;
+
+/// `opg-amodal`: the amodal segmentation module's data, training and evaluation.
+#[derive(Debug, Parser)]
+#[command(
+    name = "opg-amodal",
+    version,
+    about = "OPG amodal segmentation: generate datasets, train the completion network, evaluate it"
+)]
+pub struct Cli {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Random clutter scenes with every candidate target's visible and exact amodal mask.
+    Generate(GenerateArgs),
+    /// Train the completion network on a dataset; keeps the checkpoint with the best held-out loss.
+    Train(TrainArgs),
+    /// Amodal and invisible-part IoU of a checkpoint by occlusion band, beside the visible mask.
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct TrainArgs {
+    /// Dataset directory (from `generate`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Checkpoint file to write (safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    /// Passes over the training samples.
+    #[arg(long, default_value_t = TrainOptions::default().epochs)]
+    epochs: usize,
+    /// Samples per step.
+    #[arg(long, default_value_t = TrainOptions::default().batch_size)]
+    batch_size: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = TrainOptions::default().learning_rate)]
+    learning_rate: f64,
+    /// Share of the scenes held out for the per-epoch measurement.
+    #[arg(long, default_value_t = TrainOptions::default().held_out_fraction)]
+    held_out_fraction: f64,
+    /// Network input side (a multiple of 8).
+    #[arg(long, default_value_t = NetShape::default().input_side)]
+    input_side: usize,
+    /// Frame pixels the window around the visible part spans.
+    #[arg(long, default_value_t = NetShape::default().window_px)]
+    window_px: usize,
+    /// Channels of the first stage.
+    #[arg(long, default_value_t = NetShape::default().channels)]
+    channels: i64,
+    /// Seed of initialisation, shuffling and augmentation.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// auto, cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto")]
+    device: String,
+}
+
+#[derive(Debug, clap::Args)]
+struct EvalArgs {
+    /// Dataset directory (from `generate`; a set the checkpoint did not train on).
+    #[arg(long)]
+    data: PathBuf,
+    /// Checkpoint from `train`.
+    #[arg(long)]
+    checkpoint: PathBuf,
+    /// Where eval.json and examples.png go (default: the checkpoint's directory).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// auto, cpu, cuda or cuda:N.
+    #[arg(long, default_value = "auto")]
+    device: String,
+}
+
+#[derive(Debug, clap::Args)]
+struct GenerateArgs {
+    /// Scenes to generate.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
+    scenes: u32,
+    /// Output directory (created; refused if it already holds a dataset).
+    #[arg(long)]
+    out: PathBuf,
+    /// Master seed: the same seed gives the same files.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Objects per scene, an inclusive range `MIN-MAX`.
+    #[arg(long, default_value = "15-30", value_parser = parse_range)]
+    objects: [u32; 2],
+    /// Keep targets with at most this occlusion ratio.
+    #[arg(long, default_value_t = 0.9)]
+    max_occlusion: f32,
+}
+
+fn parse_range(s: &str) -> Result<[u32; 2], String> {
+    let (lo, hi) = s
+        .split_once('-')
+        .ok_or_else(|| format!("`{s}` is not MIN-MAX"))?;
+    let n = |t: &str| {
+        t.trim()
+            .parse::<u32>()
+            .map_err(|e| format!("`{t}` in `{s}`: {e}"))
+    };
+    Ok([n(lo)?, n(hi)?])
+}
+
+/// Runs the command; the process exit code (2 for bad input).
+pub fn main_with_args(cli: Cli) -> i32 {
+    let config = cli.config.load_or_exit("opg-amodal");
+    let Some(command) = cli.command else {
+        eprintln!("opg-amodal: name a subcommand: generate, train or eval (see --help)");
+        return EXIT_BAD_INPUT;
+    };
+    let result = match command {
+        Command::Generate(args) => generate(&config, args),
+        Command::Train(args) => train(args),
+        Command::Eval(args) => eval(args),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("opg-amodal: {e:#}");
+            let bad_input = e.downcast_ref::<AmodalError>().is_some_and(|e| {
+                matches!(e, AmodalError::Settings { .. } | AmodalError::Format { .. })
+            });
+            if bad_input {
+                EXIT_BAD_INPUT
+            } else {
+                1
+            }
+        }
+    }
+}
+
+fn generate(config: &opg_common::Config, args: GenerateArgs) -> anyhow::Result<()> {
+    let options = GenerateOptions {
+        scenes: args.scenes as usize,
+        seed: args.seed,
+        objects: args.objects,
+        max_occlusion: args.max_occlusion,
+    };
+    let bar = ProgressBar::new(options.scenes as u64).with_style(
+        ProgressStyle::with_template("{elapsed_precise} [{bar:40}] {pos}/{len} scenes · ETA {eta}")
+            .expect("valid template")
+            .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    let manifest = crate::generate(&config.sim, &options, &args.out, |done| {
+        bar.set_position(done as u64)
+    })
+    .with_context(|| format!("generating into {}", args.out.display()))?;
+    bar.finish();
+    let samples: usize = manifest.scenes.iter().map(|s| s.targets.len()).sum();
+    let bytes: u64 = manifest.scenes.iter().map(|s| s.bytes).sum();
+    println!(
+        "{} scenes, {samples} targets, {:.1} MB in {}, {:.1} s",
+        manifest.scenes.len(),
+        bytes as f64 / 1e6,
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn bar(len: usize, unit: &str) -> ProgressBar {
+    ProgressBar::new(len as u64).with_style(
+        ProgressStyle::with_template(&format!(
+            "{{elapsed_precise}} [{{bar:40}}] {{pos}}/{{len}} {unit} · ETA {{eta}} {{msg}}"
+        ))
+        .expect("valid template")
+        .progress_chars("=> "),
+    )
+}
+
+fn device(request: &str) -> anyhow::Result<tch::Device> {
+    opg_policy::device::set_up("--device", request, 0).map_err(|e| {
+        anyhow::Error::new(AmodalError::Settings {
+            field: "device",
+            reason: e,
+        })
+    })
+}
+
+fn train(args: TrainArgs) -> anyhow::Result<()> {
+    let options = TrainOptions {
+        shape: NetShape {
+            input_side: args.input_side,
+            window_px: args.window_px,
+            channels: args.channels,
+        },
+        epochs: args.epochs,
+        batch_size: args.batch_size,
+        learning_rate: args.learning_rate,
+        held_out_fraction: args.held_out_fraction,
+        seed: args.seed,
+    };
+    options
+        .shape
+        .check()
+        .map_err(|reason| AmodalError::Settings {
+            field: "network",
+            reason,
+        })?;
+    let device = device(&args.device)?;
+    let dataset = Dataset::open(&args.data)?;
+    let (train_ids, held) = crate::train::split(&dataset, options.held_out_fraction);
+    println!(
+        "{} training and {} held-out samples from {} on {device:?}",
+        train_ids.len(),
+        held.len(),
+        args.data.display()
+    );
+    let progress = bar(1, "steps");
+    let started = Instant::now();
+    let reports = crate::train::train(
+        &dataset,
+        &options,
+        &args.out,
+        device,
+        |r| {
+            progress.println(format!(
+                "epoch {:2}: train loss {:.4} · held-out loss {:.4} · held-out window IoU {:.3} · {:.0} s",
+                r.epoch, r.train_loss, r.held_out_loss, r.held_out_iou, r.seconds
+            ));
+        },
+        |done, total| {
+            progress.set_length(total as u64);
+            progress.set_position(done as u64);
+        },
+    )
+    .with_context(|| format!("training on {}", args.data.display()))?;
+    progress.finish_and_clear();
+    let best = reports
+        .iter()
+        .min_by(|a, b| a.held_out_loss.total_cmp(&b.held_out_loss))
+        .expect("at least one epoch");
+    println!(
+        "best epoch {} (held-out loss {:.4}, window IoU {:.3}) written to {} · {:.0} s in all",
+        best.epoch,
+        best.held_out_loss,
+        best.held_out_iou,
+        args.out.display(),
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn eval(args: EvalArgs) -> anyhow::Result<()> {
+    let device = device(&args.device)?;
+    let net = crate::train::load(&args.checkpoint, device)?;
+    let dataset = Dataset::open(&args.data)?;
+    let out = args.out.clone().unwrap_or_else(|| {
+        args.checkpoint
+            .parent()
+            .map(|p| p.to_path_buf())
+            .unwrap_or_default()
+    });
+    let progress = bar(dataset.manifest.scenes.len(), "scenes");
+    let report = crate::eval::evaluate(&net, &dataset, &out, |done, _| {
+        progress.set_position(done as u64)
+    })
+    .with_context(|| format!("evaluating on {}", args.data.display()))?;
+    progress.finish_and_clear();
+    println!(
+        "{:<10} {:>8} {:>12} {:>14} {:>12} {:>14}",
+        "occlusion", "samples", "amodal IoU", "invisible IoU", "visible: IoU", "visible: inv."
+    );
+    let rows = std::iter::once((
+        "all".to_string(),
+        &report.model.overall,
+        &report.visible_baseline.overall,
+    ))
+    .chain(
+        report
+            .model
+            .bands
+            .iter()
+            .zip(&report.visible_baseline.bands)
+            .map(|(m, v)| (m.band.clone(), &m.summary, &v.summary)),
+    );
+    for (band, m, v) in rows {
+        println!(
+            "{band:<10} {:>8} {:>12.3} {:>14.3} {:>12.3} {:>14.3}",
+            m.samples, m.amodal_iou, m.invisible_iou, v.amodal_iou, v.invisible_iou
+        );
+    }
+    println!(
+        "wrote {} and {}",
+        out.join("eval.json").display(),
+        out.join("examples.png").display()
+    );
+    Ok(())
+}
