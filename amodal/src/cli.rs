@@ -244,10 +244,13 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         &args.out,
         device,
         |r| {
-            progress.println(format!(
+            // suspend, not println: a hidden bar (output not a terminal) prints nothing.
+            progress.suspend(|| {
+                println!(
                 "epoch {:2}: train loss {:.4} · held-out loss {:.4} · held-out window IoU {:.3} · {:.0} s",
                 r.epoch, r.train_loss, r.held_out_loss, r.held_out_iou, r.seconds
-            ));
+            )
+            });
         },
         |done, total| {
             progress.set_length(total as u64);

@@ -414,6 +414,8 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("best epoch"), "{stdout}");
+    // Each epoch is reported even though stdout is not a terminal (the bar is hidden).
+    assert!(stdout.contains("epoch  2: train loss"), "{stdout}");
     let o = run(
         "opg-amodal",
         &[
