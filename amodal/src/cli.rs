@@ -220,13 +220,6 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         held_out_fraction: args.held_out_fraction,
         seed: args.seed,
     };
-    options
-        .shape
-        .check()
-        .map_err(|reason| AmodalError::Settings {
-            field: "network",
-            reason,
-        })?;
     let device = device(&args.device)?;
     let dataset = Dataset::open(&args.data)?;
     let (train_ids, held) = crate::train::split(&dataset, options.held_out_fraction);

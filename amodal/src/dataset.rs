@@ -17,6 +17,7 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use opg_policy::amodal::FrameView;
 use serde::{Deserialize, Serialize};
 
 use crate::error::AmodalError;
@@ -153,6 +154,18 @@ pub fn unpack_bits(bytes: &[u8], n: usize) -> Option<Vec<bool>> {
         return None;
     }
     Some((0..n).map(|i| bytes[i / 8] >> (i % 8) & 1 == 1).collect())
+}
+
+impl Sample {
+    /// The frame as the network's window reads it.
+    pub fn frame(&self) -> FrameView<'_> {
+        FrameView {
+            width: self.width,
+            height: self.height,
+            rgb: &self.rgb,
+            depth_m: &self.depth_m,
+        }
+    }
 }
 
 impl SceneRecord {

@@ -9,9 +9,7 @@ use image::{Rgb, RgbImage};
 use serde::Serialize;
 use tch::Tensor;
 
-use opg_policy::amodal::window::{
-    input_planes, paste_back, window_around, FrameView, INPUT_PLANES,
-};
+use opg_policy::amodal::window::{input_planes, paste_back, window_around, INPUT_PLANES};
 use opg_policy::amodal::{AmodalNet, Window};
 
 use crate::dataset::{Dataset, Sample};
@@ -99,15 +97,7 @@ pub fn evaluate(
         for chunk in batch.chunks(BATCH) {
             let planes: Vec<f32> = chunk
                 .iter()
-                .flat_map(|(s, w)| {
-                    let frame = FrameView {
-                        width: s.width,
-                        height: s.height,
-                        rgb: &s.rgb,
-                        depth_m: &s.depth_m,
-                    };
-                    input_planes(&frame, &s.visible, w, side)
-                })
+                .flat_map(|(s, w)| input_planes(&s.frame(), &s.visible, w, side))
                 .collect();
             let x = Tensor::from_slice(&planes)
                 .view([

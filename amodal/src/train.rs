@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use serde::Serialize;
 use tch::{Device, Kind, Tensor};
 
-use opg_policy::amodal::window::{input_planes, mask_grid, window_around, FrameView, INPUT_PLANES};
+use opg_policy::amodal::window::{input_planes, mask_grid, window_around, INPUT_PLANES};
 use opg_policy::amodal::{AmodalNet, NetShape};
 
 use crate::dataset::{Dataset, SampleId};
@@ -96,13 +96,7 @@ pub fn windows(
                     path: dataset.dir.join(&dataset.manifest.scenes[scene].file),
                     reason: format!("target {} has an empty visible mask", id.target),
                 })?;
-                let frame = FrameView {
-                    width: sample.width,
-                    height: sample.height,
-                    rgb: &sample.rgb,
-                    depth_m: &sample.depth_m,
-                };
-                let planes = input_planes(&frame, &sample.visible, &w, side);
+                let planes = input_planes(&sample.frame(), &sample.visible, &w, side);
                 let target = mask_grid(&sample.amodal, sample.width, &w, side);
                 out.push((*id, planes, target, sample.occlusion));
             }
@@ -217,6 +211,14 @@ pub fn train(
     mut report: impl FnMut(&EpochReport),
     step: impl Fn(usize, usize),
 ) -> Result<Vec<EpochReport>, AmodalError> {
+    // The shape first: cutting windows for a shape the network refuses is wasted work.
+    options
+        .shape
+        .check()
+        .map_err(|reason| AmodalError::Settings {
+            field: "network",
+            reason,
+        })?;
     if options.epochs == 0 || options.batch_size == 0 || options.learning_rate <= 0.0 {
         return Err(AmodalError::Settings {
             field: "epochs / batch_size / learning_rate",
@@ -232,13 +234,6 @@ pub fn train(
     }
     let train_set = windows(dataset, &train_ids, options.shape)?;
     let held_set = windows(dataset, &held_ids, options.shape)?;
-    options
-        .shape
-        .check()
-        .map_err(|reason| AmodalError::Settings {
-            field: "network",
-            reason,
-        })?;
     tch::manual_seed(options.seed as i64);
     let net =
         AmodalNet::new(options.shape, device).map_err(|e| AmodalError::Torch(e.to_string()))?;
