@@ -12,6 +12,7 @@ use std::time::Instant;
 use anyhow::Context;
 use opg_actor::evaluate::{self, Protocol};
 use opg_actor::evaluator::curve_protocol;
+use opg_actor::target_mask::MaskSource;
 use opg_common::config::Config;
 use opg_policy::Policy;
 use tch::Device;
@@ -45,6 +46,7 @@ fn main() -> anyhow::Result<()> {
         anyhow::ensure!(n > 0 && i < n, "{usage}: I/N needs I < N");
         checkpoints = checkpoints.into_iter().skip(i).step_by(n).collect();
     }
+    let masks = MaskSource::from_config(&config.method, Device::Cpu)?;
     let policy = Policy::new(
         &config.network,
         config.sim.heightmap_side() as i64,
@@ -73,6 +75,7 @@ fn main() -> anyhow::Result<()> {
         let summary = evaluate::run(
             &config,
             &policy,
+            &masks,
             evaluate::greedy_context(&config, stage, ready, t_g),
             &protocol,
         )?;

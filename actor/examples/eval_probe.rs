@@ -1,9 +1,11 @@
 //! Diagnostic: the learning curve's random-15 protocol on a policy file, with the decision
 //! context given on the command line, printing each trial's grasps and pushes.
 //! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`;
-//! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
+//! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default (its
+//! `method.amodal` included).
 use opg_actor::evaluate::{self, Protocol};
 use opg_actor::evaluator::curve_protocol;
+use opg_actor::target_mask::MaskSource;
 use opg_common::config::Config;
 use opg_common::learner_protocol::Stage;
 use opg_policy::Policy;
@@ -31,7 +33,8 @@ fn main() -> anyhow::Result<()> {
         ..curve_protocol(&config)
     };
     let context = evaluate::greedy_context(&config, Stage::Coordinator, ready, t_g);
-    let summary = evaluate::run(&config, &policy, context, &protocol)?;
+    let masks = MaskSource::from_config(&config.method, Device::Cpu)?;
+    let summary = evaluate::run(&config, &policy, &masks, context, &protocol)?;
     for r in &summary.results {
         println!(
             "trial {:2}: success {} grasps {} pushes {} occlusion {:.2}",

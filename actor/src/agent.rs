@@ -1,5 +1,5 @@
-//! One actor process (DESIGN §2): observe → amodal mask (the simulator's exact one until the
-//! amodal module lands, #6) → Q maps at 16 rotations → action type (ε-greedy in the first
+//! One actor process (DESIGN §2): observe → the target's amodal mask (`method.amodal`: the
+//! simulator's exact one, the amodal module's prediction, or the visible mask) → Q maps at 16 rotations → action type (ε-greedy in the first
 //! stage, the coordinator after) → argmax pixel and rotation (a share of the grasps placed
 //! inside the target's mask instead: `actor.grasp_exploration`) → primitive in physics →
 //! outcome facts → transition to replay and an action report to the learner; new weights and
@@ -28,6 +28,7 @@ use crate::decide::{best_qs, choose, explore_grasp, next_state_best, Choice, Dec
 use crate::episode::{AttemptEnd, Episodes};
 use crate::metrics::ActorMetrics;
 use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
+use crate::target_mask::{MaskSource, TargetView};
 
 /// How long an actor ahead of the learner waits before it looks again.
 const PACE_WAIT: Duration = Duration::from_millis(20);
@@ -81,26 +82,45 @@ pub struct ActorReady {
 /// The state the decision is made on.
 struct Decision {
     obs: Observation,
-    masks: ObjectMasks,
+    /// The simulator's exact masks: the rewards' facts.
+    truth: ObjectMasks,
+    /// What the policy perceives: its A plane, the coordinator's mask and occlusion.
+    view: TargetView,
     state: Heightmaps,
     q: Tensor,
 }
 
+/// What an actor observes with.
+struct Senses<'a> {
+    perception: &'a Perception,
+    masks: &'a MaskSource,
+    policy: &'a Policy,
+    config: &'a Config,
+    metrics: &'a ActorMetrics,
+}
+
 /// Observes the scene for `target` and infers its Q maps (grasps restricted to the target's
-/// mask under `method.grasp_inside_mask`), booking render and inference time.
+/// mask under `method.grasp_inside_mask`), booking render, amodal and inference time.
 fn observe(
     sim: &crate::sim::Simulator,
-    perception: &Perception,
     target: usize,
-    policy: &Policy,
-    config: &Config,
-    metrics: &ActorMetrics,
+    senses: &Senses<'_>,
 ) -> anyhow::Result<Decision> {
+    let Senses {
+        perception,
+        masks,
+        policy,
+        config,
+        metrics,
+    } = *senses;
     let t = Instant::now();
     let obs = perception.observe(sim);
-    let masks = perception.masks(sim, &obs, target)?;
-    let state = obs.wire_heightmaps(Some(&masks));
+    let truth = perception.masks(sim, &obs, target)?;
     metrics.seconds("render").inc_by(t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let view = masks.view(perception, &obs, &truth)?;
+    let state = view.wire_heightmaps(&obs);
+    metrics.seconds("amodal").inc_by(t.elapsed().as_secs_f64());
     let t = Instant::now();
     let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
     let mut q = policy.dqn().infer(&x);
@@ -112,7 +132,8 @@ fn observe(
         .inc_by(t.elapsed().as_secs_f64());
     Ok(Decision {
         obs,
-        masks,
+        truth,
+        view,
         state,
         q,
     })
@@ -143,6 +164,7 @@ pub fn run(
         .map_err(anyhow::Error::msg)?;
     let side = config.sim.heightmap_side() as i64;
     let policy = Policy::new(&config.network, side, device);
+    let masks = MaskSource::from_config(&config.method, device)?;
     let metrics = ActorMetrics::new(options.actor_id);
     let endpoint = opg_common::metrics::serve(&a.metrics_addr, metrics.registry.clone())
         .with_context(|| format!("serving metrics on {}", a.metrics_addr))?;
@@ -194,6 +216,13 @@ pub fn run(
     metrics.weights_version.set(version as i64);
 
     let perception = Perception::new(&config.sim);
+    let senses = Senses {
+        perception: &perception,
+        masks: &masks,
+        policy: &policy,
+        config,
+        metrics: &metrics,
+    };
     let t = Instant::now();
     let mut episodes = Episodes::new(config, options.actor_id, &control, &perception)?;
     metrics.seconds("sim").inc_by(t.elapsed().as_secs_f64());
@@ -237,25 +266,17 @@ pub fn run(
         // The state: reuse the previous next-state maps when target and weights are unchanged.
         let target = episodes.target;
         let decision = match cached.take() {
-            Some((d, v)) if v == version && d.masks.index == target => d,
-            _ => observe(
-                &episodes.sim,
-                &perception,
-                target,
-                &policy,
-                config,
-                &metrics,
-            )?,
+            Some((d, v)) if v == version && d.truth.index == target => d,
+            _ => observe(&episodes.sim, target, &senses)?,
         };
 
         // Action type, then the argmax of that head.
         let (best_push, best_grasp) = best_qs(&decision.q);
-        let occlusion = decision.masks.occlusion_ratio;
         let features = coordinator_features(
-            &decision.masks.amodal_heightmap.bits,
+            &decision.view.amodal_heightmap,
             &decision.obs.heightmap.height,
             side as usize,
-            occlusion,
+            decision.view.occlusion_ratio,
             best_push,
             best_grasp,
             episodes.grasp_failures,
@@ -276,7 +297,7 @@ pub fn run(
             && a.grasp_exploration > 0.0
             && episodes.uniform() < a.grasp_exploration
         {
-            let mask = &decision.masks.amodal_heightmap.bits;
+            let mask = &decision.view.amodal_heightmap;
             if let Some(explored) =
                 explore_grasp(&decision.q, mask, side as usize, || episodes.uniform())
             {
@@ -309,14 +330,7 @@ pub fn run(
         let grasped_target = outcome.grasped == Some(target);
         let target_in_scene = episodes.sim.in_scene().any(|i| i == target);
         let next = if target_in_scene {
-            Some(observe(
-                &episodes.sim,
-                &perception,
-                target,
-                &policy,
-                config,
-                &metrics,
-            )?)
+            Some(observe(&episodes.sim, target, &senses)?)
         } else {
             None
         };
@@ -324,16 +338,17 @@ pub fn run(
         let next_best = next.as_ref().map(|d| next_state_best(&d.q));
         let (next_push, next_grasp) = next_best.map_or((0.0, 0.0), |b| (b.push_q, b.grasp_q));
         let cell = row as usize * side as usize + col as usize;
-        let decision_inside = decision.masks.amodal_heightmap.bits[cell];
+        // The reward's facts are the simulator's, whatever mask the policy perceives.
+        let decision_inside = decision.truth.amodal_heightmap.bits[cell];
         let facts = match kind {
             PrimitiveKind::Grasp => OutcomeFacts::Grasp {
                 target_grasped: grasped_target,
                 inside_amodal: decision_inside,
             },
             PrimitiveKind::Push => OutcomeFacts::Push {
-                occlusion_before: occlusion,
+                occlusion_before: decision.truth.occlusion_ratio,
                 // A target pushed out of view counts as fully occluded.
-                occlusion_after: next.as_ref().map_or(1.0, |d| d.masks.occlusion_ratio),
+                occlusion_after: next.as_ref().map_or(1.0, |d| d.truth.occlusion_ratio),
             },
         };
         // No future term once the target is gone: grasped (the paper's case) or lost.

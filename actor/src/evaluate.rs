@@ -21,6 +21,7 @@ use tch::Tensor;
 use crate::decide::{best_qs, choose, DecisionContext};
 use crate::sim::masks::{occlusion_stats, OcclusionStats};
 use crate::sim::{Action, Perception, Primitive, SimError, Simulator};
+use crate::target_mask::MaskSource;
 use crate::test_time::TestTimeLearner;
 
 /// Which target a trial asks for.
@@ -145,10 +146,11 @@ struct Pending {
     occlusion_before: f32,
 }
 
-/// Runs one trial.
+/// Runs one trial; the policy perceives its target through `masks` (`method.amodal`).
 pub fn trial(
     config: &Config,
     policy: &Policy,
+    masks: &MaskSource,
     context: DecisionContext,
     protocol: &Protocol,
     index: u32,
@@ -172,8 +174,10 @@ pub fn trial(
     let (mut failures_in_row, mut grasp_failures) = (0, 0);
     for _ in 0..protocol.max_actions {
         let obs = perception.observe(&sim);
-        let masks = perception.masks(&sim, &obs, target)?;
-        let state = obs.wire_heightmaps(Some(&masks));
+        // The exact masks give the test-time learner its rewards; the policy sees `view`.
+        let truth = perception.masks(&sim, &obs, target)?;
+        let view = masks.view(&perception, &obs, &truth)?;
+        let state = view.wire_heightmaps(&obs);
         let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
         let mut q = q_maps(config, policy, &x);
         if let (Some(learner), Some(p)) = (&learner, pending.take()) {
@@ -187,7 +191,7 @@ pub fn trial(
                 },
                 PrimitiveKind::Push => OutcomeFacts::Push {
                     occlusion_before: p.occlusion_before,
-                    occlusion_after: masks.occlusion_ratio,
+                    occlusion_after: truth.occlusion_ratio,
                 },
             };
             let r = reward(&facts, next_grasp, context.t_g, m);
@@ -197,10 +201,10 @@ pub fn trial(
         }
         let (best_push, best_grasp) = best_qs(&q);
         let features = coordinator_features(
-            &masks.amodal_heightmap.bits,
+            &view.amodal_heightmap,
             &obs.heightmap.height,
             side,
-            masks.occlusion_ratio,
+            view.occlusion_ratio,
             best_push,
             best_grasp,
             grasp_failures,
@@ -228,8 +232,8 @@ pub fn trial(
                     col: c.col as u16,
                     explored: false,
                 },
-                inside_amodal: masks.amodal_heightmap.bits[action.row * side + action.col],
-                occlusion_before: masks.occlusion_ratio,
+                inside_amodal: truth.amodal_heightmap.bits[action.row * side + action.col],
+                occlusion_before: truth.occlusion_ratio,
             });
         }
         let failed = match c.primitive {
@@ -262,11 +266,12 @@ pub fn trial(
 pub fn run(
     config: &Config,
     policy: &Policy,
+    masks: &MaskSource,
     context: DecisionContext,
     protocol: &Protocol,
 ) -> Result<EvalSummary, SimError> {
     let results: Vec<TrialResult> = (0..protocol.trials)
-        .map(|i| trial(config, policy, context, protocol, i))
+        .map(|i| trial(config, policy, masks, context, protocol, i))
         .collect::<Result<_, _>>()?;
     let n = results.len().max(1) as f64;
     let attempts = |r: &TrialResult| (r.grasps + r.pushes) as f64;
@@ -306,13 +311,15 @@ mod tests {
             seed: 7,
         };
         let context = greedy_context(&config, Stage::EpsilonGreedy, false, 0.5);
-        let first = trial(&config, &policy, context, &protocol, 1).expect("trial 1");
+        let first =
+            trial(&config, &policy, &MaskSource::Oracle, context, &protocol, 1).expect("trial 1");
         assert!(
             first.grasps + first.pushes >= 2 || first.success,
             "it learned at least once"
         );
-        trial(&config, &policy, context, &protocol, 0).expect("trial 0");
-        let again = trial(&config, &policy, context, &protocol, 1).expect("trial 1 again");
+        trial(&config, &policy, &MaskSource::Oracle, context, &protocol, 0).expect("trial 0");
+        let again = trial(&config, &policy, &MaskSource::Oracle, context, &protocol, 1)
+            .expect("trial 1 again");
         assert_eq!(
             first, again,
             "trial 1 does not depend on what ran before it"

@@ -17,6 +17,7 @@ use prometheus::{Gauge, IntCounter, IntGauge, Registry};
 
 use crate::curve::{self, CurvePoint};
 use crate::evaluate::{self, Protocol, TrialTarget};
+use crate::target_mask::MaskSource;
 
 /// The random-15 protocol as configured.
 pub fn curve_protocol(config: &Config) -> Protocol {
@@ -47,6 +48,7 @@ pub fn run(
     let device = opg_policy::device::set_up("actor.device", &a.device, a.threads)
         .map_err(anyhow::Error::msg)?;
     let policy = Policy::new(&config.network, config.sim.heightmap_side() as i64, device);
+    let masks = MaskSource::from_config(&config.method, device)?;
     let registry = Registry::new();
     let success = Gauge::new(
         "opg_eval_success_rate",
@@ -107,7 +109,7 @@ pub fn run(
             .context("loading broadcast weights")?;
         let started = Instant::now();
         let context = evaluate::greedy_context(config, c.stage, c.coordinator_ready, c.t_g);
-        let summary = evaluate::run(config, &policy, context, &protocol)?;
+        let summary = evaluate::run(config, &policy, &masks, context, &protocol)?;
         let point = CurvePoint {
             global_iteration: c.global_iteration,
             weights_version: w.version,

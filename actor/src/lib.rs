@@ -17,6 +17,8 @@
 //! # Layout
 //! - [`sim`]: scene → physics → camera → heightmap → masks → primitives.
 //! - [`episode`]: scenes from the curriculum, targets, attempts.
+//! - [`target_mask`]: the target mask the policy perceives (`method.amodal`: oracle, learned,
+//!   visible), as the A plane and the coordinator's mask.
 //! - [`decide`]: the action choice (ε-greedy on the type, or the coordinator; argmax pixel).
 //! - [`agent`]: the actor process loop (policy, action choice, transitions, reports).
 //! - [`evaluate`]: fixed-seed evaluation trials (DESIGN §7); [`test_time`]: their optional
@@ -37,4 +39,5 @@ pub mod images;
 pub mod metrics;
 pub mod sim;
 pub mod sim_cli;
+pub mod target_mask;
 pub mod test_time;

@@ -15,8 +15,9 @@ pub struct ActorMetrics {
     pub registry: Registry,
     /// Actions taken.
     pub actions: IntCounter,
-    /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, masks),
-    /// inference, paced (waiting for the learner).
+    /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, exact
+    /// masks), amodal (the perceived mask: the amodal module under `learned`), inference,
+    /// paced (waiting for the learner).
     pub phase_seconds: CounterVec,
     /// Target attempts by result.
     pub attempts: IntCounterVec,
@@ -57,7 +58,7 @@ impl ActorMetrics {
             Opts::new("opg_actor_attempts_total", "Target attempts by result"),
             &["result"]
         ));
-        for p in ["sim", "render", "inference", "paced"] {
+        for p in ["sim", "render", "amodal", "inference", "paced"] {
             phase_seconds.with_label_values(&[p]);
         }
         for r in ["retrieved", "failed"] {

@@ -16,6 +16,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
 use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::config::AmodalMode;
 use opg_common::Config;
 
 use crate::images;
@@ -26,6 +27,7 @@ use crate::sim::{
     load_case, Action, Observation, Palette, Perception, Primitive, SimError, Simulator,
     TargetSelection, ROTATIONS,
 };
+use crate::target_mask::MaskSource;
 
 /// `opg-sim`: the OPG clutter simulator from the command line.
 #[derive(Debug, Parser)]
@@ -196,6 +198,10 @@ fn is_bad_input(e: &anyhow::Error) -> bool {
                     | SimError::RotationOutOfRange { .. }
                     | SimError::NoSuchObject { .. }
             )
+        ) || matches!(
+            // An unreadable or mismatched amodal checkpoint (`method.amodal_checkpoint`).
+            c.downcast_ref::<opg_policy::PolicyError>(),
+            Some(opg_policy::PolicyError::Params { .. } | opg_policy::PolicyError::Io { .. })
         )
     })
 }
@@ -203,14 +209,16 @@ fn is_bad_input(e: &anyhow::Error) -> bool {
 fn run(command: Command, config: &Config) -> Result<()> {
     match command {
         Command::Render(args) => {
+            let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
             let built = build_scene(&args.scene, config)?;
             let perception = Perception::new(&config.sim);
             let obs = perception.observe(&built.sim);
             let target = choose_target(&built, &args.scene, &perception, &obs)?;
-            write_scene(&args.out, &built, &perception, &obs, target)?;
+            write_scene(&args.out, &built, &perception, &masks, &obs, target)?;
             println!("{}", args.out.join("scene.json").display());
         }
         Command::Step(args) => {
+            let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
             let mut built = build_scene(&args.scene, config)?;
             let perception = Perception::new(&config.sim);
             let obs = perception.observe(&built.sim);
@@ -223,7 +231,7 @@ fn run(command: Command, config: &Config) -> Result<()> {
             };
             let outcome = built.sim.execute(action, &obs.heightmap)?;
             let after = perception.observe(&built.sim);
-            write_scene(&args.out, &built, &perception, &after, target)?;
+            write_scene(&args.out, &built, &perception, &masks, &after, target)?;
             let outcome_json = json!({
                 "action": outcome.action,
                 "rotation_deg": rotation_angle(action.rotation).to_degrees(),
@@ -318,11 +326,14 @@ fn write_json(path: &Path, value: &Value) -> Result<()> {
     std::fs::write(path, text + "\n").with_context(|| format!("writing {}", path.display()))
 }
 
-/// Writes the images and scene.json of an observation.
+/// Writes the images and scene.json of an observation; under `method.amodal` = learned or
+/// visible also the heightmap mask the policy would perceive (`hm_perceived.png`) and its
+/// figures (`perceived` in scene.json).
 fn write_scene(
     out: &Path,
     built: &BuiltScene,
     perception: &Perception,
+    masks: &MaskSource,
     obs: &Observation,
     target: usize,
 ) -> Result<()> {
@@ -398,6 +409,21 @@ fn write_scene(
             scene["heightmap"]["amodal_pixels"] = json!(ah);
             scene["heightmap"]["occlusion_ratio"] =
                 json!(crate::sim::masks::occlusion_ratio(vh, ah));
+            if masks.mode() != AmodalMode::Oracle {
+                let view = masks.view(perception, obs, &m)?;
+                let cells = &view.amodal_heightmap;
+                images::write_mask(&out.join("hm_perceived.png"), n, n, cells)?;
+                let exact = &m.amodal_heightmap.bits;
+                let both = cells.iter().zip(exact).filter(|(&a, &b)| a && b).count();
+                let either = cells.iter().zip(exact).filter(|(&a, &b)| a || b).count();
+                scene["perceived"] = json!({
+                    "mode": masks.mode(),
+                    "amodal_pixels": view.amodal_pixels,
+                    "occlusion_ratio": view.occlusion_ratio,
+                    "heightmap_amodal_cells": cells.iter().filter(|&&c| c).count(),
+                    "heightmap_iou_with_exact": both as f64 / either.max(1) as f64,
+                });
+            }
         }
         Err(SimError::NoSuchObject { .. }) => {
             // The target left the scene (grasped or pushed out): its masks are empty.

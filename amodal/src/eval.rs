@@ -7,9 +7,7 @@ use std::path::Path;
 
 use image::{Rgb, RgbImage};
 use serde::Serialize;
-use tch::Tensor;
 
-use opg_policy::amodal::window::{input_planes, paste_back, window_around, INPUT_PLANES};
 use opg_policy::amodal::{AmodalNet, Window};
 
 use crate::dataset::{Dataset, Sample};
@@ -78,8 +76,6 @@ pub fn evaluate(
         path: out.to_path_buf(),
         source,
     })?;
-    let shape = net.shape();
-    let side = shape.input_side;
     let (mut model, mut baseline) = (IouTable::default(), IouTable::default());
     let mut examples: Vec<(usize, Sample, Window, Vec<bool>)> = Vec::new();
     let mut shown = [0usize; BANDS.len()];
@@ -87,42 +83,27 @@ pub fn evaluate(
     let mut samples = 0;
     for scene in 0..total {
         let record = dataset.load_scene(scene)?;
-        let batch: Vec<(Sample, Window)> = (0..record.targets.len())
+        let batch: Vec<Sample> = (0..record.targets.len())
             .filter_map(|k| record.sample(k))
-            .filter_map(|s| {
-                let w = window_around(&s.visible, s.width, s.height, shape.window_px)?;
-                Some((s, w))
-            })
             .collect();
         for chunk in batch.chunks(BATCH) {
-            let planes: Vec<f32> = chunk
-                .iter()
-                .flat_map(|(s, w)| input_planes(&s.frame(), &s.visible, w, side))
-                .collect();
-            let x = Tensor::from_slice(&planes)
-                .view([
-                    chunk.len() as i64,
-                    INPUT_PLANES as i64,
-                    side as i64,
-                    side as i64,
-                ])
-                .to_device(net.device());
-            let logits = tch::no_grad(|| net.forward_t(&x, false))
-                .gt(0.0)
-                .to_device(tch::Device::Cpu)
-                .flatten(0, -1);
-            let flags: Vec<bool> =
-                Vec::<bool>::try_from(&logits).map_err(|e| AmodalError::Torch(e.to_string()))?;
-            for (j, (s, w)) in chunk.iter().enumerate() {
-                let grid = &flags[j * side * side..(j + 1) * side * side];
-                let predicted = paste_back(grid, side, w, &s.visible, s.width, s.height);
+            let targets: Vec<_> = chunk.iter().map(|s| (s.frame(), &s.visible[..])).collect();
+            let predictions = net
+                .predict_frame_masks(&targets)
+                .map_err(|e| AmodalError::Torch(e.to_string()))?;
+            for (s, prediction) in chunk.iter().zip(predictions) {
+                // A stored target always has visible pixels (generate keeps only those).
+                let Some(prediction) = prediction else {
+                    continue;
+                };
+                let (w, predicted) = (prediction.window, prediction.mask);
                 model.add(s.occlusion, &predicted, &s.amodal, &s.visible);
                 baseline.add(s.occlusion, &s.visible, &s.amodal, &s.visible);
                 samples += 1;
                 let b = band_of(s.occlusion);
                 if shown[b] < EXAMPLES_PER_BAND {
                     shown[b] += 1;
-                    examples.push((b, s.clone(), *w, predicted));
+                    examples.push((b, s.clone(), w, predicted));
                 }
             }
         }

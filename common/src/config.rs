@@ -92,6 +92,29 @@ pub struct MethodConfig {
     pub action_type: ActionTypeRule,
     /// The coordinator says grasp when its success probability exceeds this. Paper: 0.5.
     pub coordinator_grasp_probability: f32,
+    /// Where the target mask the policy perceives comes from: the A heightmap plane the DQNs
+    /// read, the coordinator's occlusion and strip features, the cells `grasp_inside_mask`
+    /// and `actor.grasp_exploration` keep. Rewards never read it: they are the simulator's,
+    /// from its exact masks, in every mode. Default `oracle` (the paper's training setting).
+    pub amodal: AmodalMode,
+    /// The `opg-amodal train` checkpoint `amodal = "learned"` loads; a path relative to the
+    /// working directory (opg-launch saves it absolute in the run's config). Ignored by the
+    /// other modes.
+    pub amodal_checkpoint: String,
+}
+
+/// The source of the target mask the policy perceives (`method.amodal`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AmodalMode {
+    /// The simulator's exact amodal mask (the target rendered alone).
+    Oracle,
+    /// The amodal module's prediction from the camera frame and the visible mask
+    /// (`method.amodal_checkpoint`), projected onto the heightmap.
+    Learned,
+    /// The visible mask alone, as if there were no amodal module (the paper's ablation); the
+    /// coordinator's occlusion feature reads 0, since nothing hidden is known.
+    Visible,
 }
 
 /// The coordinator stage's action-type decision (`method.action_type`).
@@ -125,6 +148,8 @@ impl Default for MethodConfig {
             grasp_inside_mask: true,
             action_type: ActionTypeRule::CoordinatorOrTG,
             coordinator_grasp_probability: 0.5,
+            amodal: AmodalMode::Oracle,
+            amodal_checkpoint: String::new(),
         }
     }
 }
@@ -1018,6 +1043,12 @@ impl Config {
         if !(m.coordinator_grasp_probability > 0.0 && m.coordinator_grasp_probability < 1.0) {
             v.fail("method.coordinator_grasp_probability", "must be in (0, 1)");
         }
+        if m.amodal == AmodalMode::Learned && m.amodal_checkpoint.trim().is_empty() {
+            v.fail(
+                "method.amodal_checkpoint",
+                "must name an opg-amodal checkpoint when method.amodal = \"learned\"",
+            );
+        }
         for (name, value) in [
             ("method.t_g_initial", m.t_g_initial),
             ("method.reward_grasp_target", m.reward_grasp_target),
@@ -1376,6 +1407,16 @@ mod tests {
         assert!(err.to_string().contains("action_type"), "{err}");
         let c = Config::from_toml_str("[method]\naction_type = \"t_g\"\n", "m.toml").unwrap();
         assert_eq!(c.method.action_type, ActionTypeRule::TG);
+        let err = Config::from_toml_str("[method]\namodal = \"learned\"\n", "m.toml").unwrap_err();
+        assert!(
+            err.to_string().contains("method.amodal_checkpoint"),
+            "{err}"
+        );
+        let err = Config::from_toml_str("[method]\namodal = \"guessed\"\n", "m.toml").unwrap_err();
+        assert!(err.to_string().contains("amodal"), "{err}");
+        let text = "[method]\namodal = \"learned\"\namodal_checkpoint = \"a.safetensors\"\n";
+        let c = Config::from_toml_str(text, "m.toml").unwrap();
+        assert_eq!(c.method.amodal, AmodalMode::Learned);
     }
 
     #[test]

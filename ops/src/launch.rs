@@ -74,6 +74,27 @@ pub fn run(args: &LaunchArgs) -> i32 {
             run_dir.display()
         ));
     }
+    // Actors and the evaluator load the amodal module themselves; a missing file is caught
+    // here, and the path is saved absolute so a resume from elsewhere finds it.
+    let mut config = config;
+    if config.method.amodal == opg_common::config::AmodalMode::Learned {
+        let given = std::path::Path::new(&config.method.amodal_checkpoint);
+        match std::fs::canonicalize(given) {
+            Ok(p) if p.is_file() => config.method.amodal_checkpoint = p.display().to_string(),
+            Ok(p) => {
+                return bad_input(&format!(
+                    "method.amodal_checkpoint: {} is not a file",
+                    p.display()
+                ))
+            }
+            Err(e) => {
+                return bad_input(&format!(
+                    "method.amodal_checkpoint: {}: {e}",
+                    given.display()
+                ))
+            }
+        }
+    }
     match launch(args, &config, &run_dir) {
         Ok(code) => code,
         Err(e) => {

@@ -349,6 +349,27 @@ fn launch_refuses_bad_input_with_exit_2_and_touches_nothing() {
         "{}",
         stderr(&o)
     );
+    let learned = dir.path().join("learned.toml");
+    std::fs::write(
+        &learned,
+        "[method]\namodal = \"learned\"\namodal_checkpoint = \"no-such.safetensors\"\n",
+    )
+    .unwrap();
+    let o = run(
+        "opg-launch",
+        &[
+            "--config",
+            learned.to_str().unwrap(),
+            "--run-dir",
+            run_dir.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert!(
+        err.contains("method.amodal_checkpoint") && err.contains("no-such.safetensors"),
+        "{err}"
+    );
     assert!(!run_dir.exists(), "a refused launch creates nothing");
 }
 
@@ -433,6 +454,54 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
     assert_eq!(report["visible_baseline"]["overall"]["invisible_iou"], 0.0);
     assert!(report["samples"].as_u64().unwrap() > 0);
     assert!(ckpt.parent().unwrap().join("examples.png").exists());
+
+    // The policy side: opg-sim renders what a policy under `method.amodal` perceives.
+    let render = |mode: &str, checkpoint: &str, out: &Path| {
+        let config = dir.path().join(format!("{mode}.toml"));
+        let text = format!("[method]\namodal = \"{mode}\"\namodal_checkpoint = {checkpoint:?}\n");
+        std::fs::write(&config, text).unwrap();
+        let args = [
+            "--config",
+            config.to_str().unwrap(),
+            "render",
+            "--objects",
+            "12",
+            "--seed",
+            "3",
+            "--target",
+            "most-occluded",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        run("opg-sim", &args)
+    };
+    let learned = dir.path().join("learned");
+    let o = render("learned", ckpt_s, &learned);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = read_json(&learned.join("scene.json"));
+    let perceived = &scene["perceived"];
+    assert_eq!(perceived["mode"], "learned");
+    assert!(
+        perceived["amodal_pixels"].as_u64().unwrap() >= scene["visible_pixels"].as_u64().unwrap(),
+        "the prediction holds the visible mask: {perceived}"
+    );
+    assert!(learned.join("hm_perceived.png").exists());
+    let visible = dir.path().join("visible");
+    let o = render("visible", "", &visible);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let scene = read_json(&visible.join("scene.json"));
+    assert_eq!(
+        scene["perceived"]["heightmap_amodal_cells"],
+        scene["heightmap"]["visible_pixels"]
+    );
+    assert_eq!(scene["perceived"]["occlusion_ratio"], 0.0);
+    let o = render("learned", data_s, &dir.path().join("refused"));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("method.amodal_checkpoint"),
+        "{}",
+        stderr(&o)
+    );
 
     for (args, named) in [
         (

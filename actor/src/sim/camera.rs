@@ -153,6 +153,15 @@ impl Camera {
         self.camera_to_world.translation.vector + self.rays[index] * depth
     }
 
+    /// Where pixel `index`'s ray crosses the horizontal plane at world height `z`; `None` when
+    /// the ray is parallel to it or the plane is behind the camera.
+    pub fn ray_at_height(&self, index: usize, z: f32) -> Option<Vector3<f32>> {
+        let ray = self.rays[index];
+        let eye = self.camera_to_world.translation.vector;
+        let t = (z - eye.z) / ray.z;
+        (ray.z.abs() > 1e-9 && t > 0.0).then(|| eye + ray * t)
+    }
+
     /// Projects a world point to (column, row, depth) in pixel units; `None` behind the camera.
     pub fn project(&self, p: Vector3<f32>) -> Option<(f32, f32, f32)> {
         let c = self.world_to_camera * Point3::from(p);

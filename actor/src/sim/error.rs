@@ -64,4 +64,7 @@ pub enum SimError {
     /// A scene request that cannot be met (no objects, too many objects, ...).
     #[error("invalid scene: {0}")]
     Scene(String),
+    /// The amodal module failed on a frame (libtorch refused the inference).
+    #[error("amodal module: {0}")]
+    Amodal(String),
 }

@@ -65,12 +65,22 @@ impl Observation {
     /// The heightmap planes as the wire carries them, with one object's heightmap masks as
     /// the amodal (A) and visible planes (empty masks when `masks` is `None`).
     pub fn wire_heightmaps(&self, masks: Option<&ObjectMasks>) -> opg_common::wire::Heightmaps {
-        let hm = &self.heightmap;
-        let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
-        let none = vec![false; hm.size * hm.size];
+        let none = vec![false; self.heightmap.size * self.heightmap.size];
         let (amodal, visible) = masks.map_or((&none, &none), |m| {
             (&m.amodal_heightmap.bits, &m.visible_heightmap.bits)
         });
+        self.wire_heightmaps_with(amodal, visible)
+    }
+
+    /// The heightmap planes as the wire carries them, with the given A (amodal) and visible
+    /// planes, one flag per heightmap cell.
+    pub fn wire_heightmaps_with(
+        &self,
+        amodal: &[bool],
+        visible: &[bool],
+    ) -> opg_common::wire::Heightmaps {
+        let hm = &self.heightmap;
+        let color: Vec<u8> = hm.color.iter().flatten().copied().collect();
         opg_common::wire::Heightmaps::from_parts(hm.size as u16, color, &hm.height, amodal, visible)
     }
 }

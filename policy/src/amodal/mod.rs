@@ -5,5 +5,5 @@
 pub mod net;
 pub mod window;
 
-pub use net::{AmodalNet, NetShape};
+pub use net::{AmodalNet, FramePrediction, NetShape};
 pub use window::{FrameView, Window};

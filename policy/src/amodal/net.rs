@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use tch::nn::{self, Module, ModuleT, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
-use super::window::INPUT_PLANES;
+use super::window::{input_planes, paste_back, window_around, FrameView, Window, INPUT_PLANES};
 use crate::error::{PolicyError, TorchContext};
 use crate::params;
 
@@ -90,6 +90,15 @@ impl Stage {
             bn.forward_t(&conv.forward(&y), train).relu()
         })
     }
+}
+
+/// One target's predicted amodal mask over the whole camera frame.
+#[derive(Debug, Clone)]
+pub struct FramePrediction {
+    /// The window the network saw.
+    pub window: Window,
+    /// The amodal mask, one flag per frame pixel (the visible mask included).
+    pub mask: Vec<bool>,
 }
 
 /// The network and its variables.
@@ -187,6 +196,53 @@ impl AmodalNet {
         nn::Adam::default()
             .build(&self.vs, learning_rate)
             .ctx(|| "building the amodal network's optimiser".into())
+    }
+
+    /// The amodal mask over the whole frame of each target `(frame, visible mask)`: the window
+    /// around the visible part, one batched forward pass, the thresholded logits pasted back
+    /// (the visible mask included). `None` for a target with an empty visible mask, which
+    /// gives the network nothing to centre on.
+    pub fn predict_frame_masks(
+        &self,
+        targets: &[(FrameView<'_>, &[bool])],
+    ) -> Result<Vec<Option<FramePrediction>>, PolicyError> {
+        let side = self.shape.input_side;
+        let windows: Vec<Option<Window>> = targets
+            .iter()
+            .map(|(f, visible)| window_around(visible, f.width, f.height, self.shape.window_px))
+            .collect();
+        let planes: Vec<f32> = targets
+            .iter()
+            .zip(&windows)
+            .filter_map(|((f, visible), w)| Some(input_planes(f, visible, w.as_ref()?, side)))
+            .flatten()
+            .collect();
+        let batch = windows.iter().flatten().count();
+        let mut flags: Vec<bool> = Vec::new();
+        if batch > 0 {
+            let x = Tensor::from_slice(&planes)
+                .view([batch as i64, INPUT_PLANES as i64, side as i64, side as i64])
+                .to_device(self.device());
+            let on = tch::no_grad(|| self.forward_t(&x, false))
+                .gt(0.0)
+                .to_device(Device::Cpu)
+                .flatten(0, -1);
+            flags = Vec::<bool>::try_from(&on).ctx(|| "reading the amodal prediction".into())?;
+        }
+        let mut next = 0;
+        Ok(targets
+            .iter()
+            .zip(windows)
+            .map(|((f, visible), w)| {
+                let w = w?;
+                let grid = &flags[next * side * side..(next + 1) * side * side];
+                next += 1;
+                Some(FramePrediction {
+                    window: w,
+                    mask: paste_back(grid, side, &w, visible, f.width, f.height),
+                })
+            })
+            .collect())
     }
 
     fn named_tensors(&self) -> BTreeMap<String, Tensor> {
