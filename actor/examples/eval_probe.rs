@@ -1,9 +1,10 @@
 //! Diagnostic: the learning curve's random-15 protocol on a policy file, with the decision
 //! context given on the command line, printing each trial's grasps and pushes.
-//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]`;
+//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]
+//! [random|most-occluded]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default (its
 //! `method.amodal` included).
-use opg_actor::evaluate::{self, Protocol};
+use opg_actor::evaluate::{self, Protocol, TrialTarget};
 use opg_actor::evaluator::curve_protocol;
 use opg_actor::target_mask::MaskSource;
 use opg_common::config::Config;
@@ -13,11 +14,16 @@ use tch::Device;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: eval_probe POLICY T_G READY(0|1) [TRIALS]";
+    let usage = "usage: eval_probe POLICY T_G READY(0|1) [TRIALS] [random|most-occluded]";
     let path = args.get(1).expect(usage);
     let t_g: f32 = args.get(2).expect(usage).parse()?;
     let ready = args.get(3).expect(usage) == "1";
     let trials: u32 = args.get(4).map_or(Ok(20), |s| s.parse())?;
+    let target = match args.get(5).map(String::as_str) {
+        None | Some("random") => TrialTarget::Random,
+        Some("most-occluded") => TrialTarget::MostOccluded,
+        Some(other) => anyhow::bail!("unknown target {other:?}; {usage}"),
+    };
     let config = match std::env::var("OPG_CONFIG") {
         Ok(file) => Config::from_file(std::path::Path::new(&file))?,
         Err(_) => Config::default(),
@@ -30,6 +36,7 @@ fn main() -> anyhow::Result<()> {
     policy.load_file(std::path::Path::new(path))?;
     let protocol = Protocol {
         trials,
+        target,
         ..curve_protocol(&config)
     };
     let context = evaluate::greedy_context(&config, Stage::Coordinator, ready, t_g);

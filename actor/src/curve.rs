@@ -82,9 +82,14 @@ pub fn read(csv: &Path) -> Result<Vec<CurvePoint>, String> {
     Ok(out)
 }
 
+/// Makes the embedded DejaVu Sans plotters' "sans-serif" (charts need no system font).
+pub fn register_chart_font() {
+    let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+}
+
 /// Draws the curve: success rate (%) and mean attempts against global iterations.
 pub fn draw(points: &[CurvePoint], png: &Path, title: &str) -> Result<(), String> {
-    let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    register_chart_font();
     let root = BitMapBackend::new(png, (1000, 420)).into_drawing_area();
     let err = |e: &dyn std::fmt::Display| format!("drawing {}: {e}", png.display());
     root.fill(&WHITE).map_err(|e| err(&e))?;

@@ -161,6 +161,14 @@ pub fn choose(
                 PrimitiveKind::Grasp
             }
         }
+        // The ablation without a coordinator compares the heads in either stage.
+        _ if rule == ActionTypeRule::HigherQ => {
+            if features.best_grasp_q >= features.best_push_q {
+                PrimitiveKind::Grasp
+            } else {
+                PrimitiveKind::Push
+            }
+        }
         Stage::EpsilonGreedy => greedy_primitive(features.best_grasp_q, t_g),
         // Until the coordinator has seen successful grasps it would only ever say "push".
         Stage::Coordinator if !coordinator_ready => greedy_primitive(features.best_grasp_q, t_g),
@@ -169,6 +177,7 @@ pub fn choose(
                 ActionTypeRule::Coordinator => coordinator_says_grasp(),
                 ActionTypeRule::TG => t_g_says_grasp,
                 ActionTypeRule::CoordinatorOrTG => t_g_says_grasp || coordinator_says_grasp(),
+                ActionTypeRule::HigherQ => unreachable!("decided above"),
             };
             if grasp {
                 PrimitiveKind::Grasp
@@ -356,7 +365,25 @@ mod tests {
                     coordinator_grasps || t_g_grasps,
                     "{case}"
                 );
+                assert!(
+                    decide(ActionTypeRule::HigherQ, coordinator_grasps, t_g_grasps),
+                    "{case}: the grasp head's 0.6 beats the push head's 0.4"
+                );
             }
+        }
+        // Higher best push Q: the head comparison pushes, in the first stage too.
+        let f = CoordinatorFeatures {
+            best_push_q: 0.7,
+            ..f
+        };
+        let method = MethodConfig {
+            action_type: ActionTypeRule::HigherQ,
+            ..MethodConfig::default()
+        };
+        for (stage, ready) in [(Stage::EpsilonGreedy, false), (Stage::Coordinator, false)] {
+            let context = DecisionContext::new(&method, stage, ready, 0.0, 0.1);
+            let c = choose(&policy, &q, &f, context, || 1.0);
+            assert_eq!(c.primitive, PrimitiveKind::Push, "{stage:?}");
         }
     }
 

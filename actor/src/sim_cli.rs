@@ -49,7 +49,8 @@ enum Command {
     Render(RenderArgs),
     /// Build a scene, execute one primitive, and write the same files after it plus outcome.json.
     Step(StepArgs),
-    /// Time scene building, rendering, heightmaps, masks and primitives; print one JSON object.
+    /// Time scene building, rendering, heightmaps, masks (and the perceived mask under
+    /// `method.amodal` = learned or visible) and primitives; print one JSON object.
     Bench(BenchArgs),
     /// Write real-simulator transitions in the wire format (length-prefixed), for replay
     /// benchmarks and tests that must not link the simulator.
@@ -481,6 +482,9 @@ pub fn peak_rss_mb() -> Option<f64> {
 /// execute + settle + render + heightmap. A new scene is built when half the objects are gone.
 fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Value> {
     let perception = Perception::new(&config.sim);
+    // Under `method.amodal` = learned or visible, the perceived mask is timed too.
+    let source = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
+    let mut perceived = vec![];
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (mut build, mut render, mut heightmap, mut masks, mut push, mut grasp, mut primitive) =
         (vec![], vec![], vec![], vec![], vec![], vec![], vec![]);
@@ -512,8 +516,13 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
         }
         let target = visible[rng.random_range(0..visible.len())];
         let t = Instant::now();
-        perception.masks(&sim, &obs, target)?;
+        let truth = perception.masks(&sim, &obs, target)?;
         masks.push(ms_since(t));
+        if source.mode() != AmodalMode::Oracle {
+            let t = Instant::now();
+            source.view(&perception, &obs, &truth)?;
+            perceived.push(ms_since(t));
+        }
         let p = sim.pose(target)?.position;
         let rotation = rng.random_range(0..ROTATIONS);
         let primitive_kind = if step % 2 == 0 {
@@ -577,6 +586,8 @@ fn bench(config: &Config, objects: usize, steps: usize, seed: u64) -> Result<Val
         "render": summary(&render),
         "heightmap": summary(&heightmap),
         "masks": summary(&masks),
+        "amodal_mode": source.mode(),
+        "perceived_mask": (!perceived.is_empty()).then(|| summary(&perceived)),
         "push": summary(&push),
         "grasp": summary(&grasp),
         "primitive": summary(&primitive),

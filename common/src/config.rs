@@ -129,6 +129,11 @@ pub enum ActionTypeRule {
     /// Grasp when either says grasp: the coordinator can add grasps the T_g rule would push
     /// through, never take one away.
     CoordinatorOrTG,
+    /// No coordinator and no T_g: the head whose best Q is higher (grasp on a tie), in every
+    /// stage once ε is spent. The "without coordinator" ablation (`opg-eval --policy
+    /// opg-no-coordinator`); see `actor/src/decide.rs` for why it pushes under the paper's
+    /// rewards.
+    HigherQ,
 }
 
 impl Default for MethodConfig {

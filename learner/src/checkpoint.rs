@@ -284,6 +284,16 @@ fn read_checked(dir: &Path, name: &str, record: &FileRecord) -> Result<Vec<u8>, 
     Ok(bytes)
 }
 
+/// The policy weights (`policy.safetensors`) of the checkpoint in `dir` whose state is
+/// `state`, checked against the size and CRC-32 it records: what evaluation loads.
+pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, CheckpointError> {
+    let record = state
+        .files
+        .get(POLICY_FILE)
+        .ok_or_else(|| err(&dir.join(STATE_FILE), format!("lists no {POLICY_FILE}")))?;
+    read_checked(dir, POLICY_FILE, record)
+}
+
 /// Reads `state.json` of a checkpoint folder.
 pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join(STATE_FILE);

@@ -234,6 +234,7 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
         "opg-launch",
         "opg-replay",
         "opg-amodal",
+        "opg-eval",
     ] {
         let o = run(bin, &["--print-config"]);
         assert!(o.status.success(), "{bin}: {}", stderr(&o));
@@ -542,4 +543,112 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
     }
+}
+
+#[test]
+fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let eval = |out: &Path, extra: &[&str]| {
+        let mut args = vec![
+            "--policy",
+            "heuristic",
+            "--suite",
+            "random-15",
+            "--trials",
+            "3",
+            "--seed",
+            "4",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        run("opg-eval", &args)
+    };
+    let (one, two) = (dir.path().join("w1"), dir.path().join("w2"));
+    let o = eval(&one, &["--workers", "1"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = eval(&two, &["--workers", "2"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let a = std::fs::read(one.join("results.json")).unwrap();
+    assert_eq!(
+        a,
+        std::fs::read(two.join("results.json")).unwrap(),
+        "worker count changed results.json"
+    );
+    for f in ["report.md", "success.png", "attempts.png"] {
+        assert!(one.join(f).exists(), "{f} missing");
+    }
+    let results = read_json(&one.join("results.json"));
+    let suite = &results["suites"][0];
+    assert_eq!(suite["suite"], "random-15");
+    assert_eq!(suite["trials"], 3);
+    assert_eq!(suite["records"].as_array().unwrap().len(), 3);
+    assert_eq!(suite["records"][1]["seed"], 5, "trial i uses seed + i");
+    let report = std::fs::read_to_string(one.join("report.md")).unwrap();
+    assert!(report.contains("paper: OPG-Policy"), "{report}");
+
+    let o = run(
+        "opg-eval",
+        &["compare", one.to_str().unwrap(), two.to_str().unwrap()],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let table = String::from_utf8_lossy(&o.stdout);
+    assert!(table.contains("| random-15 | all |"), "{table}");
+
+    // Refused, exit 2: an existing results.json, a learned method without a checkpoint, a
+    // malformed case directory (file and line named), an unknown suite, no --policy.
+    let o = eval(&one, &[]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("already holds"), "{}", stderr(&o));
+    let o = run(
+        "opg-eval",
+        &["--policy", "opg", "--suite", "random-15", "--out", "x"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--checkpoint"), "{}", stderr(&o));
+    let cases = dir.path().join("cases");
+    std::fs::create_dir_all(&cases).unwrap();
+    std::fs::write(
+        cases.join("a-good.txt"),
+        "red 4.obj -0.5 0.0 0.0255 0 0 0\n",
+    )
+    .unwrap();
+    std::fs::write(
+        cases.join("b-bad.txt"),
+        "red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 4.obj -0.6 zero 0.0255 0 0 0\n",
+    )
+    .unwrap();
+    let suite = format!("cases:{}", cases.display());
+    let out = dir.path().join("never");
+    let o = run(
+        "opg-eval",
+        &[
+            "--policy",
+            "heuristic",
+            "--suite",
+            &suite,
+            "--out",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    let err = stderr(&o);
+    assert!(err.contains("b-bad.txt:2"), "{err}");
+    assert!(!out.exists(), "a refused run writes nothing");
+    let o = run(
+        "opg-eval",
+        &[
+            "--policy",
+            "heuristic",
+            "--suite",
+            "random-16",
+            "--out",
+            "x",
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("random-16"), "{}", stderr(&o));
+    let o = run("opg-eval", &["--suite", "random-15", "--out", "x"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("--policy"), "{}", stderr(&o));
 }

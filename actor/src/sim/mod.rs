@@ -13,7 +13,7 @@ pub mod scene;
 pub mod world;
 
 pub use camera::{Camera, CameraFrame, NO_OBJECT};
-pub use case_file::{load_case, CaseFile, CaseFormat};
+pub use case_file::{load_case, parse_case, CaseFile, CaseFormat};
 pub use error::SimError;
 pub use heightmap::{Heightmap, HeightmapProjector};
 pub use masks::{Mask, ObjectMasks, TargetSelection};

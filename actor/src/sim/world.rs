@@ -136,8 +136,6 @@ impl Simulator {
         let lib = MeshLibrary::get();
         let colors = scene_colors(&mut rng, palette, count);
         let (ws, drop) = (&config.workspace, &config.drop);
-        let per_object_steps =
-            (drop.max_seconds_per_object * config.physics.timestep_hz).ceil() as u32;
         for (color, label) in colors {
             let mesh = MeshId(rng.random_range(0..lib.len()) as u8);
             let x = rng.random_range(ws.x[0] + drop.margin..ws.x[1] - drop.margin);
@@ -147,16 +145,30 @@ impl Simulator {
                 position: Vec3::new(x, y, ws.z[0] + drop.height),
                 rotation,
             };
-            let index = sim.add_object(ObjectSpec {
+            sim.drop_object(ObjectSpec {
                 mesh,
                 color,
                 label,
                 pose,
             })?;
-            sim.run_until_still(per_object_steps, Some(index));
         }
         sim.settle();
         Ok(sim)
+    }
+
+    /// Adds one object at its spec pose and lets it fall and come to rest (at most
+    /// `drop.max_seconds_per_object`), as random scenes are built; returns its index.
+    pub fn drop_object(&mut self, spec: ObjectSpec) -> Result<usize, SimError> {
+        let index = self.add_object(spec)?;
+        let steps =
+            (self.config.drop.max_seconds_per_object * self.config.physics.timestep_hz).ceil();
+        self.run_until_still(steps as u32, Some(index));
+        Ok(index)
+    }
+
+    /// A uniformly random orientation (for dropped objects).
+    pub fn random_orientation(rng: &mut ChaCha8Rng) -> Quat {
+        random_rotation(rng)
     }
 
     /// Adds one object (awake, at its spec pose) and returns its index.
@@ -202,6 +214,17 @@ impl Simulator {
             .enumerate()
             .filter(|(_, o)| o.status == ObjectStatus::InScene)
             .map(|(i, _)| i)
+    }
+
+    /// The height of an object's highest vertex in its current pose, m.
+    pub fn top_height(&self, index: usize) -> Result<f32, SimError> {
+        let pose = self.pose(index)?;
+        let mesh = MeshLibrary::get().mesh(self.objects[index].spec.mesh);
+        Ok(mesh
+            .vertices
+            .iter()
+            .map(|&v| pose.transform_point(v).z)
+            .fold(f32::NEG_INFINITY, f32::max))
     }
 
     /// The current pose of an object in the scene.

@@ -1,0 +1,296 @@
+//! The `opg-eval` command line.
+//!
+//! ```text
+//! opg-eval --policy opg|opg-no-coordinator|opg-visible|heuristic [--checkpoint CKPT]
+//!          --suite SUITE[,SUITE…]|all [--trials N] [--seed S] --out DIR [--workers W]
+//!          [--amodal oracle|learned|visible] [--amodal-checkpoint FILE]
+//! opg-eval compare DIR...
+//! ```
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use opg_actor::sim::SimError;
+use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::config::AmodalMode;
+use opg_common::Config;
+
+use crate::method::{load_checkpoint, Method, MethodError, Worker};
+use crate::report::{self, Results, SuiteResult, RESULTS_FORMAT};
+use crate::suite::{self, SuiteKind};
+
+/// `opg-eval`: every method on the same scenes, under the paper's protocols.
+#[derive(Debug, Parser)]
+#[command(
+    name = "opg-eval",
+    version,
+    about = "OPG evaluation: the paper's protocols for a method, results.json and report.md",
+    args_conflicts_with_subcommands = true
+)]
+pub struct Cli {
+    #[command(flatten)]
+    config: ConfigArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// One table across result directories.
+    Compare {
+        /// Directories holding a results.json.
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct RunArgs {
+    /// The method.
+    #[arg(long, value_enum)]
+    policy: Option<Method>,
+    /// A learner checkpoint (a ckpt-* folder, or a run directory: its latest) for the learned
+    /// methods. Without --config, the run's config.toml beside it is used when present.
+    #[arg(long)]
+    checkpoint: Option<PathBuf>,
+    /// Suites, comma-separated: random-15, random-30, random-30-hard, occlusion,
+    /// challenging, cases:DIR, or all.
+    #[arg(long, value_parser = SuiteKind::parse_list)]
+    suite: Option<std::vec::Vec<SuiteKind>>,
+    /// Trials per group (default: 100 for the random and occlusion suites, 30 per case).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    trials: Option<u32>,
+    /// Seed of trial 0; the same seed gives the same results.json.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output directory (created; refused if it already holds a results.json).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Worker threads (default: the machine's cores). The results do not depend on it.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1024))]
+    workers: Option<u32>,
+    /// Override `method.amodal`: the mask the policy perceives.
+    #[arg(long, value_enum)]
+    amodal: Option<AmodalArg>,
+    /// Override `method.amodal_checkpoint` (for --amodal learned).
+    #[arg(long)]
+    amodal_checkpoint: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, clap::ValueEnum)]
+enum AmodalArg {
+    Oracle,
+    Learned,
+    Visible,
+}
+
+/// Bad input the run refuses before any trial (exit 2).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct BadInput(String);
+
+/// Runs the command; the process exit code (2 for bad input).
+pub fn main_with_args(cli: Cli) -> i32 {
+    let result = match cli.command {
+        Some(Command::Compare { dirs }) => compare(&dirs),
+        None => run(&cli.config, cli.run),
+    };
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("opg-eval: {e:#}");
+            if is_bad_input(&e) {
+                EXIT_BAD_INPUT
+            } else {
+                1
+            }
+        }
+    }
+}
+
+fn is_bad_input(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.is::<BadInput>()
+            || c.is::<MethodError>()
+            || c.is::<opg_common::error::ConfigError>()
+            || matches!(
+                c.downcast_ref::<SimError>(),
+                Some(SimError::Case { .. } | SimError::Io { .. })
+            )
+            || matches!(
+                c.downcast_ref::<opg_policy::PolicyError>(),
+                Some(opg_policy::PolicyError::Params { .. } | opg_policy::PolicyError::Io { .. })
+            )
+    })
+}
+
+/// The configuration: `--config`, else the checkpoint's run config, else the embedded one;
+/// then the method's and the flags' overrides, validated again.
+fn resolve_config(
+    config_args: &ConfigArgs,
+    args: &RunArgs,
+    method: Method,
+    run_config: Option<&Config>,
+) -> anyhow::Result<Config> {
+    let mut config = match (&config_args.config, run_config) {
+        (Some(_), _) => config_args.load()?,
+        (None, Some(c)) => c.clone(),
+        (None, None) => Config::embedded_default(),
+    };
+    if let Some(mode) = args.amodal {
+        config.method.amodal = match mode {
+            AmodalArg::Oracle => AmodalMode::Oracle,
+            AmodalArg::Learned => AmodalMode::Learned,
+            AmodalArg::Visible => AmodalMode::Visible,
+        };
+    }
+    if let Some(file) = &args.amodal_checkpoint {
+        config.method.amodal_checkpoint = file.display().to_string();
+    }
+    let config = method.configure(config);
+    config.validate()?;
+    if config_args.print_config {
+        print!("{}", config.to_toml_string());
+        std::process::exit(0);
+    }
+    Ok(config)
+}
+
+fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
+    if config_args.print_config && args.policy.is_none() {
+        print!("{}", config_args.load()?.to_toml_string());
+        return Ok(());
+    }
+    let required = |flag: &str, what: &str| BadInput(format!("{flag} is required ({what})"));
+    let method = args.policy.ok_or_else(|| {
+        required(
+            "--policy",
+            "opg, opg-no-coordinator, opg-visible or heuristic",
+        )
+    })?;
+    let suites = args
+        .suite
+        .clone()
+        .ok_or_else(|| required("--suite", "for example random-15 or all"))?;
+    let out = args
+        .out
+        .clone()
+        .ok_or_else(|| required("--out", "the directory results.json goes to"))?;
+    let checkpoint = match (&args.checkpoint, method.learned()) {
+        (Some(path), true) => Some(load_checkpoint(path)?),
+        (None, true) => {
+            return Err(BadInput(format!("--policy {} needs --checkpoint", method.name())).into())
+        }
+        (Some(_), false) => {
+            return Err(BadInput("--policy heuristic takes no --checkpoint".into()).into())
+        }
+        (None, false) => None,
+    };
+    let config = resolve_config(
+        config_args,
+        &args,
+        method,
+        checkpoint.as_ref().and_then(|c| c.run_config.as_ref()),
+    )?;
+    if out.join("results.json").exists() {
+        return Err(BadInput(format!(
+            "{} already holds a results.json; choose another --out",
+            out.display()
+        ))
+        .into());
+    }
+    // Every trial spec first: a malformed case directory is refused before any work.
+    let mut plan = Vec::new();
+    for kind in &suites {
+        let trials = args.trials.unwrap_or(match kind {
+            SuiteKind::Challenging | SuiteKind::Cases(_) => 30,
+            _ => 100,
+        });
+        let specs = suite::trials(kind, trials, args.seed, &config)
+            .with_context(|| format!("suite {}", kind.name()))?;
+        plan.push((kind.clone(), trials, specs));
+    }
+    let workers = args.workers.map_or_else(
+        || std::thread::available_parallelism().map_or(1, |n| n.get()),
+        |w| w as usize,
+    );
+    // One libtorch thread per operation whatever the worker count (see runner).
+    tch::set_num_threads(1);
+    // A worker up front: a broken checkpoint or amodal file fails here, before the bar.
+    Worker::new(method, &config, checkpoint.as_ref())?;
+    std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
+
+    let total: usize = plan.iter().map(|p| p.2.len()).sum();
+    let bar = ProgressBar::new(total as u64).with_style(
+        ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:40}] {pos}/{len} trials · ETA {eta} · {msg}",
+        )
+        .expect("valid template")
+        .progress_chars("=> "),
+    );
+    let started = Instant::now();
+    let make_worker = || Worker::new(method, &config, checkpoint.as_ref());
+    let mut results = Results {
+        format: RESULTS_FORMAT.into(),
+        method: method.name().into(),
+        checkpoint: checkpoint
+            .as_ref()
+            .map(|c| serde_json::to_value(c).expect("checkpoint info serialises")),
+        amodal: format!("{:?}", config.method.amodal).to_lowercase(),
+        seed: args.seed,
+        suites: Vec::new(),
+    };
+    for (kind, trials, specs) in &plan {
+        let name = kind.name();
+        let (mut done, mut won) = (0usize, 0usize);
+        let played = crate::runner::run_trials(&config, specs, workers, &make_worker, |p| {
+            done += 1;
+            won += p.record.success as usize;
+            bar.inc(1);
+            bar.set_message(format!("{name}: {won}/{done} retrieved"));
+        })
+        .with_context(|| format!("suite {name}"))?;
+        let suite = SuiteResult::new(&name, kind.limits(), *trials, &played);
+        bar.suspend(|| {
+            println!(
+                "{name}: {:.1} % success, {:.2} attempts per trial ({} trials)",
+                100.0 * suite.figures.success_rate,
+                suite.figures.mean_attempts,
+                suite.figures.trials
+            )
+        });
+        results.suites.push(suite);
+    }
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    report::write_results(&out, &results)?;
+    let md = report::report_markdown(&results, seconds, workers);
+    std::fs::write(out.join("report.md"), md)
+        .with_context(|| format!("writing {}", out.join("report.md").display()))?;
+    if let Err(e) = report::draw_plots(&out, &results) {
+        eprintln!("opg-eval: plots not drawn: {e}");
+    }
+    println!(
+        "wrote {}, report.md and the plots · {seconds:.0} s on {workers} worker(s)",
+        out.join("results.json").display()
+    );
+    Ok(())
+}
+
+fn compare(dirs: &[PathBuf]) -> anyhow::Result<()> {
+    let runs = dirs
+        .iter()
+        .map(|d| {
+            report::read_results(d)
+                .map(|r| (d.display().to_string(), r))
+                .map_err(|e| BadInput(format!("{e:#}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    print!("{}", report::compare_table(&runs));
+    Ok(())
+}

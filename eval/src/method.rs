@@ -1,0 +1,218 @@
+//! The methods `opg-eval` compares and what each needs: a learner checkpoint for the learned
+//! ones, the configuration they were trained under, and per worker its own copy of the
+//! networks.
+//!
+//! - `opg`: the trained DQNs and coordinator under the run's `method.action_type`, greedy, in
+//!   the coordinator stage with the checkpoint's readiness and T_g, perceiving the target
+//!   through `method.amodal`.
+//! - `opg-no-coordinator`: the same checkpoint, the head with the higher best Q decides
+//!   (`action_type = "higher_q"`). Trained that way for the paper's ablation.
+//! - `opg-visible`: the visible mask where OPG feeds the amodal one (`amodal = "visible"`);
+//!   meant for a checkpoint trained with `method.amodal = "visible"` (the paper's ablation);
+//!   results.json records what the checkpoint's run was trained with.
+//! - `heuristic`: the scripted baseline ([`crate::heuristic`]), no checkpoint.
+
+use std::path::{Path, PathBuf};
+
+use opg_actor::decide::DecisionContext;
+use opg_actor::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
+use opg_actor::sim::{Perception, SimError};
+use opg_actor::target_mask::MaskSource;
+use opg_common::config::{ActionTypeRule, AmodalMode, Config};
+use opg_common::learner_protocol::Stage;
+use opg_learner::checkpoint;
+use opg_policy::Policy;
+use serde::Serialize;
+
+use crate::heuristic::Heuristic;
+
+/// A method on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// OPG-Policy: DQNs and coordinator.
+    Opg,
+    /// OPG without the coordinator: the higher best Q decides.
+    OpgNoCoordinator,
+    /// OPG fed the visible mask.
+    OpgVisible,
+    /// The scripted baseline.
+    Heuristic,
+}
+
+impl Method {
+    /// The name, as the command line spells it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Opg => "opg",
+            Method::OpgNoCoordinator => "opg-no-coordinator",
+            Method::OpgVisible => "opg-visible",
+            Method::Heuristic => "heuristic",
+        }
+    }
+
+    /// Whether it needs `--checkpoint`.
+    pub fn learned(self) -> bool {
+        self != Method::Heuristic
+    }
+
+    /// `config` as this method runs it.
+    pub fn configure(self, mut config: Config) -> Config {
+        match self {
+            Method::OpgNoCoordinator => config.method.action_type = ActionTypeRule::HigherQ,
+            Method::OpgVisible => config.method.amodal = AmodalMode::Visible,
+            Method::Opg | Method::Heuristic => {}
+        }
+        config
+    }
+}
+
+/// Why a method could not be set up: bad input (exit 2).
+#[derive(Debug, thiserror::Error)]
+pub enum MethodError {
+    /// The checkpoint is missing, incomplete or for other networks.
+    #[error("--checkpoint: {0}")]
+    Checkpoint(String),
+    /// A learned method without `--checkpoint`, or the heuristic with one.
+    #[error("{0}")]
+    Usage(String),
+}
+
+/// A loaded learner checkpoint.
+#[derive(Debug, Clone, Serialize)]
+pub struct CheckpointInfo {
+    /// The `ckpt-*` folder.
+    pub dir: PathBuf,
+    /// Updates it was saved after.
+    pub updates: u64,
+    /// Global iteration it was saved at.
+    pub global_iteration: u64,
+    /// T_g at that point.
+    pub t_g: f32,
+    /// Whether the coordinator had seen enough successful grasps to decide.
+    pub coordinator_ready: bool,
+    /// The run's `method.amodal` during training, when its config.toml was found.
+    pub trained_amodal: Option<AmodalMode>,
+    /// The run config it was evaluated under, when it was found beside the checkpoint.
+    #[serde(skip)]
+    pub run_config: Option<Config>,
+    #[serde(skip)]
+    weights: Vec<u8>,
+}
+
+/// Reads the checkpoint `path` designates: a `ckpt-*` folder, a learner run directory or its
+/// `checkpoints/` folder, or an `opg-launch` run directory (its `learner/`).
+pub fn load_checkpoint(path: &Path) -> Result<CheckpointInfo, MethodError> {
+    let bad = |e: &dyn std::fmt::Display| MethodError::Checkpoint(e.to_string());
+    let dir = checkpoint::resolve(path)
+        .or_else(|first| checkpoint::resolve(&path.join("learner")).map_err(|_| first))
+        .map_err(|e| bad(&e))?;
+    let state = checkpoint::read_state(&dir).map_err(|e| bad(&e))?;
+    let weights = checkpoint::read_policy(&dir, &state).map_err(|e| bad(&e))?;
+    // <run>/learner/checkpoints/ckpt-N → <run>/config.toml, as opg-launch writes it.
+    let run_config_file = dir.ancestors().nth(3).map(|run| run.join("config.toml"));
+    let run_config = match run_config_file {
+        Some(f) if f.is_file() => Some(Config::from_file(&f).map_err(|e| bad(&e))?),
+        _ => None,
+    };
+    let positives_needed = run_config
+        .as_ref()
+        .map_or(Config::default().learner.coordinator_min_positives, |c| {
+            c.learner.coordinator_min_positives
+        });
+    Ok(CheckpointInfo {
+        dir,
+        updates: state.updates,
+        global_iteration: state.global_iteration,
+        t_g: state.t_g,
+        coordinator_ready: state.coordinator_positives >= positives_needed,
+        trained_amodal: run_config.as_ref().map(|c| c.method.amodal),
+        run_config,
+        weights,
+    })
+}
+
+/// One worker's copy of a method, ready to play trials.
+pub enum Worker {
+    /// A learned method: its networks and mask source.
+    Learned {
+        /// The networks (this worker's own copy).
+        policy: Box<Policy>,
+        /// The perceived mask.
+        masks: MaskSource,
+        /// The greedy decision context.
+        context: DecisionContext,
+    },
+    /// The scripted baseline and its mask source.
+    Heuristic(MaskSource),
+}
+
+impl std::fmt::Debug for Worker {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Worker::Learned { masks, .. } => write!(f, "Worker::Learned({:?})", masks.mode()),
+            Worker::Heuristic(m) => write!(f, "Worker::Heuristic({:?})", m.mode()),
+        }
+    }
+}
+
+impl Worker {
+    /// A worker for `method` under `config` (already [`Method::configure`]d), on the CPU.
+    pub fn new(
+        method: Method,
+        config: &Config,
+        checkpoint: Option<&CheckpointInfo>,
+    ) -> anyhow::Result<Self> {
+        let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
+        if method == Method::Heuristic {
+            return Ok(Worker::Heuristic(masks));
+        }
+        let ckpt = checkpoint.ok_or_else(|| {
+            MethodError::Usage(format!("--policy {} needs --checkpoint", method.name()))
+        })?;
+        let policy = Policy::new(
+            &config.network,
+            config.sim.heightmap_side() as i64,
+            tch::Device::Cpu,
+        );
+        policy
+            .load_safetensors(&ckpt.weights, &ckpt.dir.display().to_string())
+            .map_err(|e| MethodError::Checkpoint(e.to_string()))?;
+        let context = DecisionContext::new(
+            &config.method,
+            Stage::Coordinator,
+            ckpt.coordinator_ready,
+            0.0,
+            ckpt.t_g,
+        );
+        Ok(Worker::Learned {
+            policy: Box::new(policy),
+            masks,
+            context,
+        })
+    }
+
+    /// Plays one trial from `scene`.
+    pub fn play(
+        &self,
+        config: &Config,
+        perception: &Perception,
+        scene: TrialScene,
+        limits: TrialLimits,
+    ) -> Result<TrialRecord, SimError> {
+        match self {
+            Worker::Learned {
+                policy,
+                masks,
+                context,
+            } => {
+                let mut player = DqnPlayer::new(config, policy, masks, *context);
+                play(config, perception, scene, limits, &mut player)
+            }
+            Worker::Heuristic(masks) => {
+                let mut player = Heuristic::new(masks);
+                play(config, perception, scene, limits, &mut player)
+            }
+        }
+    }
+}

@@ -1,0 +1,492 @@
+//! What a run writes: `results.json` (every figure and every trial; identical for a seed
+//! whatever the worker count, so no timings in it), `report.md` (the figures laid out like the
+//! paper's Table I, its figures beside them) and `success.png` / `attempts.png` (per suite,
+//! and per group where a suite has several); and `opg-eval compare`'s table across runs.
+
+use std::path::Path;
+
+use plotters::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::runner::PlayedTrial;
+
+/// `results.json` format.
+pub const RESULTS_FORMAT: &str = "opg-eval/1";
+
+/// Success and attempts over a set of trials.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Figures {
+    /// Trials.
+    pub trials: usize,
+    /// Share of trials that retrieved the target.
+    pub success_rate: f64,
+    /// Standard error of `success_rate`: √(p(1 − p)/n).
+    pub success_stderr: f64,
+    /// Grasp + push attempts per trial, all trials.
+    pub mean_attempts: f64,
+    /// Sample standard deviation of the attempts per trial.
+    pub std_attempts: f64,
+}
+
+impl Figures {
+    /// The figures of `trials`.
+    pub fn of<'a>(trials: impl IntoIterator<Item = &'a PlayedTrial>) -> Self {
+        let (mut n, mut successes, mut sum, mut sum_sq) = (0usize, 0usize, 0f64, 0f64);
+        for t in trials {
+            n += 1;
+            successes += t.record.success as usize;
+            let a = t.record.attempts() as f64;
+            sum += a;
+            sum_sq += a * a;
+        }
+        let nf = n.max(1) as f64;
+        let p = successes as f64 / nf;
+        let mean = sum / nf;
+        let var = if n > 1 {
+            ((sum_sq - nf * mean * mean) / (nf - 1.0)).max(0.0)
+        } else {
+            0.0
+        };
+        Figures {
+            trials: n,
+            success_rate: round6(p),
+            success_stderr: round6((p * (1.0 - p) / nf).sqrt()),
+            mean_attempts: round6(mean),
+            std_attempts: round6(var.sqrt()),
+        }
+    }
+}
+
+/// Six decimals: enough for any trial count, and no float noise in the file.
+fn round6(x: f64) -> f64 {
+    (x * 1e6).round() / 1e6
+}
+
+/// One group of a suite (a band, a preset, a case file).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GroupResult {
+    /// Its name.
+    pub group: String,
+    /// Its figures.
+    #[serde(flatten)]
+    pub figures: Figures,
+}
+
+/// One suite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SuiteResult {
+    /// Its name.
+    pub suite: String,
+    /// Actions at most per trial.
+    pub max_actions: u32,
+    /// Failed actions in a row that end a trial.
+    pub max_consecutive_failures: u32,
+    /// Trials per group.
+    pub trials_per_group: u32,
+    /// Over every trial.
+    #[serde(flatten)]
+    pub figures: Figures,
+    /// Per group, in suite order (one `all` group for the random suites).
+    pub groups: Vec<GroupResult>,
+    /// Every trial.
+    pub records: Vec<serde_json::Value>,
+}
+
+impl SuiteResult {
+    /// The result of one suite's played trials (in spec order).
+    pub fn new(
+        suite: &str,
+        limits: opg_actor::evaluate::TrialLimits,
+        trials_per_group: u32,
+        played: &[PlayedTrial],
+    ) -> Self {
+        let mut order: Vec<&str> = Vec::new();
+        for p in played {
+            if !order.contains(&p.group.as_str()) {
+                order.push(&p.group);
+            }
+        }
+        let groups = order
+            .iter()
+            .map(|g| GroupResult {
+                group: g.to_string(),
+                figures: Figures::of(played.iter().filter(|p| p.group == *g)),
+            })
+            .collect();
+        SuiteResult {
+            suite: suite.to_string(),
+            max_actions: limits.max_actions,
+            max_consecutive_failures: limits.max_consecutive_failures,
+            trials_per_group,
+            figures: Figures::of(played),
+            groups,
+            records: played
+                .iter()
+                .map(|p| serde_json::to_value(p).expect("a played trial serialises"))
+                .collect(),
+        }
+    }
+}
+
+/// `results.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Results {
+    /// [`RESULTS_FORMAT`].
+    pub format: String,
+    /// The method.
+    pub method: String,
+    /// The checkpoint, for learned methods.
+    pub checkpoint: Option<serde_json::Value>,
+    /// The mask the policy perceived (`method.amodal`).
+    pub amodal: String,
+    /// The seed.
+    pub seed: u64,
+    /// Every suite, in command-line order.
+    pub suites: Vec<SuiteResult>,
+}
+
+/// Writes `results.json` atomically.
+pub fn write_results(out: &Path, results: &Results) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let path = out.join("results.json");
+    let tmp = out.join(".results.json.tmp");
+    let text = serde_json::to_string_pretty(results)? + "\n";
+    std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
+}
+
+/// Reads the `results.json` of a result directory.
+pub fn read_results(dir: &Path) -> anyhow::Result<Results> {
+    use anyhow::Context;
+    let path = dir.join("results.json");
+    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let results: Results = serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not an opg-eval results file", path.display()))?;
+    anyhow::ensure!(
+        results.format == RESULTS_FORMAT,
+        "{}: format {:?}, this build reads {RESULTS_FORMAT:?}",
+        path.display(),
+        results.format
+    );
+    Ok(results)
+}
+
+/// The paper's Table I (OPG-Policy, simulation, random test), as printed: success (%) on
+/// 15 / 30 / 30-hard objects and their average, then attempts likewise, per method.
+pub const PAPER_TABLE_I: [(&str, [f64; 4], [f64; 4]); 5] = [
+    ("GTI", [88.0, 73.0, 33.0, 64.66], [2.02, 3.03, 4.26, 3.10]),
+    (
+        "GTI-amodal",
+        [71.0, 53.0, 27.0, 50.33],
+        [2.40, 3.13, 4.51, 3.34],
+    ),
+    (
+        "GE-Grasp",
+        [97.0, 81.0, 57.0, 78.33],
+        [1.66, 2.59, 3.98, 2.74],
+    ),
+    (
+        "OPG-Policy-no-coordinator",
+        [96.0, 77.0, 58.0, 77.00],
+        [1.85, 2.47, 3.71, 2.67],
+    ),
+    (
+        "OPG-Policy",
+        [96.0, 84.0, 68.0, 82.66],
+        [1.79, 2.38, 3.69, 2.61],
+    ),
+];
+/// The paper's challenging cases, OPG-Policy: mean success (%) and attempts.
+pub const PAPER_CHALLENGING: (f64, f64) = (99.0, 4.19);
+
+const RANDOM_SUITES: [&str; 3] = ["random-15", "random-30", "random-30-hard"];
+
+fn cell(r: Option<&SuiteResult>, f: impl Fn(&Figures) -> String) -> String {
+    r.map_or_else(|| "–".to_string(), |r| f(&r.figures))
+}
+
+fn pct(f: &Figures) -> String {
+    format!(
+        "{:.0} ± {:.0}",
+        100.0 * f.success_rate,
+        100.0 * f.success_stderr
+    )
+}
+
+fn att(f: &Figures) -> String {
+    format!("{:.2}", f.mean_attempts)
+}
+
+/// One Table I row of a results file: success on the three random suites and their average,
+/// attempts likewise.
+fn table_row(label: &str, r: &Results) -> String {
+    let find = |name: &str| r.suites.iter().find(|s| s.suite == name);
+    let suites: Vec<Option<&SuiteResult>> = RANDOM_SUITES.iter().map(|s| find(s)).collect();
+    let avg = |f: &dyn Fn(&Figures) -> f64| -> String {
+        if suites.iter().all(Option::is_some) {
+            format!(
+                "{:.2}",
+                suites.iter().flatten().map(|s| f(&s.figures)).sum::<f64>() / 3.0
+            )
+        } else {
+            "–".into()
+        }
+    };
+    let mut row = format!("| {label} |");
+    for s in &suites {
+        row += &format!(" {} |", cell(*s, pct));
+    }
+    row += &format!(" {} |", avg(&|f| 100.0 * f.success_rate));
+    for s in &suites {
+        row += &format!(" {} |", cell(*s, att));
+    }
+    row += &format!(" {} |", avg(&|f| f.mean_attempts));
+    row
+}
+
+const TABLE_HEAD: &str = "| method | success 15 (%) | 30 | 30 hard | average | attempts 15 | 30 | 30 hard | average |\n|---|---|---|---|---|---|---|---|---|\n";
+
+fn paper_rows() -> String {
+    let mut s = String::new();
+    for (name, success, attempts) in PAPER_TABLE_I {
+        s += &format!(
+            "| paper: {name} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} |\n",
+            success[0],
+            success[1],
+            success[2],
+            success[3],
+            attempts[0],
+            attempts[1],
+            attempts[2],
+            attempts[3]
+        );
+    }
+    s
+}
+
+/// `report.md` for one run; `seconds` is its wall time.
+pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
+    let mut md = format!("# opg-eval: {}\n\n", r.method);
+    md += &format!(
+        "Seed {}, target mask `{}`; {:.0} s on {workers} worker(s).\n",
+        r.seed, r.amodal, seconds
+    );
+    if let Some(c) = &r.checkpoint {
+        md += &format!("Checkpoint: `{}`.\n", c);
+    }
+    md += "\n## Random scenes (laid out like the paper's Table I)\n\n";
+    md += "Success ± its standard error; attempts are grasps + pushes per trial. The paper's rows are its V-REP \
+           simulation figures (Table I), for reference, not the same scenes.\n\n";
+    md += TABLE_HEAD;
+    md += &(table_row(&format!("**{}** (this run)", r.method), r) + "\n");
+    md += &paper_rows();
+    md += "\n## Every suite\n\n| suite | group | trials | success (%) | attempts (mean ± std) |\n|---|---|---|---|---|\n";
+    for s in &r.suites {
+        let line = |group: &str, f: &Figures| {
+            format!(
+                "| {} | {group} | {} | {} | {:.2} ± {:.2} |\n",
+                s.suite,
+                f.trials,
+                pct(f),
+                f.mean_attempts,
+                f.std_attempts
+            )
+        };
+        md += &line("all", &s.figures);
+        if s.groups.len() > 1 {
+            for g in &s.groups {
+                md += &line(&g.group, &g.figures);
+            }
+        }
+    }
+    if r.suites.iter().any(|s| s.suite == "challenging") {
+        md += &format!(
+            "\nThe paper's challenging cases (OPG-Policy): {:.0} % success, {:.2} attempts on average \
+             (its cases; ours are GTI's presets with blocks dropped on the target).\n",
+            PAPER_CHALLENGING.0, PAPER_CHALLENGING.1
+        );
+    }
+    md += "\nPlots: `success.png`, `attempts.png`.\n";
+    md
+}
+
+/// `opg-eval compare`: one Table I row per results directory, then every suite and group.
+pub fn compare_table(runs: &[(String, Results)]) -> String {
+    let mut out = String::from(TABLE_HEAD);
+    for (dir, r) in runs {
+        out += &(table_row(&format!("{} ({dir})", r.method), r) + "\n");
+    }
+    out += &paper_rows();
+    let mut keys: Vec<(String, String)> = Vec::new();
+    for (_, r) in runs {
+        for s in &r.suites {
+            for g in std::iter::once("all".to_string()).chain(
+                s.groups
+                    .iter()
+                    .filter(|_| s.groups.len() > 1)
+                    .map(|g| g.group.clone()),
+            ) {
+                let k = (s.suite.clone(), g);
+                if !keys.contains(&k) {
+                    keys.push(k);
+                }
+            }
+        }
+    }
+    out += "\n| suite | group |";
+    for (dir, r) in runs {
+        out += &format!(" {} ({dir}) |", r.method);
+    }
+    out += "\n|---|---|";
+    out += &"---|".repeat(runs.len());
+    out += "\n";
+    for (suite, group) in keys {
+        out += &format!("| {suite} | {group} |");
+        for (_, r) in runs {
+            let f = r.suites.iter().find(|s| s.suite == suite).and_then(|s| {
+                if group == "all" {
+                    Some(&s.figures)
+                } else {
+                    s.groups
+                        .iter()
+                        .find(|g| g.group == group)
+                        .map(|g| &g.figures)
+                }
+            });
+            out += &match f {
+                Some(f) => format!(" {} % · {:.2} |", pct(f), f.mean_attempts),
+                None => " – |".into(),
+            };
+        }
+        out += "\n";
+    }
+    out
+}
+
+/// Draws `success.png` and `attempts.png`: one bar per suite and group.
+pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
+    opg_actor::curve::register_chart_font();
+    let mut bars: Vec<(String, &Figures)> = Vec::new();
+    for s in &r.suites {
+        bars.push((s.suite.clone(), &s.figures));
+        if s.groups.len() > 1 {
+            for g in &s.groups {
+                bars.push((format!("  {}", g.group), &g.figures));
+            }
+        }
+    }
+    let max_attempts = bars
+        .iter()
+        .map(|b| b.1.mean_attempts + b.1.std_attempts)
+        .fold(1.0, f64::max)
+        .ceil();
+    for (file, title, y_max, value) in [
+        (
+            "success.png",
+            "success rate (%)",
+            100.0,
+            (|f: &Figures| 100.0 * f.success_rate) as fn(&Figures) -> f64,
+        ),
+        (
+            "attempts.png",
+            "attempts per trial",
+            max_attempts,
+            |f: &Figures| f.mean_attempts,
+        ),
+    ] {
+        let path = out.join(file);
+        let height = 120 + 26 * bars.len() as u32;
+        let root = BitMapBackend::new(&path, (900, height)).into_drawing_area();
+        let e = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        let mut chart = ChartBuilder::on(&root)
+            .caption(format!("{}: {title}", r.method), ("sans-serif", 18))
+            .margin(12)
+            .x_label_area_size(30)
+            .y_label_area_size(260)
+            .build_cartesian_2d(0.0..y_max, (0..bars.len()).into_segmented())
+            .map_err(|x| e(&x))?;
+        let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
+        chart
+            .configure_mesh()
+            .disable_y_mesh()
+            .y_label_formatter(&|y| match y {
+                SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+                _ => String::new(),
+            })
+            .label_style(("sans-serif", 13))
+            .draw()
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(bars.iter().enumerate().map(|(i, (name, f))| {
+                let color = if name.starts_with(' ') {
+                    BLUE.mix(0.5)
+                } else {
+                    BLUE.mix(0.9)
+                };
+                Rectangle::new(
+                    [
+                        (0.0, SegmentValue::Exact(i)),
+                        (value(f), SegmentValue::Exact(i + 1)),
+                    ],
+                    color.filled(),
+                )
+            }))
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opg_actor::evaluate::{TrialEnd, TrialRecord};
+
+    fn played(group: &str, success: bool, attempts: u32) -> PlayedTrial {
+        PlayedTrial {
+            group: group.into(),
+            index: 0,
+            seed: 0,
+            scene_seed: 0,
+            target: 0,
+            record: TrialRecord {
+                success,
+                end: if success {
+                    TrialEnd::Retrieved
+                } else {
+                    TrialEnd::ActionLimit
+                },
+                grasps: attempts,
+                pushes: 0,
+                initial_occlusion: 0.0,
+                actions: vec![],
+            },
+        }
+    }
+
+    #[test]
+    fn figures_are_the_textbook_ones() {
+        let t = [
+            played("a", true, 1),
+            played("a", false, 5),
+            played("b", true, 3),
+            played("b", true, 3),
+        ];
+        let f = Figures::of(&t);
+        assert_eq!(f.trials, 4);
+        assert_eq!(f.success_rate, 0.75);
+        assert_eq!(f.success_stderr, round6((0.75f64 * 0.25 / 4.0).sqrt()));
+        assert_eq!(f.mean_attempts, 3.0);
+        // Sample std of 1, 5, 3, 3: √(8/3).
+        assert_eq!(f.std_attempts, round6((8.0f64 / 3.0).sqrt()));
+        let limits = opg_actor::evaluate::TrialLimits {
+            max_actions: 5,
+            max_consecutive_failures: 5,
+        };
+        let s = SuiteResult::new("x", limits, 2, &t);
+        assert_eq!(s.groups.len(), 2);
+        assert_eq!(s.groups[0].group, "a");
+        assert_eq!(s.groups[1].figures.success_rate, 1.0);
+    }
+}
