@@ -406,10 +406,13 @@ pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
             .y_label_area_size(260)
             .build_cartesian_2d(0.0..y_max, (0..bars.len()).into_segmented())
             .map_err(|x| e(&x))?;
-        let labels: Vec<String> = bars.iter().map(|b| b.0.clone()).collect();
+        // The first bar on top: bar i sits in segment n − 1 − i.
+        let n = bars.len();
+        let labels: Vec<String> = bars.iter().rev().map(|b| b.0.clone()).collect();
         chart
             .configure_mesh()
             .disable_y_mesh()
+            .y_labels(2 * n + 1)
             .y_label_formatter(&|y| match y {
                 SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
                 _ => String::new(),
@@ -424,12 +427,23 @@ pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
                 } else {
                     BLUE.mix(0.9)
                 };
-                Rectangle::new(
+                let mut bar = Rectangle::new(
                     [
-                        (0.0, SegmentValue::Exact(i)),
-                        (value(f), SegmentValue::Exact(i + 1)),
+                        (0.0, SegmentValue::Exact(n - 1 - i)),
+                        (value(f), SegmentValue::Exact(n - i)),
                     ],
                     color.filled(),
+                );
+                bar.set_margin(3, 3, 0, 0);
+                bar
+            }))
+            .map_err(|x| e(&x))?;
+        chart
+            .draw_series(bars.iter().enumerate().map(|(i, (_, f))| {
+                Text::new(
+                    format!("  {:.2}", value(f)),
+                    (value(f), SegmentValue::CenterOf(n - 1 - i)),
+                    ("sans-serif", 12).into_font(),
                 )
             }))
             .map_err(|x| e(&x))?;
