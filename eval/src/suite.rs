@@ -303,6 +303,24 @@ pub fn trials(
             })
             .collect()
     };
+    // `trials` per case; case k's seeds come from stream `first_stream + k`.
+    let per_case =
+        |cases: Vec<(String, CaseFile)>, first_stream: u64, source: fn(Arc<CaseFile>) -> Source| {
+            let mut out = Vec::new();
+            for (k, (name, case)) in cases.into_iter().enumerate() {
+                let case = Arc::new(case);
+                for i in 0..trials {
+                    let stream = first_stream + k as u64;
+                    out.push(spec(
+                        name.clone(),
+                        i,
+                        mix(seed, stream, i as u64),
+                        source(case.clone()),
+                    ));
+                }
+            }
+            out
+        };
     Ok(match kind {
         SuiteKind::Random15 => random(15, TargetRule::Random),
         SuiteKind::Random30 => random(30, TargetRule::Random),
@@ -325,35 +343,18 @@ pub fn trials(
             })
             .collect(),
         SuiteKind::Challenging => {
-            let mut out = Vec::new();
-            for (k, (name, text)) in PRESETS.iter().enumerate() {
-                let case = Arc::new(parse_case(name, text, &config.sim.workspace)?);
-                for i in 0..trials {
-                    out.push(spec(
+            let presets = PRESETS
+                .iter()
+                .map(|(name, text)| {
+                    Ok((
                         name.to_string(),
-                        i,
-                        mix(seed, 100 + k as u64, i as u64),
-                        Source::Challenging(case.clone()),
-                    ));
-                }
-            }
-            out
+                        parse_case(name, text, &config.sim.workspace)?,
+                    ))
+                })
+                .collect::<Result<Vec<_>, SimError>>()?;
+            per_case(presets, 100, Source::Challenging)
         }
-        SuiteKind::Cases(dir) => {
-            let mut out = Vec::new();
-            for (k, (name, case)) in load_case_dir(dir, config)?.into_iter().enumerate() {
-                let case = Arc::new(case);
-                for i in 0..trials {
-                    out.push(spec(
-                        name.clone(),
-                        i,
-                        mix(seed, 1000 + k as u64, i as u64),
-                        Source::Case(case.clone()),
-                    ));
-                }
-            }
-            out
-        }
+        SuiteKind::Cases(dir) => per_case(load_case_dir(dir, config)?, 1000, Source::Case),
     })
 }
 
