@@ -4,7 +4,8 @@
 //! scenes from random drops and from test-case files, the fixed RGB-D camera with per-pixel
 //! object ids, the point-cloud → heightmap projection, visible/amodal masks and occlusion, and
 //! the push and grasp primitives executed physically; the paper's episodes over it, and the
-//! actor process (`opg-actor`) that runs them with the learner's policy. `opg-eval` follows.
+//! actor process (`opg-actor`) that runs them with the learner's policy. `opg-eval` (crate
+//! `eval`) plays its trials through [`evaluate::play`].
 //!
 //! Principal types: [`sim::Simulator`] (the physical scene, addressed by object index),
 //! [`sim::Perception`] (camera + heightmap projector), [`sim::Observation`], [`sim::Action`] and
