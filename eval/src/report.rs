@@ -272,7 +272,20 @@ pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
         r.seed, r.amodal, seconds
     );
     if let Some(c) = &r.checkpoint {
-        md += &format!("Checkpoint: `{}`.\n", c);
+        md += &format!(
+            "Checkpoint `{}`: {} updates, global iteration {}, T_g {:.3}, coordinator {}; \
+             trained with the `{}` mask.\n",
+            c["dir"].as_str().unwrap_or("?"),
+            c["updates"],
+            c["global_iteration"],
+            c["t_g"].as_f64().unwrap_or(f64::NAN),
+            if c["coordinator_ready"] == true {
+                "ready"
+            } else {
+                "not ready"
+            },
+            c["trained_amodal"].as_str().unwrap_or("unknown"),
+        );
     }
     md += "\n## Random scenes (laid out like the paper's Table I)\n\n";
     md += "Success ± its standard error; attempts are grasps + pushes per trial. The paper's rows are its V-REP \
