@@ -42,7 +42,6 @@ pub const PUSH_SEARCH_M: f32 = 0.04;
 #[derive(Debug)]
 pub struct Heuristic<'a> {
     masks: &'a MaskSource,
-    last_grasp_failed: bool,
     last_grasps: u32,
     /// The heights of the last state it acted on, to see whether its action changed anything.
     last_heights: Vec<f32>,
@@ -55,7 +54,6 @@ impl<'a> Heuristic<'a> {
     pub fn new(masks: &'a MaskSource) -> Self {
         Heuristic {
             masks,
-            last_grasp_failed: false,
             last_grasps: 0,
             last_heights: Vec::new(),
             stuck: 0,
@@ -128,7 +126,7 @@ fn centroid(cells: &[usize], side: usize) -> (f32, f32) {
 impl TrialPolicy for Heuristic<'_> {
     fn act(&mut self, s: &TrialState<'_>) -> Result<Action, SimError> {
         // Whether the previous action was a grasp that failed (the trial goes on after it).
-        self.last_grasp_failed = s.grasp_failures > self.last_grasps;
+        let last_grasp_failed = s.grasp_failures > self.last_grasps;
         self.last_grasps = s.grasp_failures;
         let view = self.masks.view(s.perception, s.obs, s.truth)?;
         let hm = &s.obs.heightmap;
@@ -228,7 +226,7 @@ impl TrialPolicy for Heuristic<'_> {
         let covered = over_mask.iter().map(|c| c.1).sum::<usize>() as f32 / mask.len() as f32;
         let clear = *clearance >= -MIN_CLEARANCE_M;
         let uncovered = covered < MAX_COVERED || self.stuck >= 2;
-        if clear && uncovered && !self.last_grasp_failed {
+        if clear && uncovered && !last_grasp_failed {
             return Ok(Action {
                 primitive: Primitive::Grasp,
                 row: point / side,
