@@ -10,6 +10,7 @@
 //!
 //! # Layout
 //! - [`config`]: the schema, defaults, parsing and validation.
+//! - [`departures`]: where the default profile departs from the paper, one key each.
 //! - [`coordinator`]: the coordinator's features, shared by actors and learner.
 //! - [`cli`]: `--config` / `--print-config`, exit codes, tracing set-up.
 //! - [`error`]: the error type, [`ConfigError`].
@@ -24,6 +25,7 @@
 pub mod cli;
 pub mod config;
 pub mod coordinator;
+pub mod departures;
 pub mod error;
 pub mod ipc;
 pub mod learner_protocol;
