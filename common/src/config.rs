@@ -34,6 +34,8 @@ pub struct Config {
     pub actor: ActorConfig,
     /// The learning-curve evaluator.
     pub eval: EvalConfig,
+    /// The privileged search policy (`opg-eval --policy planner`, and the training teacher).
+    pub planner: PlannerConfig,
     /// Local inter-process communication (iceoryx2).
     pub ipc: IpcConfig,
     /// The replay service (DESIGN §2).
@@ -490,6 +492,60 @@ impl Default for EvalConfig {
     }
 }
 
+/// The planner: a search policy that reads the simulator's exact state and tries candidate
+/// actions on clones of it. Its budget is counted in simulated primitives, never in time, so a
+/// decision is the same on any machine and any worker count. At depth 1 it tries `grasps`
+/// grasps and `pushes` pushes; depth 2 tries `grasps_after_push` grasps on each pushed clone;
+/// depth 3 also `pushes_after_push` pushes on each, each followed by `grasps_after_push`
+/// grasps. Every count is multiplied by `budget_scale`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Lookahead in primitives, 1..=3: 1 tries grasps now; 2 also a push then grasps; 3 two
+    /// pushes then grasps. Default 2.
+    pub depth: u32,
+    /// Grasps tried on the current state (most promising first). Default 24.
+    pub grasps: u32,
+    /// Pushes tried on the current state. Default 12.
+    pub pushes: u32,
+    /// Grasps tried on each pushed clone. Default 6.
+    pub grasps_after_push: u32,
+    /// Pushes tried on each pushed clone at depth 3. Default 4.
+    pub pushes_after_push: u32,
+    /// Multiplies every count above (4 for the reruns that tell budget-limited failures from
+    /// unsolvable ones). Default 1.
+    pub budget_scale: f32,
+    /// Spacing of the grasp candidate cells over the target's mask, cells. Default 3 (6 mm).
+    pub grasp_stride_cells: u32,
+    /// Grasp candidates also lie this far outside the target's mask, cells. Default 4.
+    pub grasp_ring_cells: u32,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            depth: 2,
+            grasps: 24,
+            pushes: 12,
+            grasps_after_push: 6,
+            pushes_after_push: 4,
+            budget_scale: 1.0,
+            grasp_stride_cells: 3,
+            grasp_ring_cells: 4,
+        }
+    }
+}
+
+impl PlannerConfig {
+    /// `count` scaled by `budget_scale` (at least 1 where `count` is).
+    pub fn scaled(&self, count: u32) -> usize {
+        if count == 0 {
+            return 0;
+        }
+        ((count as f32 * self.budget_scale).round() as usize).max(1)
+    }
+}
+
 /// Local inter-process communication.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -677,6 +733,12 @@ pub struct PhysicsConfig {
     pub table_friction: f32,
     /// Density of the blocks in kg/m³ (wood-like). Default 700.
     pub object_density: f32,
+    /// The speed no object may exceed when a primitive's tool leaves the scene (falling left
+    /// out), m/s: a faster one was launched by the physics, not moved by the gripper (pushes
+    /// move at `push.speed`, grasps close at `grasp.close_speed` and lift at
+    /// `grasp.lift_speed`). Reported per primitive as `Outcome::fastest_after`; the
+    /// simulator's physical-primitives test holds it. Default 1.
+    pub max_speed_after_primitive: f32,
 }
 
 impl Default for PhysicsConfig {
@@ -689,6 +751,7 @@ impl Default for PhysicsConfig {
             object_friction: 0.6,
             table_friction: 0.5,
             object_density: 700.0,
+            max_speed_after_primitive: 1.0,
         }
     }
 }
@@ -956,6 +1019,10 @@ impl Config {
         v.non_negative("sim.physics.object_friction", s.physics.object_friction);
         v.non_negative("sim.physics.table_friction", s.physics.table_friction);
         v.positive("sim.physics.object_density", s.physics.object_density);
+        v.positive(
+            "sim.physics.max_speed_after_primitive",
+            s.physics.max_speed_after_primitive,
+        );
         v.positive("sim.settle.linear_speed", s.settle.linear_speed);
         v.positive("sim.settle.angular_speed", s.settle.angular_speed);
         if s.settle.quiet_steps == 0 {
@@ -1201,6 +1268,31 @@ impl Config {
             && (0.0..=1.0).contains(&e.test_time_learning_rate))
         {
             v.fail("eval.test_time_learning_rate", "must be a number in [0, 1]");
+        }
+        let pl = &self.planner;
+        if !(1..=3).contains(&pl.depth) {
+            v.fail("planner.depth", "must be 1, 2 or 3");
+        }
+        if pl.grasps == 0 {
+            v.fail("planner.grasps", "must be at least 1");
+        }
+        if pl.depth >= 2 && (pl.pushes == 0 || pl.grasps_after_push == 0) {
+            v.fail(
+                "planner.pushes",
+                "and planner.grasps_after_push must be at least 1 at depth 2 or more",
+            );
+        }
+        if pl.depth == 3 && pl.pushes_after_push == 0 {
+            v.fail("planner.pushes_after_push", "must be at least 1 at depth 3");
+        }
+        if !(pl.budget_scale.is_finite() && (0.01..=100.0).contains(&pl.budget_scale)) {
+            v.fail("planner.budget_scale", "must be a number in [0.01, 100]");
+        }
+        if pl.grasp_stride_cells == 0 || pl.grasp_stride_cells > 32 {
+            v.fail("planner.grasp_stride_cells", "must be in 1..=32");
+        }
+        if pl.grasp_ring_cells > 32 {
+            v.fail("planner.grasp_ring_cells", "must be at most 32");
         }
         let ns = &self.ipc.namespace;
         if ns.is_empty()

@@ -88,6 +88,11 @@ pub struct Outcome {
     pub moved: Vec<ObjectMotion>,
     /// Objects that left the workspace and were removed.
     pub left_workspace: Vec<usize>,
+    /// The fastest object's speed when the tool left the scene (the grasped one excluded),
+    /// falling left out, m/s: above `physics.max_speed_after_primitive` the physics launched
+    /// it. (A block lifted with the grasped one and slipping out falls freely from the lift
+    /// height: gravity's doing, not a launch.)
+    pub fastest_after: f32,
     /// Physics steps of the primitive itself and of the settle after it.
     pub physics_steps: u32,
     /// Whether the scene came to rest after the primitive.
@@ -146,6 +151,14 @@ impl Simulator {
             }
             Primitive::Grasp => self.run_grasp(x, y, theta, local),
         };
+        let fastest_after = self
+            .in_scene()
+            .filter(|&i| Some(i) != grasped)
+            .map(|i| {
+                let v = self.velocity(i).expect("in scene");
+                Vec3::new(v.x, v.y, v.z.max(0.0)).length()
+            })
+            .fold(0.0, f32::max);
         if let Some(g) = grasped {
             self.remove_object(g, ObjectStatus::Grasped);
         }
@@ -179,6 +192,7 @@ impl Simulator {
             grasped,
             moved,
             left_workspace,
+            fastest_after,
             physics_steps: (self.physics_steps - start_steps) as u32,
             settled: at_rest,
         })

@@ -42,6 +42,8 @@ pub struct SceneObject {
     pub spec: ObjectSpec,
     /// Its status now.
     pub status: ObjectStatus,
+    /// Where its centre was when it was removed (grasped or left the workspace).
+    pub last_position: Option<Vec3>,
     body: Option<RigidBodyHandle>,
 }
 
@@ -70,6 +72,37 @@ impl std::fmt::Debug for Simulator {
             .field("in_scene", &self.in_scene().count())
             .field("physics_steps", &self.physics_steps)
             .finish()
+    }
+}
+
+/// A clone is the same simulation, not a rebuilt one: every piece of rapier state that a step
+/// reads (bodies with their velocities and sleep flags, colliders, islands, the broad phase's
+/// tree, the narrow phase's contact pairs and their cached impulses, joints, the CCD solver)
+/// is copied, so the clone's future is bit for bit the original's. Only rapier's pipelines are
+/// made anew: they hold scratch buffers that every step overwrites before reading.
+impl Clone for Simulator {
+    fn clone(&self) -> Self {
+        let w = &self.world;
+        Simulator {
+            config: self.config.clone(),
+            world: PhysicsWorld {
+                gravity: w.gravity,
+                integration_parameters: w.integration_parameters,
+                physics_pipeline: PhysicsPipeline::new(),
+                collision_pipeline: CollisionPipeline::new(),
+                islands: w.islands.clone(),
+                broad_phase: w.broad_phase.clone(),
+                narrow_phase: w.narrow_phase.clone(),
+                bodies: w.bodies.clone(),
+                colliders: w.colliders.clone(),
+                impulse_joints: w.impulse_joints.clone(),
+                multibody_joints: w.multibody_joints.clone(),
+                soft_bodies: w.soft_bodies.clone(),
+                ccd_solver: w.ccd_solver.clone(),
+            },
+            objects: self.objects.clone(),
+            physics_steps: self.physics_steps,
+        }
     }
 }
 
@@ -192,6 +225,7 @@ impl Simulator {
         self.objects.push(SceneObject {
             spec,
             status: ObjectStatus::InScene,
+            last_position: None,
             body: Some(handle),
         });
         Ok(index)
@@ -225,6 +259,30 @@ impl Simulator {
             .iter()
             .map(|&v| pose.transform_point(v).z)
             .fold(f32::NEG_INFINITY, f32::max))
+    }
+
+    /// The height of an object's lowest vertex in its current pose, m.
+    pub fn bottom_height(&self, index: usize) -> Result<f32, SimError> {
+        let pose = self.pose(index)?;
+        let mesh = MeshLibrary::get().mesh(self.objects[index].spec.mesh);
+        Ok(mesh
+            .vertices
+            .iter()
+            .map(|&v| pose.transform_point(v).z)
+            .fold(f32::INFINITY, f32::min))
+    }
+
+    /// The velocity of an object's centre, m/s.
+    pub fn velocity(&self, index: usize) -> Result<Vec3, SimError> {
+        Ok(self.world.bodies[self.body(index)?].linvel())
+    }
+
+    /// Runs `steps` physics steps as they come, without waiting for rest or removing anything
+    /// (to look at a scene in motion; primitives and `settle` are the ordinary way on).
+    pub fn advance(&mut self, steps: u32) {
+        for _ in 0..steps {
+            self.step();
+        }
     }
 
     /// The current pose of an object in the scene.
@@ -282,10 +340,17 @@ impl Simulator {
         let report = self.run_until_still(max_steps, None);
         self.remove_outside_workspace();
         if report.at_rest {
+            // Rest for rapier too: make every object eligible for sleep so that rapier's
+            // island manager puts the still islands to sleep on one more step, and later
+            // primitives only simulate what they disturb. Not `RigidBody::sleep()`: a body
+            // put to sleep by hand (rapier 0.36) lost its table contact when fingers woke it
+            // and fell through the table (issue #16: coordination-07's slab).
             for i in self.in_scene().collect::<Vec<_>>() {
                 let handle = self.objects[i].body.expect("in-scene objects have bodies");
-                self.world.bodies[handle].sleep();
+                let activation = self.world.bodies[handle].activation_mut();
+                activation.time_since_can_sleep = activation.time_until_sleep;
             }
+            self.step();
         }
         report
     }
@@ -347,6 +412,8 @@ impl Simulator {
 
     pub(crate) fn remove_object(&mut self, index: usize, status: ObjectStatus) {
         if let Some(handle) = self.objects[index].body.take() {
+            let last = self.world.bodies[handle].translation();
+            self.objects[index].last_position = Some(last);
             self.world.remove_body(handle);
         }
         self.objects[index].status = status;
