@@ -25,6 +25,8 @@
 //! - [`evaluate`]: fixed-seed evaluation trials (DESIGN §7); [`test_time`]: their optional
 //!   test-time learning.
 //! - [`evaluator`]: the learning-curve worker; [`curve`]: `curve.csv` and `curve.png`.
+//! - [`planner`]: the privileged search policy on cloned simulators (a method of `opg-eval`,
+//!   a lower bound on what each suite allows, and a teacher).
 //! - [`metrics`]: the actor's Prometheus metrics.
 //! - [`sim_cli`]: the `opg-sim` command line (render, step, bench), kept in the library so tests
 //!   reach it.
@@ -38,6 +40,7 @@ pub mod evaluate;
 pub mod evaluator;
 pub mod images;
 pub mod metrics;
+pub mod planner;
 pub mod sim;
 pub mod sim_cli;
 pub mod target_mask;

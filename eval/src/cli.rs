@@ -1,7 +1,7 @@
 //! The `opg-eval` command line.
 //!
 //! ```text
-//! opg-eval --policy opg|opg-no-coordinator|opg-visible|heuristic [--checkpoint CKPT]
+//! opg-eval --policy opg|opg-no-coordinator|opg-visible|heuristic|planner [--checkpoint CKPT]
 //!          --suite SUITE[,SUITE…]|all [--trials N] [--seed S] --out DIR [--workers W]
 //!          [--amodal oracle|learned|visible] [--amodal-checkpoint FILE]
 //! opg-eval compare DIR...
@@ -21,6 +21,7 @@ use opg_common::Config;
 use crate::method::{load_checkpoint, Method, MethodError, Worker};
 use crate::report::{self, Results, SuiteResult, RESULTS_FORMAT};
 use crate::suite::{self, SuiteKind};
+use opg_actor::planner::{CostLog, DecisionCost};
 
 /// `opg-eval`: every method on the same scenes, under the paper's protocols.
 #[derive(Debug, Parser)]
@@ -170,7 +171,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     let method = args.policy.ok_or_else(|| {
         required(
             "--policy",
-            "opg, opg-no-coordinator, opg-visible or heuristic",
+            "opg, opg-no-coordinator, opg-visible, heuristic or planner",
         )
     })?;
     let suites = args
@@ -187,7 +188,9 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
             return Err(BadInput(format!("--policy {} needs --checkpoint", method.name())).into())
         }
         (Some(_), false) => {
-            return Err(BadInput("--policy heuristic takes no --checkpoint".into()).into())
+            return Err(
+                BadInput(format!("--policy {} takes no --checkpoint", method.name())).into(),
+            )
         }
         (None, false) => None,
     };
@@ -234,7 +237,11 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     let started = Instant::now();
-    let make_worker = || Worker::new(method, &config, checkpoint.as_ref());
+    let costs = CostLog::default();
+    let make_worker = || match method {
+        Method::Planner => Ok(Worker::planner(costs.clone())),
+        _ => Worker::new(method, &config, checkpoint.as_ref()),
+    };
     let mut results = Results {
         format: RESULTS_FORMAT.into(),
         method: method.name().into(),
@@ -243,6 +250,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
             .map(|c| serde_json::to_value(c).expect("checkpoint info serialises")),
         amodal: format!("{:?}", config.method.amodal).to_lowercase(),
         seed: args.seed,
+        suite_version: report::SUITE_VERSION,
         suites: Vec::new(),
     };
     for (kind, trials, specs) in &plan {
@@ -272,6 +280,27 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     let md = report::report_markdown(&results, seconds, workers);
     std::fs::write(out.join("report.md"), md)
         .with_context(|| format!("writing {}", out.join("report.md").display()))?;
+    if method == Method::Planner {
+        let costs = costs.lock().expect("cost log");
+        let summary = planner_costs(&costs);
+        let text = serde_json::to_string_pretty(&serde_json::json!({
+            "summary": summary,
+            "decisions": *costs,
+        }))?;
+        let file = out.join("planner-costs.json");
+        std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
+        println!(
+            "planner: {} decisions · {:.2} s median, {:.2} s p90 per decision · {:.0} median, \
+             {:.0} p90 primitives per decision · peak RSS {:.2} GB ({})",
+            costs.len(),
+            summary.median_seconds,
+            summary.p90_seconds,
+            summary.median_primitives,
+            summary.p90_primitives,
+            summary.peak_rss_gb,
+            file.display()
+        );
+    }
     if let Err(e) = report::draw_plots(&out, &results) {
         eprintln!("opg-eval: plots not drawn: {e}");
     }
@@ -280,6 +309,41 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         out.join("results.json").display()
     );
     Ok(())
+}
+
+/// The planner's cost figures over a run's decisions (wall-clock figures depend on the
+/// machine and the load; the primitive counts do not).
+#[derive(Debug, serde::Serialize)]
+struct CostSummary {
+    decisions: usize,
+    median_seconds: f64,
+    p90_seconds: f64,
+    median_primitives: f64,
+    p90_primitives: f64,
+    found_share: f64,
+    peak_rss_gb: f64,
+}
+
+fn quantile(mut values: Vec<f64>, q: f64) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.sort_by(f64::total_cmp);
+    values[((values.len() - 1) as f64 * q).round() as usize]
+}
+
+fn planner_costs(costs: &[DecisionCost]) -> CostSummary {
+    let seconds: Vec<f64> = costs.iter().map(|c| c.seconds).collect();
+    let primitives: Vec<f64> = costs.iter().map(|c| c.primitives as f64).collect();
+    CostSummary {
+        decisions: costs.len(),
+        median_seconds: quantile(seconds.clone(), 0.5),
+        p90_seconds: quantile(seconds, 0.9),
+        median_primitives: quantile(primitives.clone(), 0.5),
+        p90_primitives: quantile(primitives, 0.9),
+        found_share: costs.iter().filter(|c| c.found).count() as f64 / costs.len().max(1) as f64,
+        peak_rss_gb: opg_actor::sim_cli::peak_rss_mb().unwrap_or(f64::NAN) / 1024.0,
+    }
 }
 
 fn compare(dirs: &[PathBuf]) -> anyhow::Result<()> {

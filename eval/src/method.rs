@@ -11,11 +11,15 @@
 //!   meant for a checkpoint trained with `method.amodal = "visible"` (the paper's ablation);
 //!   results.json records what the checkpoint's run was trained with.
 //! - `heuristic`: the scripted baseline ([`crate::heuristic`]), no checkpoint.
+//! - `planner`: the privileged search on cloned simulators (`opg_actor::planner`), with the
+//!   heuristic's action always among its candidates; no checkpoint. Its figures are a lower
+//!   bound on what each suite allows.
 
 use std::path::{Path, PathBuf};
 
 use opg_actor::decide::DecisionContext;
 use opg_actor::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
+use opg_actor::planner::{CostLog, Planner};
 use opg_actor::sim::{Perception, SimError};
 use opg_actor::target_mask::MaskSource;
 use opg_common::config::{ActionTypeRule, AmodalMode, Config};
@@ -38,6 +42,8 @@ pub enum Method {
     OpgVisible,
     /// The scripted baseline.
     Heuristic,
+    /// The privileged search on cloned simulators.
+    Planner,
 }
 
 impl Method {
@@ -48,12 +54,13 @@ impl Method {
             Method::OpgNoCoordinator => "opg-no-coordinator",
             Method::OpgVisible => "opg-visible",
             Method::Heuristic => "heuristic",
+            Method::Planner => "planner",
         }
     }
 
     /// Whether it needs `--checkpoint`.
     pub fn learned(self) -> bool {
-        self != Method::Heuristic
+        !matches!(self, Method::Heuristic | Method::Planner)
     }
 
     /// `config` as this method runs it.
@@ -61,7 +68,7 @@ impl Method {
         match self {
             Method::OpgNoCoordinator => config.method.action_type = ActionTypeRule::HigherQ,
             Method::OpgVisible => config.method.amodal = AmodalMode::Visible,
-            Method::Opg | Method::Heuristic => {}
+            Method::Opg | Method::Heuristic | Method::Planner => {}
         }
         config
     }
@@ -145,6 +152,8 @@ pub enum Worker {
     },
     /// The scripted baseline and its mask source.
     Heuristic(MaskSource),
+    /// The planner (reading the exact masks) and where its decisions' costs go.
+    Planner(CostLog),
 }
 
 impl std::fmt::Debug for Worker {
@@ -152,17 +161,26 @@ impl std::fmt::Debug for Worker {
         match self {
             Worker::Learned { masks, .. } => write!(f, "Worker::Learned({:?})", masks.mode()),
             Worker::Heuristic(m) => write!(f, "Worker::Heuristic({:?})", m.mode()),
+            Worker::Planner(_) => write!(f, "Worker::Planner"),
         }
     }
 }
 
 impl Worker {
+    /// A planner worker whose decisions' costs go to `costs` (shared across workers).
+    pub fn planner(costs: CostLog) -> Self {
+        Worker::Planner(costs)
+    }
+
     /// A worker for `method` under `config` (already [`Method::configure`]d), on the CPU.
     pub fn new(
         method: Method,
         config: &Config,
         checkpoint: Option<&CheckpointInfo>,
     ) -> anyhow::Result<Self> {
+        if method == Method::Planner {
+            return Ok(Worker::Planner(CostLog::default()));
+        }
         let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
         if method == Method::Heuristic {
             return Ok(Worker::Heuristic(masks));
@@ -211,6 +229,13 @@ impl Worker {
             }
             Worker::Heuristic(masks) => {
                 let mut player = Heuristic::new(masks);
+                play(config, perception, scene, limits, &mut player)
+            }
+            Worker::Planner(costs) => {
+                // The planner reads the exact state; so does its proposer.
+                let oracle = MaskSource::Oracle;
+                let proposer = Box::new(Heuristic::new(&oracle));
+                let mut player = Planner::new(config, Some(proposer), Some(costs.clone()));
                 play(config, perception, scene, limits, &mut player)
             }
         }

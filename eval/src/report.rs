@@ -13,6 +13,12 @@ use crate::runner::PlayedTrial;
 /// `results.json` format.
 pub const RESULTS_FORMAT: &str = "opg-eval/1";
 
+/// The version of the suites and the primitives they are played with. Any change to a suite's
+/// scenes or to the simulator's primitives bumps it, since the same seed then means other
+/// trials; results of different versions are not comparable. Files written before it existed
+/// read as 1. Version 2: grasps and pushes that behave physically (issue #16).
+pub const SUITE_VERSION: u32 = 2;
+
 /// Success and attempts over a set of trials.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Figures {
@@ -141,8 +147,15 @@ pub struct Results {
     pub amodal: String,
     /// The seed.
     pub seed: u64,
+    /// [`SUITE_VERSION`] of the build that wrote it.
+    #[serde(default = "first_suite_version")]
+    pub suite_version: u32,
     /// Every suite, in command-line order.
     pub suites: Vec<SuiteResult>,
+}
+
+fn first_suite_version() -> u32 {
+    1
 }
 
 /// Writes `results.json` atomically.
@@ -325,7 +338,20 @@ pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
 
 /// `opg-eval compare`: one Table I row per results directory, then every suite and group.
 pub fn compare_table(runs: &[(String, Results)]) -> String {
-    let mut out = String::from(TABLE_HEAD);
+    let mut out = String::new();
+    let versions: std::collections::BTreeSet<u32> =
+        runs.iter().map(|r| r.1.suite_version).collect();
+    if versions.len() > 1 {
+        out += &format!(
+            "Warning: these runs were played on different suite versions ({}); the same seed \
+             means other scenes or other physics, so their rows are not comparable.\n\n",
+            runs.iter()
+                .map(|(d, r)| format!("{d}: {}", r.suite_version))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    out += TABLE_HEAD;
     for (dir, r) in runs {
         out += &(table_row(&format!("{} ({dir})", r.method), r) + "\n");
     }
