@@ -4,6 +4,7 @@
 //! opg-eval --policy opg|opg-no-coordinator|opg-visible|heuristic|planner [--checkpoint CKPT]
 //!          --suite SUITE[,SUITE…]|all [--trials N] [--seed S] --out DIR [--workers W]
 //!          [--amodal oracle|learned|visible] [--amodal-checkpoint FILE]
+//! opg-eval --policy P --suite SUITES --retry-failed DIR [--retry-max 20] --out DIR2
 //! opg-eval compare DIR...
 //! ```
 
@@ -81,6 +82,15 @@ struct RunArgs {
     /// Override `method.amodal_checkpoint` (for --amodal learned).
     #[arg(long)]
     amodal_checkpoint: Option<PathBuf>,
+    /// Replay only the failed trials of the results in this directory (its seed and trials
+    /// per group), at most --retry-max per suite, and class each: retrieved now
+    /// (budget-limited) or failed again. Give the bigger budget with --config
+    /// (`planner.budget_scale`, `planner.depth`).
+    #[arg(long)]
+    retry_failed: Option<PathBuf>,
+    /// Failed trials retried per suite at most.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=100_000))]
+    retry_max: u32,
 }
 
 #[derive(Debug, Clone, Copy, clap::ValueEnum)]
@@ -208,14 +218,51 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         .into());
     }
     // Every trial spec first: a malformed case directory is refused before any work.
+    let earlier = match &args.retry_failed {
+        Some(dir) => {
+            if args.trials.is_some() || args.seed != 0 {
+                return Err(BadInput(
+                    "--retry-failed takes the trials and the seed of the run it retries; \
+                     leave out --trials and --seed"
+                        .into(),
+                )
+                .into());
+            }
+            Some(
+                report::read_results(dir)
+                    .map_err(|e| BadInput(format!("--retry-failed: {e:#}")))?,
+            )
+        }
+        None => None,
+    };
+    let seed = earlier.as_ref().map_or(args.seed, |r| r.seed);
     let mut plan = Vec::new();
     for kind in &suites {
-        let trials = args.trials.unwrap_or(match kind {
+        let mut trials = args.trials.unwrap_or(match kind {
             SuiteKind::Challenging | SuiteKind::Cases(_) => 30,
             _ => 100,
         });
-        let specs = suite::trials(kind, trials, args.seed, &config)
+        let mut retry: Option<Vec<(String, u32)>> = None;
+        if let (Some(r), Some(dir)) = (&earlier, &args.retry_failed) {
+            let found = r
+                .suites
+                .iter()
+                .find(|s| s.suite == kind.name())
+                .ok_or_else(|| {
+                    BadInput(format!(
+                        "--retry-failed: {} holds no suite {}",
+                        dir.display(),
+                        kind.name()
+                    ))
+                })?;
+            trials = found.trials_per_group;
+            retry = Some(report::failed_trials(found, args.retry_max as usize));
+        }
+        let mut specs = suite::trials(kind, trials, seed, &config)
             .with_context(|| format!("suite {}", kind.name()))?;
+        if let Some(failed) = &retry {
+            specs.retain(|s| failed.iter().any(|(g, i)| *g == s.group && *i == s.index));
+        }
         plan.push((kind.clone(), trials, specs));
     }
     let workers = args.workers.map_or_else(
@@ -249,7 +296,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
             .as_ref()
             .map(|c| serde_json::to_value(c).expect("checkpoint info serialises")),
         amodal: format!("{:?}", config.method.amodal).to_lowercase(),
-        seed: args.seed,
+        seed,
         suite_version: report::SUITE_VERSION,
         suites: Vec::new(),
     };
@@ -264,6 +311,29 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         })
         .with_context(|| format!("suite {name}"))?;
         let suite = SuiteResult::new(&name, kind.limits(), *trials, &played);
+        if earlier.is_some() {
+            let classes: Vec<String> = played
+                .iter()
+                .map(|p| {
+                    let class = if p.record.success {
+                        "budget-limited".to_string()
+                    } else {
+                        format!("unsolvable here ({:?})", p.record.end)
+                    };
+                    format!(
+                        "  {name} {} #{} (scene seed {}): {class}",
+                        p.group, p.index, p.scene_seed
+                    )
+                })
+                .collect();
+            bar.suspend(|| {
+                println!(
+                    "{name}: {} failed trials retried\n{}",
+                    played.len(),
+                    classes.join("\n")
+                )
+            });
+        }
         bar.suspend(|| {
             println!(
                 "{name}: {:.1} % success, {:.2} attempts per trial ({} trials)",

@@ -154,6 +154,22 @@ pub struct Results {
     pub suites: Vec<SuiteResult>,
 }
 
+/// The (group, index) of a suite's failed trials in record order, at most `max`.
+pub fn failed_trials(suite: &SuiteResult, max: usize) -> Vec<(String, u32)> {
+    suite
+        .records
+        .iter()
+        .filter(|r| r["success"] == serde_json::Value::Bool(false))
+        .filter_map(|r| {
+            Some((
+                r["group"].as_str()?.to_string(),
+                r["index"].as_u64()? as u32,
+            ))
+        })
+        .take(max)
+        .collect()
+}
+
 fn first_suite_version() -> u32 {
     1
 }

@@ -652,3 +652,122 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("--policy"), "{}", stderr(&o));
 }
+
+#[test]
+fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried() {
+    let dir = tempfile::tempdir().unwrap();
+    let planner = |out: &Path, workers: &str| {
+        let args = [
+            "--policy",
+            "planner",
+            "--suite",
+            "random-15",
+            "--trials",
+            "20",
+            "--workers",
+            workers,
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        run("opg-eval", &args)
+    };
+    let (one, two) = (dir.path().join("w1"), dir.path().join("w2"));
+    for (out, workers) in [(&one, "1"), (&two, "2")] {
+        let o = planner(out, workers);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
+    assert_eq!(
+        std::fs::read(one.join("results.json")).unwrap(),
+        std::fs::read(two.join("results.json")).unwrap(),
+        "worker count changed the planner's results.json"
+    );
+    let results = read_json(&one.join("results.json"));
+    assert_eq!(results["method"], "planner");
+    assert_eq!(results["suite_version"], 2);
+    let costs = read_json(&one.join("planner-costs.json"));
+    let decisions = costs["decisions"].as_array().unwrap();
+    let attempts: u64 = results["suites"][0]["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["grasps"].as_u64().unwrap() + r["pushes"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        decisions.len() as u64,
+        attempts,
+        "one cost entry per decision"
+    );
+    assert!(decisions
+        .iter()
+        .all(|d| d["primitives"].as_u64().unwrap() >= 1));
+
+    // The heuristic's failures on random-30-hard, retried by the planner with a larger budget:
+    // only those trials run, each classed.
+    let heuristic = dir.path().join("heuristic");
+    let args = [
+        "--policy",
+        "heuristic",
+        "--suite",
+        "random-30-hard",
+        "--trials",
+        "6",
+        "--seed",
+        "3",
+        "--out",
+        heuristic.to_str().unwrap(),
+    ];
+    let o = run("opg-eval", &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let failed: Vec<u64> = read_json(&heuristic.join("results.json"))["suites"][0]["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|r| r["success"] == false)
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    assert!(!failed.is_empty(), "seed 3 has heuristic failures to retry");
+    let big = dir.path().join("big.toml");
+    std::fs::write(&big, "[planner]\nbudget_scale = 2.0\ndepth = 3\n").unwrap();
+    let retried = dir.path().join("retried");
+    let args = [
+        "--config",
+        big.to_str().unwrap(),
+        "--policy",
+        "planner",
+        "--suite",
+        "random-30-hard",
+        "--retry-failed",
+        heuristic.to_str().unwrap(),
+        "--out",
+        retried.to_str().unwrap(),
+    ];
+    let o = run("opg-eval", &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let again: Vec<u64> = read_json(&retried.join("results.json"))["suites"][0]["records"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| r["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(again, failed, "exactly the failed trials were retried");
+    assert_eq!(read_json(&retried.join("results.json"))["seed"], 3);
+    let o = run(
+        "opg-eval",
+        &[
+            "--policy",
+            "planner",
+            "--suite",
+            "random-15",
+            "--retry-failed",
+            heuristic.to_str().unwrap(),
+            "--out",
+            dir.path().join("x").to_str().unwrap(),
+        ],
+    );
+    assert_eq!(o.status.code(), Some(2), "a suite the earlier run lacks");
+    assert!(
+        stderr(&o).contains("holds no suite random-15"),
+        "{}",
+        stderr(&o)
+    );
+}
