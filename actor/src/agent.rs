@@ -386,6 +386,7 @@ pub fn run(
             terminal,
             side: side as u16,
             has_next_state: !terminal,
+            teacher: None, // teachers act from #16 deliverable 7 (in progress)
         };
         let transition = Transition {
             meta,

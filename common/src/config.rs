@@ -433,8 +433,29 @@ pub struct ActorConfig {
     /// that covers 1–2 % of the workspace, so the grasp head would never see the reward it
     /// must learn. Default 0.3; 0 turns it off.
     pub grasp_exploration: f32,
+    /// Who may act instead of the policy in a share of training episodes (`teacher_share`):
+    /// `none`, `planner` (the privileged search on cloned simulators, `[planner]`) or
+    /// `heuristic` (the scripted baseline). Their transitions carry the teacher on the wire
+    /// (a demonstration) so the learner can treat them apart. Default `none`.
+    pub teacher: TeacherChoice,
+    /// The share of training episodes (target attempts) the teacher plays, drawn per episode.
+    /// Default 0.
+    pub teacher_share: f32,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
+}
+
+/// A training actor's teacher (`actor.teacher`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TeacherChoice {
+    /// No teacher: the policy plays every episode.
+    #[default]
+    None,
+    /// The privileged planner.
+    Planner,
+    /// The scripted heuristic.
+    Heuristic,
 }
 
 impl Default for ActorConfig {
@@ -448,6 +469,8 @@ impl Default for ActorConfig {
             replay_timeout_s: 60,
             pace_to_learner: true,
             grasp_exploration: 0.3,
+            teacher: TeacherChoice::None,
+            teacher_share: 0.0,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }
@@ -1244,6 +1267,14 @@ impl Config {
         }
         if !(0.0..=1.0).contains(&a.grasp_exploration) {
             v.fail("actor.grasp_exploration", "must be a probability in [0, 1]");
+        }
+        if !(a.teacher_share.is_finite() && (0.0..=1.0).contains(&a.teacher_share)) {
+            v.fail("actor.teacher_share", "must be a number in [0, 1]");
+        } else if a.teacher_share > 0.0 && a.teacher == TeacherChoice::None {
+            v.fail(
+                "actor.teacher_share",
+                "is above 0 but actor.teacher is \"none\": name the teacher (planner or heuristic)",
+            );
         }
         if a.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
             v.fail(

@@ -24,7 +24,7 @@ use serde::{Deserialize, Serialize};
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 2;
+pub const WIRE_VERSION: u16 = 3;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -139,6 +139,18 @@ pub struct ActionRecord {
     pub explored: bool,
 }
 
+/// Who chose a demonstrated action: a teacher acting in a training actor instead of the
+/// policy (`actor.teacher`). It sees what the heightmaps do not (the planner: the exact state
+/// and lookahead on cloned simulators; the heuristic: object ids), so the learner may treat
+/// its transitions apart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Teacher {
+    /// The privileged planner on cloned simulators.
+    Planner,
+    /// The scripted heuristic.
+    Heuristic,
+}
+
 /// The facts the learner turns into a reward with its current `T_g` (DESIGN §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum OutcomeFacts {
@@ -216,6 +228,8 @@ pub struct TransitionMeta {
     pub side: u16,
     /// Whether the message carries the next state (non-terminal transitions do).
     pub has_next_state: bool,
+    /// `Some` when a teacher chose the action rather than the policy: a demonstration.
+    pub teacher: Option<Teacher>,
 }
 
 /// The heightmaps of one state: colour I, depth D, amodal mask A and visible mask.
@@ -622,6 +636,11 @@ pub mod fixtures {
             terminal,
             side,
             has_next_state: !terminal,
+            teacher: match seed % 5 {
+                1 => Some(Teacher::Planner),
+                2 => Some(Teacher::Heuristic),
+                _ => None,
+            },
         };
         Transition {
             meta,
@@ -690,6 +709,20 @@ mod tests {
             assert_eq!(decode_transition(&bytes).unwrap(), t);
             let (_, meta) = decode_meta(&bytes).unwrap();
             assert_eq!(meta, t.meta);
+        }
+    }
+
+    #[test]
+    fn a_demonstration_keeps_its_teacher_on_the_wire() {
+        for (seed, teacher) in [
+            (10, None),
+            (11, Some(Teacher::Planner)),
+            (12, Some(Teacher::Heuristic)),
+        ] {
+            let t = fixtures::transition(32, seed, false);
+            assert_eq!(t.meta.teacher, teacher, "fixture seed {seed}");
+            let (_, meta) = decode_meta(&encode_transition(&t).unwrap()).unwrap();
+            assert_eq!(meta.teacher, teacher);
         }
     }
 
