@@ -290,7 +290,9 @@ pub fn run(
             control.epsilon,
             control.t_g,
         );
-        let mut choice = choose(&policy, &decision.q, &features, context, || {
+        // An empty perceived mask (a hidden target) pushes: crate::decide's rule.
+        let seen = decision.view.sees_target();
+        let mut choice = choose(&policy, &decision.q, &features, seen, context, || {
             episodes.uniform()
         });
         if choice.primitive == PrimitiveKind::Grasp

@@ -16,6 +16,14 @@
 //! (terminal). Measured: with the head comparison a 15-minute run pushed at almost every action
 //! and retrieved 0 of 264 targets. T_g is the learner's running "good grasp" level, the
 //! threshold the push reward already uses.
+//!
+//! **A target the policy does not perceive is pushed for.** When the perceived mask is empty
+//! (a target hidden from the camera under `method.amodal = "learned"` or `"visible"`), the
+//! action is a push at the push head's argmax, whatever the stage, ε, the coordinator or T_g
+//! say: a grasp has no cell of the target to aim at (`grasps_inside_mask` leaves an empty
+//! mask's maps unrestricted, so the grasp argmax would land on whatever looks graspable),
+//! while a push can uncover it, as GTI explores for a hidden target. [`choose`] applies this
+//! for the training actors and the evaluator alike.
 
 use opg_common::config::ActionTypeRule;
 use opg_common::learner_protocol::Stage;
@@ -130,13 +138,28 @@ pub fn next_state_best(q: &Tensor) -> NextStateBest {
 }
 
 /// Chooses the action on `q` (`[R, 2, S, S]`). `coin` draws uniform numbers in [0, 1) for ε.
+/// `target_perceived` says whether the perceived mask holds any cell
+/// ([`crate::target_mask::TargetView::sees_target`]); without one the choice is the push
+/// head's argmax and no coin is drawn (module docs).
 pub fn choose(
     policy: &Policy,
     q: &Tensor,
     features: &CoordinatorFeatures,
+    target_perceived: bool,
     context: DecisionContext,
     mut coin: impl FnMut() -> f32,
 ) -> Choice {
+    if !target_perceived {
+        let (rotation, row, col, q) = best_action(q, PrimitiveKind::Push);
+        return Choice {
+            primitive: PrimitiveKind::Push,
+            rotation,
+            row,
+            col,
+            q,
+            explored: false,
+        };
+    }
     let DecisionContext {
         stage,
         coordinator_ready,
@@ -260,6 +283,7 @@ mod tests {
             &policy,
             &q,
             &f,
+            true,
             context(Stage::Coordinator, false, 0.0, 0.9),
             || 1.0,
         );
@@ -272,6 +296,7 @@ mod tests {
             &policy,
             &q,
             &f,
+            true,
             context(Stage::Coordinator, false, 0.0, 1.0),
             || 1.0,
         );
@@ -283,6 +308,7 @@ mod tests {
             &policy,
             &q,
             &f,
+            true,
             context(Stage::Coordinator, true, 0.0, 0.9),
             || 1.0,
         );
@@ -297,6 +323,7 @@ mod tests {
             &policy,
             &q,
             &f,
+            true,
             context(Stage::EpsilonGreedy, false, 1.0, 0.0),
             || 0.25,
         );
@@ -335,7 +362,7 @@ mod tests {
             };
             let t_g = if t_g_grasps { 0.5 } else { 0.7 };
             let context = DecisionContext::new(&method, Stage::Coordinator, true, 0.0, t_g);
-            let c = choose(&policy, &q, &f, context, || 1.0);
+            let c = choose(&policy, &q, &f, true, context, || 1.0);
             let at = match c.primitive {
                 PrimitiveKind::Grasp => (2, 7, 8),
                 PrimitiveKind::Push => (4, 9, 3),
@@ -382,8 +409,65 @@ mod tests {
         };
         for (stage, ready) in [(Stage::EpsilonGreedy, false), (Stage::Coordinator, false)] {
             let context = DecisionContext::new(&method, stage, ready, 0.0, 0.1);
-            let c = choose(&policy, &q, &f, context, || 1.0);
+            let c = choose(&policy, &q, &f, true, context, || 1.0);
             assert_eq!(c.primitive, PrimitiveKind::Push, "{stage:?}");
+        }
+    }
+
+    #[test]
+    fn an_empty_perceived_mask_pushes_at_the_push_argmax_under_every_rule_and_stage() {
+        let policy = Policy::new(&NetworkConfig::default(), 64, Device::Cpu);
+        let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
+        let _ = q.get(3).get(1).get(10).get(20).fill_(2.0); // best grasp, far above T_g
+        let _ = q.get(5).get(0).get(30).get(40).fill_(0.1); // best push
+        let f = CoordinatorFeatures {
+            best_push_q: 0.1,
+            best_grasp_q: 2.0,
+            occlusion: 1.0,
+            boundary_occupancy: 0.0,
+            boundary_to_mask: 0.0,
+            grasp_failures: 0,
+        };
+        let rules = [
+            ActionTypeRule::Coordinator,
+            ActionTypeRule::TG,
+            ActionTypeRule::CoordinatorOrTG,
+            ActionTypeRule::HigherQ,
+        ];
+        let stages = [
+            (Stage::EpsilonGreedy, false, 0.0),
+            (Stage::EpsilonGreedy, false, 1.0), // ε = 1: a coin would pick the type
+            (Stage::Coordinator, false, 0.0),
+            (Stage::Coordinator, true, 0.0),
+        ];
+        for rule in rules {
+            for (stage, ready, epsilon) in stages {
+                let method = MethodConfig {
+                    action_type: rule,
+                    // A coordinator that would always say grasp.
+                    coordinator_grasp_probability: 1e-4,
+                    ..MethodConfig::default()
+                };
+                let context = DecisionContext::new(&method, stage, ready, epsilon, 0.5);
+                let case = format!("{rule:?}, {stage:?}, ready {ready}, ε {epsilon}");
+                let seen = choose(&policy, &q, &f, true, context, || 0.9);
+                assert_eq!(seen.primitive, PrimitiveKind::Grasp, "{case}: seen");
+                let mut coins = 0;
+                let hidden = choose(&policy, &q, &f, false, context, || {
+                    coins += 1;
+                    0.9
+                });
+                assert_eq!(
+                    (hidden.primitive, hidden.rotation, hidden.row, hidden.col),
+                    (PrimitiveKind::Push, 5, 30, 40),
+                    "{case}: hidden"
+                );
+                assert_eq!(
+                    (hidden.q, hidden.explored, coins),
+                    (0.1, false, 0),
+                    "{case}"
+                );
+            }
         }
     }
 

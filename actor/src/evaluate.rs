@@ -358,6 +358,8 @@ struct Pending {
 /// The trained DQNs and coordinator as a [`TrialPolicy`]: greedy under `context`, perceiving
 /// the target through `masks`, learning from each of its own actions when
 /// `eval.test_time_learning_rate` > 0 (on its own copy of the weights: make one per trial).
+/// On an empty perceived mask (a hidden target under `learned` or `visible`) it pushes at the
+/// push head's argmax, as [`choose`] rules for training too.
 #[allow(missing_debug_implementations)] // holds networks and tensors
 pub struct DqnPlayer<'a> {
     config: &'a Config,
@@ -441,7 +443,8 @@ impl TrialPolicy for DqnPlayer<'_> {
             m.boundary_strip_px,
             m.occupied_height_m,
         );
-        let c = choose(policy, &q, &features, context, || 1.0);
+        // A hidden target the mask source cannot see: push (crate::decide's rule).
+        let c = choose(policy, &q, &features, view.sees_target(), context, || 1.0);
         let action = Action {
             primitive: match c.primitive {
                 PrimitiveKind::Push => Primitive::Push,
@@ -638,6 +641,45 @@ block 4.obj -0.31 -0.1 0.0255 0 0 0
             (TrialEnd::TargetLost, 1, false)
         );
         assert_eq!(r.actions[0].result, ActionResult::Pushed);
+    }
+
+    #[test]
+    fn the_trained_player_pushes_for_a_target_its_mask_does_not_show() {
+        // GTI's exploration-00 hides its target under a pile; under `visible` the perceived
+        // mask is empty, and a policy whose grasp head says grasp (T_g = −∞) pushes anyway.
+        let config = Config::default();
+        let text = include_str!("../../data/gti/preset/exploration-00.txt");
+        let case = crate::sim::parse_case("exploration-00", text, &config.sim.workspace).unwrap();
+        let target = case.target.unwrap();
+        let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
+        sim.settle();
+        tch::manual_seed(0);
+        let policy = Policy::new(
+            &config.network,
+            config.sim.heightmap_side() as i64,
+            Device::Cpu,
+        );
+        let perception = Perception::new(&config.sim);
+        let limits = TrialLimits {
+            max_actions: 1,
+            max_consecutive_failures: 5,
+        };
+        let context = greedy_context(&config, Stage::EpsilonGreedy, false, f32::NEG_INFINITY);
+        for (masks, pushes) in [(MaskSource::Visible, true), (MaskSource::Oracle, false)] {
+            let scene = TrialScene {
+                sim: sim.clone(),
+                target,
+                initial_occlusion: 1.0,
+            };
+            let mut player = DqnPlayer::new(&config, &policy, &masks, context);
+            let r = play(&config, &perception, scene, limits, &mut player).unwrap();
+            assert_eq!(
+                r.actions[0].primitive == Primitive::Push,
+                pushes,
+                "{:?}: {r:?}",
+                masks.mode()
+            );
+        }
     }
 
     #[test]

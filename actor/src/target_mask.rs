@@ -12,6 +12,13 @@
 //! crosses the height of the target's visible top (the median height of its visible points).
 //! Seen from 0.65 m, taking the occluder's depth instead would shift a hidden cell by up to
 //! 5 cells towards the image centre per 3 cm of occluder.
+//!
+//! A target the camera cannot see at all (GTI's exploration presets hide it under a pile) has
+//! an empty visible mask. The oracle still gives its exact amodal mask (occlusion 1). `learned`
+//! gives an empty mask without running the network, which has no visible part to centre its
+//! window on, and occlusion 1: the module sees that it sees nothing, as the oracle's ratio
+//! says. `visible` gives an empty mask and occlusion 0, as it always reports. A policy acts on
+//! an empty mask by pushing ([`crate::decide::choose`]).
 
 use std::path::Path;
 
@@ -43,7 +50,7 @@ pub struct TargetView {
     /// Camera pixels of the perceived amodal mask.
     pub amodal_pixels: usize,
     /// The occlusion ratio the coordinator sees: 1 − visible / perceived amodal pixels in the
-    /// camera image (0 under `visible`).
+    /// camera image (0 under `visible`; 1 under `learned` when nothing is visible).
     pub occlusion_ratio: f32,
 }
 
@@ -94,6 +101,13 @@ impl MaskSource {
                 amodal_pixels: truth.visible_camera.count(),
                 occlusion_ratio: 0.0,
             },
+            // Nothing visible: nothing to centre the network's window on (module docs).
+            MaskSource::Learned(_) if truth.visible_camera.count() == 0 => TargetView {
+                amodal_heightmap: vec![false; visible_heightmap.len()],
+                visible_heightmap,
+                amodal_pixels: 0,
+                occlusion_ratio: 1.0,
+            },
             MaskSource::Learned(net) => {
                 let frame = &obs.frame;
                 let view = FrameView {
@@ -127,6 +141,12 @@ impl MaskSource {
 }
 
 impl TargetView {
+    /// Whether the perceived mask (the A plane) holds any cell: false for a hidden target under
+    /// `learned` or `visible`.
+    pub fn sees_target(&self) -> bool {
+        self.amodal_heightmap.iter().any(|&a| a)
+    }
+
     /// The wire heightmaps of `obs` with this view's A and visible planes.
     pub fn wire_heightmaps(&self, obs: &Observation) -> opg_common::wire::Heightmaps {
         obs.wire_heightmaps_with(&self.amodal_heightmap, &self.visible_heightmap)
@@ -259,22 +279,8 @@ mod tests {
     fn a_learned_view_holds_the_visible_mask_and_its_own_occlusion() {
         // An untrained network from a real checkpoint file: the plumbing, not the quality
         // (`opg-amodal eval` measures that).
-        tch::manual_seed(0);
-        let shape = opg_policy::amodal::NetShape {
-            input_side: 16,
-            window_px: 64,
-            channels: 4,
-        };
-        let net = AmodalNet::new(shape, Device::Cpu).unwrap();
         let dir = tempfile::tempdir().unwrap();
-        let file = dir.path().join("amodal.safetensors");
-        std::fs::write(&file, net.to_safetensors().unwrap()).unwrap();
-        let method = MethodConfig {
-            amodal: AmodalMode::Learned,
-            amodal_checkpoint: file.display().to_string(),
-            ..MethodConfig::default()
-        };
-        let source = MaskSource::from_config(&method, Device::Cpu).unwrap();
+        let source = untrained_learned_source(dir.path());
         assert_eq!(source.mode(), AmodalMode::Learned);
         let config = Config::default();
         let (sim, perception, target) = occluded_target(&config, 2);
@@ -289,6 +295,66 @@ mod tests {
         assert_eq!(
             view.occlusion_ratio,
             occlusion_ratio(visible, view.amodal_pixels)
+        );
+    }
+
+    /// An untrained network from a real checkpoint file, as `learned` loads it.
+    fn untrained_learned_source(dir: &Path) -> MaskSource {
+        tch::manual_seed(0);
+        let shape = opg_policy::amodal::NetShape {
+            input_side: 16,
+            window_px: 64,
+            channels: 4,
+        };
+        let net = AmodalNet::new(shape, Device::Cpu).unwrap();
+        let file = dir.join("amodal.safetensors");
+        std::fs::write(&file, net.to_safetensors().unwrap()).unwrap();
+        let method = MethodConfig {
+            amodal: AmodalMode::Learned,
+            amodal_checkpoint: file.display().to_string(),
+            ..MethodConfig::default()
+        };
+        MaskSource::from_config(&method, Device::Cpu).unwrap()
+    }
+
+    #[test]
+    fn a_hidden_target_gives_an_empty_learned_and_visible_view_and_the_oracle_its_mask() {
+        // GTI's exploration-00: the target lies under a pile of blocks, out of the camera's view.
+        let config = Config::default();
+        let text = include_str!("../../data/gti/preset/exploration-00.txt");
+        let case = crate::sim::parse_case("exploration-00", text, &config.sim.workspace).unwrap();
+        let target = case.target.expect("a GTI case names its target");
+        let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
+        sim.settle();
+        let perception = Perception::new(&config.sim);
+        let obs = perception.observe(&sim);
+        let truth = perception.masks(&sim, &obs, target).unwrap();
+        assert_eq!(
+            truth.visible_camera.count(),
+            0,
+            "the preset hides its target"
+        );
+        assert!(truth.amodal_camera.count() > 0);
+        assert_eq!(truth.occlusion_ratio, 1.0);
+
+        let oracle = MaskSource::Oracle.view(&perception, &obs, &truth).unwrap();
+        assert!(oracle.sees_target());
+        assert_eq!(oracle.amodal_heightmap, truth.amodal_heightmap.bits);
+        assert_eq!(oracle.occlusion_ratio, 1.0);
+
+        let visible = MaskSource::Visible.view(&perception, &obs, &truth).unwrap();
+        assert!(!visible.sees_target());
+        assert_eq!((visible.amodal_pixels, visible.occlusion_ratio), (0, 0.0));
+
+        let dir = tempfile::tempdir().unwrap();
+        let learned = untrained_learned_source(dir.path())
+            .view(&perception, &obs, &truth)
+            .unwrap();
+        assert!(!learned.sees_target());
+        assert_eq!((learned.amodal_pixels, learned.occlusion_ratio), (0, 1.0));
+        assert_eq!(
+            learned.amodal_heightmap.len(),
+            truth.amodal_heightmap.bits.len()
         );
     }
 
