@@ -19,8 +19,10 @@
 //!   trial 0 is the file as written, later trials move every object by up to
 //!   [`CASE_JITTER_M`] and turn it by up to [`CASE_JITTER_DEG`] about the vertical (the
 //!   simulator is deterministic: repeats of one exact scene would repeat one result). The
-//!   target is the file's own (GTI) or, for a VPG file, a random visible object. At most 10
-//!   actions.
+//!   target is the file's own (GTI) or, for a VPG file, a random visible object. A GTI target
+//!   the camera cannot see (the exploration presets bury it under a pile) is a valid trial
+//!   with initial occlusion 1; only a target outside the camera's view altogether (no amodal
+//!   pixel) is refused. At most 10 actions.
 //!
 //! Every trial also ends after 5 consecutive failed actions or when the target leaves the
 //! workspace.
@@ -551,16 +553,24 @@ impl TrialSpec {
         let mut sim = Simulator::from_case(&config.sim, &case)?;
         sim.settle();
         sim.remove_outside_workspace();
-        let stats = visible_stats(&sim, perception);
         let pick = match case.target {
-            Some(t) => stats
-                .iter()
-                .find(|s| s.index == t)
-                .copied()
-                .ok_or_else(|| {
-                    SimError::Scene(format!("case {}: its target is not visible", self.group))
-                })?,
+            // Hidden or not: occlusion_stats gives a hidden target (amodal pixels, no visible
+            // ones) occlusion 1.
+            Some(t) => {
+                let obs = perception.observe(&sim);
+                occlusion_stats(&sim, &perception.camera, &obs.frame)
+                    .into_iter()
+                    .find(|s| s.index == t && s.amodal_pixels > 0)
+                    .ok_or_else(|| {
+                        SimError::Scene(format!(
+                            "case {}: its target is out of the camera's view (or left the \
+                             workspace while settling)",
+                            self.group
+                        ))
+                    })?
+            }
             None => {
+                let stats = visible_stats(&sim, perception);
                 if stats.is_empty() {
                     return Err(SimError::Scene(format!(
                         "case {}: no object is visible",
@@ -617,6 +627,59 @@ mod tests {
             assert_eq!(again.scene.target, built.scene.target);
             assert_eq!(again.scene.sim.pose_bits(), built.scene.sim.pose_bits());
         }
+    }
+
+    #[test]
+    fn a_case_directory_with_one_malformed_file_is_refused_naming_file_and_line() {
+        let config = Config::default();
+        let dir = tempfile::tempdir().unwrap();
+        std::fs::write(
+            dir.path().join("a-good.txt"),
+            "red 4.obj -0.5 0.0 0.0255 0 0 0\n",
+        )
+        .unwrap();
+        let kind = SuiteKind::Cases(dir.path().to_path_buf());
+        assert_eq!(trials(&kind, 2, 0, &config).unwrap().len(), 2);
+        std::fs::write(
+            dir.path().join("b-bad.txt"),
+            "red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 4.obj -0.6 zero 0.0255 0 0 0\n",
+        )
+        .unwrap();
+        // Refused when the specs are made, before any trial is built or played.
+        let err = trials(&kind, 2, 0, &config).unwrap_err().to_string();
+        assert!(err.contains("b-bad.txt:2"), "{err}");
+        let empty = tempfile::tempdir().unwrap();
+        let err = trials(&SuiteKind::Cases(empty.path().into()), 1, 0, &config).unwrap_err();
+        assert!(err.to_string().contains("no *.txt"), "{err}");
+    }
+
+    #[test]
+    fn every_gti_preset_is_a_valid_case_trial_hidden_targets_at_occlusion_one() {
+        // Regression: exploration-00's target is hidden under a pile, and the suite used to
+        // refuse the whole directory for it.
+        let config = Config::default();
+        let perception = Perception::new(&config.sim);
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/gti/preset");
+        let specs = trials(&SuiteKind::Cases(dir), 1, 0, &config).unwrap();
+        assert_eq!(specs.len(), 12);
+        let mut hidden = 0;
+        for spec in &specs {
+            let built = spec.build(&config, &perception).unwrap();
+            let obs = perception.observe(&built.scene.sim);
+            let truth = perception
+                .masks(&built.scene.sim, &obs, built.scene.target)
+                .unwrap();
+            assert_eq!(
+                built.scene.initial_occlusion, truth.occlusion_ratio,
+                "{}",
+                spec.group
+            );
+            if truth.visible_camera.count() == 0 {
+                assert_eq!(built.scene.initial_occlusion, 1.0, "{}", spec.group);
+                hidden += 1;
+            }
+        }
+        assert!(hidden >= 1, "exploration-00 hides its target");
     }
 
     #[test]
