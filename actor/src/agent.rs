@@ -1,7 +1,8 @@
 //! One actor process (DESIGN §2): observe → the target's amodal mask (`method.amodal`: the
 //! simulator's exact one, the amodal module's prediction, or the visible mask) → Q maps at 16 rotations → action type (ε-greedy in the first
 //! stage, the coordinator after) → argmax pixel and rotation (a share of the grasps placed
-//! inside the target's mask instead: `actor.grasp_exploration`) → primitive in physics →
+//! inside the target's mask instead: `actor.grasp_exploration`; in a share of episodes a
+//! teacher chooses instead: `actor.teacher`, [`crate::teacher`]) → primitive in physics →
 //! outcome facts → transition to replay and an action report to the learner; new weights and
 //! control between actions.
 
@@ -10,7 +11,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use opg_common::config::Config;
+use opg_common::config::{Config, TeacherChoice};
 use opg_common::coordinator::coordinator_features;
 use opg_common::learner_protocol::{ActionReport, ControlRecord};
 use opg_common::wire::{
@@ -26,9 +27,30 @@ use tch::Tensor;
 
 use crate::decide::{best_qs, choose, explore_grasp, next_state_best, Choice, DecisionContext};
 use crate::episode::{AttemptEnd, Episodes};
+use crate::evaluate::{TrialPolicy, TrialState};
 use crate::metrics::ActorMetrics;
 use crate::sim::{Action, ObjectMasks, Observation, Perception, Primitive};
 use crate::target_mask::{MaskSource, TargetView};
+use crate::teacher;
+
+/// A teacher's action as the actor records it: the policy's Q at that action (so its TD error
+/// is the policy's), not explored.
+fn choice_of(action: Action, q: &Tensor) -> Choice {
+    let primitive = match action.primitive {
+        Primitive::Push => PrimitiveKind::Push,
+        Primitive::Grasp => PrimitiveKind::Grasp,
+    };
+    let (rotation, row, col) = (action.rotation as i64, action.row as i64, action.col as i64);
+    let head = opg_policy::net::head_index(primitive);
+    Choice {
+        primitive,
+        rotation,
+        row,
+        col,
+        q: q.double_value(&[rotation, head, row, col]) as f32,
+        explored: false,
+    }
+}
 
 /// How long an actor ahead of the learner waits before it looks again.
 const PACE_WAIT: Duration = Duration::from_millis(20);
@@ -234,6 +256,10 @@ pub fn run(
         weights_version: version,
     };
     let mut cached: Option<(Decision, u64)> = None;
+    // `actor.teacher`: drawn once per episode; it plays every action of the episodes it got.
+    let oracle = MaskSource::Oracle;
+    let mut teacher: Option<Box<dyn TrialPolicy + '_>> = None;
+    let mut teacher_drawn_for: Option<u64> = None;
 
     while !shutdown.load(Ordering::Relaxed)
         && options.max_actions.is_none_or(|k| summary.actions < k)
@@ -290,22 +316,51 @@ pub fn run(
             control.epsilon,
             control.t_g,
         );
-        // An empty perceived mask (a hidden target) pushes: crate::decide's rule.
-        let seen = decision.view.sees_target();
-        let mut choice = choose(&policy, &decision.q, &features, seen, context, || {
-            episodes.uniform()
-        });
-        if choice.primitive == PrimitiveKind::Grasp
-            && a.grasp_exploration > 0.0
-            && episodes.uniform() < a.grasp_exploration
-        {
-            let mask = &decision.view.amodal_heightmap;
-            if let Some(explored) =
-                explore_grasp(&decision.q, mask, side as usize, || episodes.uniform())
-            {
-                choice = explored;
-            }
+        if a.teacher != TeacherChoice::None && teacher_drawn_for != Some(episodes.episode_id) {
+            teacher_drawn_for = Some(episodes.episode_id);
+            teacher = (episodes.uniform() < a.teacher_share)
+                .then(|| crate::teacher::for_episode(a.teacher, config, &oracle))
+                .flatten();
         }
+        let demonstration = teacher
+            .is_some()
+            .then(|| teacher::wire_teacher(a.teacher))
+            .flatten();
+        let choice = match teacher.as_mut() {
+            Some(t) => {
+                let state = TrialState {
+                    config,
+                    perception: &perception,
+                    sim: &episodes.sim,
+                    obs: &decision.obs,
+                    truth: &decision.truth,
+                    target,
+                    grasp_failures: episodes.grasp_failures,
+                    step: episodes.step,
+                };
+                let action = t.act(&state).context("the teacher's action")?;
+                choice_of(action, &decision.q)
+            }
+            None => {
+                // An empty perceived mask (a hidden target) pushes: crate::decide's rule.
+                let seen = decision.view.sees_target();
+                let mut choice = choose(&policy, &decision.q, &features, seen, context, || {
+                    episodes.uniform()
+                });
+                if choice.primitive == PrimitiveKind::Grasp
+                    && a.grasp_exploration > 0.0
+                    && episodes.uniform() < a.grasp_exploration
+                {
+                    let mask = &decision.view.amodal_heightmap;
+                    if let Some(explored) =
+                        explore_grasp(&decision.q, mask, side as usize, || episodes.uniform())
+                    {
+                        choice = explored;
+                    }
+                }
+                choice
+            }
+        };
         let Choice {
             primitive: kind,
             rotation: k,
@@ -388,7 +443,7 @@ pub fn run(
             terminal,
             side: side as u16,
             has_next_state: !terminal,
-            teacher: None, // teachers act from #16 deliverable 7 (in progress)
+            teacher: demonstration,
         };
         let transition = Transition {
             meta,
@@ -417,7 +472,11 @@ pub fn run(
                 (false, None, true) => "inside_mask",
                 (false, None, false) => "outside",
             };
-            let how = if explored { "explored" } else { "argmax" };
+            let how = match (demonstration, explored) {
+                (Some(_), _) => "teacher",
+                (None, true) => "explored",
+                (None, false) => "argmax",
+            };
             metrics.grasps.with_label_values(&[result, how]).inc();
             if !grasped_target {
                 episodes.grasp_failures += 1;

@@ -27,6 +27,8 @@
 //! - [`evaluator`]: the learning-curve worker; [`curve`]: `curve.csv` and `curve.png`.
 //! - [`planner`]: the privileged search policy on cloned simulators (a method of `opg-eval`,
 //!   a lower bound on what each suite allows, and a teacher).
+//! - [`heuristic`]: the scripted baseline (no learning; reads object ids).
+//! - [`teacher`]: the planner or the heuristic acting in a share of training episodes, flagged.
 //! - [`metrics`]: the actor's Prometheus metrics.
 //! - [`sim_cli`]: the `opg-sim` command line (render, step, bench), kept in the library so tests
 //!   reach it.
@@ -38,10 +40,12 @@ pub mod decide;
 pub mod episode;
 pub mod evaluate;
 pub mod evaluator;
+pub mod heuristic;
 pub mod images;
 pub mod metrics;
 pub mod planner;
 pub mod sim;
 pub mod sim_cli;
 pub mod target_mask;
+pub mod teacher;
 pub mod test_time;

@@ -67,12 +67,12 @@ impl ActorMetrics {
         let grasps: IntCounterVec = reg!(IntCounterVec::new(
             Opts::new(
                 "opg_actor_grasps_total",
-                "Grasps by what they did, and whether the argmax or exploration placed them"
+                "Grasps by what they did, and whether the argmax, exploration or a teacher placed them"
             ),
             &["result", "placed_by"]
         ));
         for r in ["target", "other_object", "inside_mask", "outside"] {
-            for how in ["argmax", "explored"] {
+            for how in ["argmax", "explored", "teacher"] {
                 grasps.with_label_values(&[r, how]);
             }
         }

@@ -10,13 +10,17 @@
 //! functions of those); [`method`] loads what a method needs (a learner checkpoint, the run's
 //! configuration) and gives each worker its own copy; [`runner`] plays the specs on worker
 //! threads with `opg_actor::evaluate::play`'s bookkeeping; [`report`] writes `results.json`,
-//! `report.md` and the plots, and compares runs. [`heuristic`] is the scripted baseline.
+//! `report.md` and the plots, and compares runs. [`heuristic`] is the scripted baseline and
+//! `opg_actor::planner` the privileged search; both live in `opg-actor`, where training actors
+//! use them as teachers.
 //!
 //! Depends on `opg-actor` (simulator, trial bookkeeping, the DQN player), `opg-policy`
 //! (networks) and `opg-learner` (checkpoint reading only).
 
 pub mod cli;
-pub mod heuristic;
+/// The scripted baseline lives beside the simulator, where training actors can use it as a
+/// teacher (`actor.teacher`); re-exported here as the evaluation's method.
+pub use opg_actor::heuristic;
 pub mod method;
 pub mod report;
 pub mod runner;

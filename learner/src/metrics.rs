@@ -33,6 +33,8 @@ pub struct LearnerMetrics {
     pub bad_reports: IntCounter,
     /// Checkpoints written.
     pub checkpoints: IntCounter,
+    /// Batch rows whose action a teacher chose (demonstrations, `actor.teacher`), by teacher.
+    pub demonstrations: IntCounterVec,
 }
 
 impl LearnerMetrics {
@@ -95,6 +97,19 @@ impl LearnerMetrics {
                 "opg_learner_checkpoints_total",
                 "Checkpoints written"
             )),
+            demonstrations: {
+                let d: IntCounterVec = reg!(IntCounterVec::new(
+                    Opts::new(
+                        "opg_learner_demonstrations_total",
+                        "Batch rows whose action a teacher chose, by teacher"
+                    ),
+                    &["teacher"]
+                ));
+                for t in ["planner", "heuristic"] {
+                    d.with_label_values(&[t]);
+                }
+                d
+            },
             registry,
         }
     }

@@ -204,6 +204,17 @@ pub fn run(
         if items.is_empty() {
             continue;
         }
+        // Demonstrations train as the policy's own actions for now; counted so a run shows
+        // what share of its updates a teacher made (#10 treats them apart).
+        for item in &items {
+            if let Some(teacher) = item.meta.teacher {
+                let label = match teacher {
+                    opg_common::wire::Teacher::Planner => "planner",
+                    opg_common::wire::Teacher::Heuristic => "heuristic",
+                };
+                metrics.demonstrations.with_label_values(&[label]).inc();
+            }
+        }
         trainer.balance_coordinator(
             counters.coordinator_positives,
             counters.coordinator_examples,

@@ -354,3 +354,51 @@ fn get_body(addr: &str, path: &str) -> Option<String> {
         .then(|| body.to_string())
         .or_else(|| head.starts_with("HTTP/1.1 200").then(|| body.to_string()))
 }
+
+#[test]
+fn a_teacher_plays_its_share_of_episodes_and_the_learner_sees_them_flagged() {
+    let dir = tempfile::tempdir().unwrap();
+    let base = smoke_config(dir.path(), "teach");
+    let config = dir.path().join("teacher.toml");
+    let text = std::fs::read_to_string(&base).unwrap();
+    // The smoke profile's [actor] table gains the teacher (one table per TOML file).
+    let text = text.replace(
+        "[actor]\n",
+        "[actor]\nteacher = \"planner\"\nteacher_share = 0.5\n",
+    );
+    assert!(text.contains("teacher = \"planner\""), "{text}");
+    std::fs::write(&config, text).unwrap();
+    let run_dir = dir.path().join("run");
+    let launch = Launch::start(&config, &run_dir, &["--actors", "1"]);
+    wait_for(
+        "four processes up (replay, learner, one actor, evaluator)",
+        &launch,
+        Duration::from_secs(120),
+        || endpoints(&run_dir).len() == 4,
+    );
+    let eps = endpoints(&run_dir);
+    let addr = |name: &str| eps.iter().find(|(n, _)| n == name).unwrap().1.clone();
+    let (learner, actor) = (addr("learner"), addr("actor-0"));
+    wait_for(
+        "the learner training on planner demonstrations and on the policy's own actions",
+        &launch,
+        Duration::from_secs(180),
+        || {
+            metric(&learner, "opg_learner_demonstrations_total") >= 4.0
+                && metric(&learner, "opg_learner_updates_total") * 4.0
+                    > metric(&learner, "opg_learner_demonstrations_total") + 4.0
+        },
+    );
+    assert_eq!(
+        metric(
+            &learner,
+            "opg_learner_demonstrations_total{teacher=\"heuristic\"}"
+        ),
+        0.0,
+        "only the configured teacher"
+    );
+    assert!(metric(&actor, "opg_actor_actions_total") >= 4.0);
+    launch.signal("-INT");
+    let (status, summary) = launch.finish(Duration::from_secs(120));
+    assert!(status.success(), "{status}: {summary}");
+}

@@ -51,9 +51,9 @@
 //! It reads the heightmap's object ids to tell neighbours apart: a perfect instance
 //! segmentation, which the learned policies do not get.
 
-use opg_actor::evaluate::{TrialPolicy, TrialState};
-use opg_actor::sim::{Action, Primitive, SimError, NO_OBJECT, ROTATIONS};
-use opg_actor::target_mask::MaskSource;
+use crate::evaluate::{TrialPolicy, TrialState};
+use crate::sim::{Action, Primitive, SimError, NO_OBJECT, ROTATIONS};
+use crate::target_mask::MaskSource;
 
 /// Fingertips this far below the highest footprint cell still count as clear, m.
 pub const MIN_CLEARANCE_M: f32 = 0.004;
@@ -184,7 +184,7 @@ impl Grid<'_> {
 
 /// Direction (rows, cols) of rotation index `k` (θ from +col towards +row).
 fn direction(k: usize) -> (f32, f32) {
-    let th = opg_actor::sim::primitives::rotation_angle(k);
+    let th = crate::sim::primitives::rotation_angle(k);
     (th.sin(), th.cos())
 }
 
@@ -758,8 +758,8 @@ mod tests {
 
     #[test]
     fn an_isolated_cube_is_grasped_at_once_and_a_covered_one_is_uncovered_first() {
-        use opg_actor::evaluate::{play, TrialEnd, TrialLimits, TrialScene};
-        use opg_actor::sim::{parse_case, Perception, Simulator};
+        use crate::evaluate::{play, TrialEnd, TrialLimits, TrialScene};
+        use crate::sim::{parse_case, Perception, Simulator};
         let config = opg_common::Config::default();
         let perception = Perception::new(&config.sim);
         let limits = TrialLimits {
@@ -800,21 +800,21 @@ mod tests {
         assert_eq!(r.actions[0].primitive, Primitive::Push, "{r:?}");
     }
 
-    use opg_actor::sim::mesh::MeshLibrary;
-    use opg_actor::sim::{ObjectSpec, Perception, Pose, Simulator};
+    use crate::sim::mesh::MeshLibrary;
+    use crate::sim::{ObjectSpec, Perception, Pose, Simulator};
     use rapier3d::glamx::{Quat, Vec3};
 
     /// The heightmap of `sim` as the heuristic reads it, and the push geometry.
     fn observe(
         config: &opg_common::Config,
         sim: &Simulator,
-    ) -> (opg_actor::sim::Observation, PushGeometry) {
+    ) -> (crate::sim::Observation, PushGeometry) {
         let obs = Perception::new(&config.sim).observe(sim);
         let geometry = PushGeometry::new(config, obs.heightmap.resolution);
         (obs, geometry)
     }
 
-    fn grid_of(hm: &opg_actor::sim::heightmap::Heightmap) -> Grid<'_> {
+    fn grid_of(hm: &crate::sim::heightmap::Heightmap) -> Grid<'_> {
         Grid {
             side: hm.size,
             resolution: hm.resolution,
@@ -902,7 +902,7 @@ mod tests {
     fn exploring_a_hidden_target_pushes_through_a_pile_from_the_table_and_varies_when_stuck() {
         let config = opg_common::Config::default();
         let text = include_str!("../../data/gti/preset/exploration-00.txt");
-        let case = opg_actor::sim::parse_case("e", text, &config.sim.workspace).unwrap();
+        let case = crate::sim::parse_case("e", text, &config.sim.workspace).unwrap();
         let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
         sim.settle();
         let (obs, geometry) = observe(&config, &sim);
