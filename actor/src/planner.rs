@@ -207,10 +207,12 @@ impl Search<'_> {
         proposal: Option<Action>,
     ) -> Result<Node, SimError> {
         let p = self.planner;
+        // Only the first level's counts scale: every deeper level hangs off its pushes, so
+        // each depth's total grows by `budget_scale` (not by its square or cube).
         let (grasps, pushes) = if level == 0 {
             (p.scaled(p.grasps), p.scaled(p.pushes))
         } else {
-            (p.scaled(p.grasps_after_push), p.scaled(p.pushes_after_push))
+            (p.grasps_after_push as usize, p.pushes_after_push as usize)
         };
         let geometry = Geometry::new(self.config, &obs.heightmap, &truth.amodal_heightmap.bits);
         let mut grasp_list = geometry.grasp_candidates(

@@ -520,7 +520,8 @@ impl Default for EvalConfig {
 /// decision is the same on any machine and any worker count. At depth 1 it tries `grasps`
 /// grasps and `pushes` pushes; depth 2 tries `grasps_after_push` grasps on each pushed clone;
 /// depth 3 also `pushes_after_push` pushes on each, each followed by `grasps_after_push`
-/// grasps. Every count is multiplied by `budget_scale`.
+/// grasps. `budget_scale` multiplies the first level's counts, so every depth's total (e.g.
+/// `pushes × grasps_after_push` at depth 2) grows by that factor.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PlannerConfig {
@@ -535,8 +536,8 @@ pub struct PlannerConfig {
     pub grasps_after_push: u32,
     /// Pushes tried on each pushed clone at depth 3. Default 4.
     pub pushes_after_push: u32,
-    /// Multiplies every count above (4 for the reruns that tell budget-limited failures from
-    /// unsolvable ones). Default 1.
+    /// Multiplies each depth's primitive total (4 for the reruns that tell budget-limited
+    /// failures from unsolvable ones). Default 1.
     pub budget_scale: f32,
     /// Spacing of the grasp candidate cells over the target's mask, cells. Default 3 (6 mm).
     pub grasp_stride_cells: u32,
