@@ -40,6 +40,7 @@ pub mod decide;
 pub mod episode;
 pub mod evaluate;
 pub mod evaluator;
+mod grid;
 pub mod heuristic;
 pub mod images;
 pub mod metrics;

@@ -31,7 +31,7 @@ use opg_common::config::{Config, PlannerConfig};
 use serde::Serialize;
 
 use crate::evaluate::{TrialPolicy, TrialState};
-use crate::sim::primitives::rotation_angle;
+use crate::grid::{centroid, direction, Grid};
 use crate::sim::{
     Action, Heightmap, ObjectMasks, Observation, Outcome, Perception, Primitive, SimError,
     Simulator, NO_OBJECT, ROTATIONS,
@@ -304,8 +304,8 @@ fn state_value(truth: &ObjectMasks, best_grasp_score: Option<f32>) -> f32 {
 
 /// The heightmap geometry candidates are made from.
 struct Geometry<'h> {
+    grid: Grid<'h>,
     side: usize,
-    resolution: f32,
     height: &'h [f32],
     ids: &'h [u16],
     mask: Vec<usize>,
@@ -314,25 +314,16 @@ struct Geometry<'h> {
     push: &'h opg_common::config::PushConfig,
 }
 
-/// Direction (rows, cols) of rotation index `k` (θ from +col towards +row).
-fn direction(k: usize) -> (f32, f32) {
-    let th = rotation_angle(k);
-    (th.sin(), th.cos())
-}
-
-fn centroid(cells: &[usize], side: usize) -> (f32, f32) {
-    let n = cells.len().max(1) as f32;
-    let (sr, sc) = cells.iter().fold((0.0, 0.0), |(r, c), &k| {
-        (r + (k / side) as f32, c + (k % side) as f32)
-    });
-    (sr / n, sc / n)
-}
-
 impl<'h> Geometry<'h> {
     fn new(config: &'h Config, hm: &'h Heightmap, in_mask: &'h [bool]) -> Self {
         Geometry {
+            grid: Grid {
+                side: hm.size,
+                resolution: hm.resolution,
+                height: &hm.height,
+                ids: &hm.ids,
+            },
             side: hm.size,
-            resolution: hm.resolution,
             height: &hm.height,
             ids: &hm.ids,
             mask: (0..in_mask.len()).filter(|&k| in_mask[k]).collect(),
@@ -343,7 +334,7 @@ impl<'h> Geometry<'h> {
     }
 
     fn cells(&self, metres: f32) -> f32 {
-        metres / self.resolution
+        metres / self.grid.resolution
     }
 
     /// The highest cell of the rectangle centred at (row, col), `along` cells long along
@@ -355,24 +346,11 @@ impl<'h> Geometry<'h> {
         along: f32,
         across: f32,
     ) -> Option<f32> {
-        let reach = (along.max(across) / 2.0).ceil() as i64 + 1;
-        let (r0, c0) = (centre.0.round() as i64, centre.1.round() as i64);
-        let mut top = 0.0f32;
-        for r in r0 - reach..=r0 + reach {
-            for c in c0 - reach..=c0 + reach {
-                let (dr, dc) = (r as f32 - centre.0, c as f32 - centre.1);
-                let a = dr * dir.0 + dc * dir.1;
-                let b = -dr * dir.1 + dc * dir.0;
-                if a.abs() > along / 2.0 || b.abs() > across / 2.0 {
-                    continue;
-                }
-                if r < 0 || c < 0 || r >= self.side as i64 || c >= self.side as i64 {
-                    return None;
-                }
-                top = top.max(self.height[r as usize * self.side + c as usize]);
-            }
-        }
-        Some(top)
+        let corner = along.hypot(across) / 2.0;
+        self.grid.inside(centre, corner).then(|| {
+            self.grid
+                .max_height(&self.grid.rectangle(centre, dir, along, across))
+        })
     }
 
     /// The target's principal narrow direction in the grid (rows, cols): the minor axis of

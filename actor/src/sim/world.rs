@@ -252,24 +252,25 @@ impl Simulator {
 
     /// The height of an object's highest vertex in its current pose, m.
     pub fn top_height(&self, index: usize) -> Result<f32, SimError> {
-        let pose = self.pose(index)?;
-        let mesh = MeshLibrary::get().mesh(self.objects[index].spec.mesh);
-        Ok(mesh
-            .vertices
-            .iter()
-            .map(|&v| pose.transform_point(v).z)
-            .fold(f32::NEG_INFINITY, f32::max))
+        Ok(self.height_extent(index)?.1)
     }
 
     /// The height of an object's lowest vertex in its current pose, m.
     pub fn bottom_height(&self, index: usize) -> Result<f32, SimError> {
+        Ok(self.height_extent(index)?.0)
+    }
+
+    /// The heights of an object's lowest and highest vertex in its current pose, m.
+    fn height_extent(&self, index: usize) -> Result<(f32, f32), SimError> {
         let pose = self.pose(index)?;
         let mesh = MeshLibrary::get().mesh(self.objects[index].spec.mesh);
         Ok(mesh
             .vertices
             .iter()
             .map(|&v| pose.transform_point(v).z)
-            .fold(f32::INFINITY, f32::min))
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), z| {
+                (lo.min(z), hi.max(z))
+            }))
     }
 
     /// The velocity of an object's centre, m/s.
