@@ -6,7 +6,7 @@
 # Usage: bash ops/scripts/eval-floor.sh OUT_DIR [SEED ...]    (default seeds: 0 7000)
 # Environment: WORKERS (default 2), PLANNER_TRIALS (trials per random/occlusion group for the
 # planner; default 100), EVAL_BIN (default target/release/opg-eval).
-# Long: on the 2-core machine about half an hour per seed. Not part of the test command.
+# Long: on the 2-core machine about 25 minutes per seed. Not part of the test command.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 out="${1:?usage: eval-floor.sh OUT_DIR [SEED ...]}"
@@ -43,6 +43,7 @@ for seed in "${seeds[@]}"; do
         --trials "$planner_trials"
     run planner-challenging --policy planner --suite challenging
     run planner-presets --policy planner --suite "cases:$presets"
+    run planner-gti-all --policy planner --suite cases:data/gti/preset
     # The planner's failures (at most 20 per suite) retried at 4x budget, depth 3: first seed only.
     if [ "$seed" != "${seeds[0]}" ]; then continue; fi
     for r in planner planner-challenging planner-presets; do
