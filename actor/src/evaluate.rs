@@ -531,6 +531,20 @@ pub fn run(
     })
 }
 
+/// A settled case written inline, with object 0 as the target: the fixture of the players'
+/// unit tests.
+#[cfg(test)]
+pub(crate) fn settled_case_scene(config: &Config, text: &str) -> TrialScene {
+    let case = crate::sim::parse_case("test", text, &config.sim.workspace).expect("a valid case");
+    let mut sim = Simulator::from_case(&config.sim, &case).expect("a valid scene");
+    sim.settle();
+    TrialScene {
+        sim,
+        target: 0,
+        initial_occlusion: 0.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

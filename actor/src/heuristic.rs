@@ -676,8 +676,8 @@ mod tests {
 
     #[test]
     fn an_isolated_cube_is_grasped_at_once_and_a_covered_one_is_uncovered_first() {
-        use crate::evaluate::{play, TrialEnd, TrialLimits, TrialScene};
-        use crate::sim::{parse_case, Perception, Simulator};
+        use crate::evaluate::{play, settled_case_scene, TrialEnd, TrialLimits};
+        use crate::sim::Perception;
         let config = opg_common::Config::default();
         let perception = Perception::new(&config.sim);
         let limits = TrialLimits {
@@ -685,16 +685,7 @@ mod tests {
             max_consecutive_failures: 5,
         };
         let masks = MaskSource::Oracle;
-        let scene = |text: &str| {
-            let case = parse_case("t", text, &config.sim.workspace).unwrap();
-            let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
-            sim.settle();
-            TrialScene {
-                sim,
-                target: 0,
-                initial_occlusion: 0.0,
-            }
-        };
+        let scene = |text: &str| settled_case_scene(&config, text);
         let alone = scene("red 4.obj -0.5 0.0 0.0255 0 0 0\n");
         let r = play(
             &config,

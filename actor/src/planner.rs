@@ -577,19 +577,7 @@ impl<'h> Geometry<'h> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::evaluate::{play, TrialEnd, TrialLimits, TrialScene};
-    use crate::sim::parse_case;
-
-    fn scene(config: &Config, text: &str) -> TrialScene {
-        let case = parse_case("t", text, &config.sim.workspace).unwrap();
-        let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
-        sim.settle();
-        TrialScene {
-            sim,
-            target: 0,
-            initial_occlusion: 0.0,
-        }
-    }
+    use crate::evaluate::{play, settled_case_scene as scene, TrialEnd, TrialLimits};
 
     const LIMITS: TrialLimits = TrialLimits {
         max_actions: 5,
