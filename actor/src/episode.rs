@@ -1,18 +1,20 @@
-//! The paper's episodes (DESIGN §5) over the simulator: a scene of `target_candidates` plus
+//! The paper's episodes (ARCHITECTURE §5) over the simulator: a scene of `target_candidates` plus
 //! `obstacles` objects from the control record, a target chosen among the candidates (random,
 //! or the most occluded in the later stage), attempts on it until it is grasped, lost, or
 //! `attempt_max_actions` pass; the scene is kept until every candidate is retrieved or lost, or
 //! `scene_max_failed_attempts` attempts failed.
 
 use opg_common::config::{ActorConfig, Config};
-use opg_common::learner_protocol::{ControlRecord, TargetSelection};
+use opg_common::schedule::TargetSelection;
+use opg_common::seeds::mix; // independent streams per (seed, actor, scene)
+use opg_ipc::learner_protocol::ControlRecord;
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::sim::masks::occlusion_stats;
-use crate::sim::scene::Palette;
-use crate::sim::{Perception, SimError, Simulator};
+use opg_sim::masks::occlusion_stats;
+use opg_sim::scene::Palette;
+use opg_sim::{Perception, SimError, Simulator};
 
 /// How a target attempt ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -47,14 +49,6 @@ pub struct Episodes {
     /// Failed grasps on the current target (f_c).
     pub grasp_failures: u32,
     failed_attempts: u32,
-}
-
-fn mix(a: u64, b: u64) -> u64 {
-    // SplitMix64 finaliser over a combination: independent streams per (seed, actor, scene).
-    let mut z = a ^ b.wrapping_mul(0x9e37_79b9_7f4a_7c15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
 }
 
 impl Episodes {

@@ -1,5 +1,5 @@
 //! The learning-curve worker: every `eval.every_iterations` global iterations it takes the
-//! newest broadcast weights, runs the random-15 protocol (DESIGN §7) for `eval.trials` fixed-seed
+//! newest broadcast weights, runs the random-15 protocol (ARCHITECTURE §7) for `eval.trials` fixed-seed
 //! trials, appends the point to `<run>/curve.csv` and redraws `<run>/curve.png`. It evaluates
 //! iteration 0 first (the untrained rate) and, restarted, continues after the last row.
 
@@ -10,27 +10,15 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use opg_common::config::Config;
-use opg_common::learner_protocol::ControlRecord;
-use opg_policy::broadcast::{PolicyListener, ReceivedWeights};
+use opg_ipc::broadcast::{PolicyListener, ReceivedWeights};
+use opg_ipc::learner_protocol::ControlRecord;
+use opg_ipc::metrics::register;
 use opg_policy::Policy;
 use prometheus::{Gauge, IntCounter, IntGauge, Registry};
 
-use crate::curve::{self, CurvePoint};
-use crate::evaluate::{self, Protocol, TrialTarget};
-use crate::target_mask::MaskSource;
-
-/// The random-15 protocol as configured.
-pub fn curve_protocol(config: &Config) -> Protocol {
-    let e = &config.eval;
-    Protocol {
-        objects: e.objects,
-        target: TrialTarget::Random,
-        max_actions: e.max_actions,
-        max_consecutive_failures: e.max_consecutive_failures,
-        trials: e.trials,
-        seed: e.seed,
-    }
-}
+use opg_eval::curve::{self, CurvePoint};
+use opg_play::evaluate;
+use opg_play::target_mask::MaskSource;
 
 /// Runs until `shutdown`. `on_ready` gets the metrics address.
 pub fn run(
@@ -47,31 +35,35 @@ pub fn run(
     let a = &config.actor;
     let device = opg_policy::device::set_up("actor.device", &a.device, a.threads)
         .map_err(anyhow::Error::msg)?;
-    let policy = Policy::new(&config.network, config.sim.heightmap_side() as i64, device);
+    let policy = Policy::new(&config.network, config.sim.action_space(), device);
     let masks = MaskSource::from_config(&config.method, device)?;
     let registry = Registry::new();
-    let success = Gauge::new(
-        "opg_eval_success_rate",
-        "Random-15 success rate, last point",
-    )?;
-    let attempts = Gauge::new(
-        "opg_eval_mean_attempts",
-        "Random-15 attempts per trial, last point",
-    )?;
-    let at = IntGauge::new(
-        "opg_eval_global_iteration",
-        "Global iteration of the last point",
-    )?;
-    let points = IntCounter::new("opg_eval_points_total", "Evaluation points")?;
-    for m in [
-        Box::new(success.clone()) as Box<dyn prometheus::core::Collector>,
-        Box::new(attempts.clone()),
-        Box::new(at.clone()),
-        Box::new(points.clone()),
-    ] {
-        registry.register(m)?;
-    }
-    let endpoint = opg_common::metrics::serve(&a.metrics_addr, registry)
+    let success = register(
+        &registry,
+        Gauge::new(
+            "opg_eval_success_rate",
+            "Random-15 success rate, last point",
+        ),
+    );
+    let attempts = register(
+        &registry,
+        Gauge::new(
+            "opg_eval_mean_attempts",
+            "Random-15 attempts per trial, last point",
+        ),
+    );
+    let at = register(
+        &registry,
+        IntGauge::new(
+            "opg_eval_global_iteration",
+            "Global iteration of the last point",
+        ),
+    );
+    let points = register(
+        &registry,
+        IntCounter::new("opg_eval_points_total", "Evaluation points"),
+    );
+    let endpoint = opg_ipc::metrics::serve(&a.metrics_addr, registry)
         .with_context(|| format!("serving metrics on {}", a.metrics_addr))?;
     let mut listener = PolicyListener::connect(config, "opg-evaluator")?;
     std::fs::create_dir_all(run_dir)?;
@@ -86,7 +78,7 @@ pub fn run(
     };
     on_ready(&endpoint.addr.to_string());
 
-    let protocol = curve_protocol(config);
+    let protocol = curve::protocol(config);
     let mut weights: Option<ReceivedWeights> = None;
     let mut control: Option<ControlRecord> = None;
     while !shutdown.load(Ordering::Relaxed) {

@@ -3,6 +3,7 @@
 use std::collections::VecDeque;
 use std::sync::Mutex;
 
+use opg_ipc::metrics::register;
 use prometheus::{Counter, CounterVec, Gauge, IntCounter, IntCounterVec, IntGauge, Opts, Registry};
 
 /// Attempts the success-rate gauge looks back over.
@@ -41,30 +42,27 @@ impl ActorMetrics {
         let mut labels = std::collections::HashMap::new();
         labels.insert("actor".to_string(), actor_id.to_string());
         let registry = Registry::new_custom(None, Some(labels)).expect("valid registry");
-        macro_rules! reg {
-            ($m:expr) => {{
-                let m = $m.expect("valid metric");
-                registry
-                    .register(Box::new(m.clone()))
-                    .expect("unique metric");
-                m
-            }};
-        }
-        let phase_seconds: CounterVec = reg!(CounterVec::new(
-            Opts::new("opg_actor_phase_seconds_total", "Seconds per phase"),
-            &["phase"]
-        ));
-        let attempts: IntCounterVec = reg!(IntCounterVec::new(
-            Opts::new("opg_actor_attempts_total", "Target attempts by result"),
-            &["result"]
-        ));
+        let phase_seconds: CounterVec = register(
+            &registry,
+            CounterVec::new(
+                Opts::new("opg_actor_phase_seconds_total", "Seconds per phase"),
+                &["phase"],
+            ),
+        );
+        let attempts: IntCounterVec = register(
+            &registry,
+            IntCounterVec::new(
+                Opts::new("opg_actor_attempts_total", "Target attempts by result"),
+                &["result"],
+            ),
+        );
         for p in ["sim", "render", "amodal", "inference", "paced"] {
             phase_seconds.with_label_values(&[p]);
         }
         for r in ["retrieved", "failed"] {
             attempts.with_label_values(&[r]);
         }
-        let grasps: IntCounterVec = reg!(IntCounterVec::new(
+        let grasps: IntCounterVec = register(&registry, IntCounterVec::new(
             Opts::new(
                 "opg_actor_grasps_total",
                 "Grasps by what they did, and whether the argmax, exploration or a teacher placed them"
@@ -77,23 +75,35 @@ impl ActorMetrics {
             }
         }
         ActorMetrics {
-            actions: reg!(IntCounter::new("opg_actor_actions_total", "Actions taken")),
+            actions: register(
+                &registry,
+                IntCounter::new("opg_actor_actions_total", "Actions taken"),
+            ),
             phase_seconds,
             attempts,
             grasps,
-            success_rate: reg!(Gauge::new(
-                "opg_actor_success_rate",
-                "Target retrieved, fraction of the last 100 attempts"
-            )),
-            weights_version: reg!(IntGauge::new(
-                "opg_actor_weights_version",
-                "Weights version in use"
-            )),
-            policy_lag: reg!(IntGauge::new(
-                "opg_actor_policy_lag_versions",
-                "Versions behind the newest the learner announced"
-            )),
-            scenes: reg!(IntCounter::new("opg_actor_scenes_total", "Scenes dropped")),
+            success_rate: register(
+                &registry,
+                Gauge::new(
+                    "opg_actor_success_rate",
+                    "Target retrieved, fraction of the last 100 attempts",
+                ),
+            ),
+            weights_version: register(
+                &registry,
+                IntGauge::new("opg_actor_weights_version", "Weights version in use"),
+            ),
+            policy_lag: register(
+                &registry,
+                IntGauge::new(
+                    "opg_actor_policy_lag_versions",
+                    "Versions behind the newest the learner announced",
+                ),
+            ),
+            scenes: register(
+                &registry,
+                IntCounter::new("opg_actor_scenes_total", "Scenes dropped"),
+            ),
             recent: Mutex::new(VecDeque::with_capacity(SUCCESS_WINDOW)),
             registry,
         }

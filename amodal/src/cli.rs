@@ -16,6 +16,8 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
 
+use opg_play::target_mask::MaskSource;
+
 use crate::dataset::Dataset;
 use crate::error::AmodalError;
 use crate::generate::GenerateOptions;
@@ -44,6 +46,34 @@ enum Command {
     Train(TrainArgs),
     /// Amodal and invisible-part IoU of a checkpoint by occlusion band, beside the visible mask.
     Eval(EvalArgs),
+    /// `opg-sim render`, plus the heightmap mask a policy perceives under `method.amodal`
+    /// (`hm_perceived.png`, and `perceived` in scene.json with its IoU against the exact mask).
+    Render(RenderArgs),
+    /// Time the perceived mask under `method.amodal` (the learned module's prediction carried
+    /// to the heightmap, or the visible mask) on random scenes; print one JSON object.
+    Bench(BenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Objects per scene.
+    #[arg(long, default_value_t = 30)]
+    objects: usize,
+    /// Targets timed (one scene each).
+    #[arg(long, default_value_t = 40)]
+    steps: usize,
+    /// Seed of the scenes.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+#[derive(Debug, clap::Args)]
+struct RenderArgs {
+    #[command(flatten)]
+    scene: opg_sim::cli::SceneArgs,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
 }
 
 #[derive(Debug, clap::Args)]
@@ -134,20 +164,40 @@ fn parse_range(s: &str) -> Result<[u32; 2], String> {
 pub fn main_with_args(cli: Cli) -> i32 {
     let config = cli.config.load_or_exit("opg-amodal");
     let Some(command) = cli.command else {
-        eprintln!("opg-amodal: name a subcommand: generate, train or eval (see --help)");
+        eprintln!(
+            "opg-amodal: name a subcommand: generate, train, eval, render or bench (see --help)"
+        );
         return EXIT_BAD_INPUT;
     };
     let result = match command {
         Command::Generate(args) => generate(&config, args),
         Command::Train(args) => train(args),
         Command::Eval(args) => eval(args),
+        Command::Render(args) => render(&config, &args),
+        Command::Bench(args) => bench(&config, &args),
     };
     match result {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("opg-amodal: {e:#}");
-            let bad_input = e.downcast_ref::<AmodalError>().is_some_and(|e| {
-                matches!(e, AmodalError::Settings { .. } | AmodalError::Format { .. })
+            let bad_input = e.chain().any(|c| {
+                matches!(
+                    c.downcast_ref::<AmodalError>(),
+                    Some(AmodalError::Settings { .. } | AmodalError::Format { .. })
+                ) || matches!(
+                    // An unreadable or mismatched `method.amodal_checkpoint`.
+                    c.downcast_ref::<opg_policy::PolicyError>(),
+                    Some(
+                        opg_policy::PolicyError::Params { .. } | opg_policy::PolicyError::Io { .. }
+                    )
+                ) || matches!(
+                    c.downcast_ref::<opg_sim::SimError>(),
+                    Some(
+                        opg_sim::SimError::Case { .. }
+                            | opg_sim::SimError::Io { .. }
+                            | opg_sim::SimError::NoSuchObject { .. }
+                    )
+                )
             });
             if bad_input {
                 EXIT_BAD_INPUT
@@ -310,6 +360,81 @@ fn eval(args: EvalArgs) -> anyhow::Result<()> {
         "wrote {} and {}",
         out.join("eval.json").display(),
         out.join("examples.png").display()
+    );
+    Ok(())
+}
+
+/// Renders the scene as `opg-sim render` does, then adds what a policy perceives of the target
+/// under `method.amodal`.
+fn render(config: &opg_common::Config, args: &RenderArgs) -> anyhow::Result<()> {
+    use opg_sim::cli::{build_scene, choose_target, write_json, write_scene};
+    let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
+    let built = build_scene(&args.scene, config)?;
+    let perception = opg_sim::Perception::new(&config.sim);
+    let obs = perception.observe(&built.sim);
+    let target = choose_target(&built, &args.scene, &perception, &obs)?;
+    let mut scene = write_scene(&args.out, &built, &perception, &obs, target)?;
+    let exact = perception.masks(&built.sim, &obs, target)?;
+    let view = masks.view(&perception, &obs, &exact)?;
+    let cells = &view.amodal_heightmap;
+    let n = obs.heightmap.size;
+    opg_sim::images::write_mask(&args.out.join("hm_perceived.png"), n, n, cells)?;
+    let truth = &exact.amodal_heightmap.bits;
+    let both = cells.iter().zip(truth).filter(|(&a, &b)| a && b).count();
+    let either = cells.iter().zip(truth).filter(|(&a, &b)| a || b).count();
+    scene["perceived"] = serde_json::json!({
+        "mode": masks.mode(),
+        "amodal_pixels": view.amodal_pixels,
+        "occlusion_ratio": view.occlusion_ratio,
+        "heightmap_amodal_cells": cells.iter().filter(|&&c| c).count(),
+        "heightmap_iou_with_exact": both as f64 / either.max(1) as f64,
+    });
+    write_json(&args.out.join("scene.json"), &scene)?;
+    println!("{}", args.out.join("scene.json").display());
+    Ok(())
+}
+
+/// Times the perceived mask on `steps` random scenes (a random visible target each).
+fn bench(config: &opg_common::Config, args: &BenchArgs) -> anyhow::Result<()> {
+    use rand::{Rng, SeedableRng};
+    let masks = MaskSource::from_config(&config.method, tch::Device::Cpu)?;
+    let perception = opg_sim::Perception::new(&config.sim);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+    let mut ms = Vec::with_capacity(args.steps);
+    for step in 0..args.steps as u64 {
+        let palette = opg_sim::Palette::Vpg;
+        let sim = opg_sim::Simulator::random(&config.sim, args.objects, palette, args.seed + step)?;
+        let obs = perception.observe(&sim);
+        let visible: Vec<usize> = sim
+            .in_scene()
+            .filter(|&i| obs.heightmap.ids.contains(&(i as u16)))
+            .collect();
+        let Some(&target) = visible.get(rng.random_range(0..visible.len().max(1))) else {
+            continue;
+        };
+        let exact = perception.masks(&sim, &obs, target)?;
+        let started = Instant::now();
+        masks.view(&perception, &obs, &exact)?;
+        ms.push(started.elapsed().as_secs_f64() * 1e3);
+    }
+    ms.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        ms.get(((ms.len().max(1) - 1) as f64 * q).round() as usize)
+            .copied()
+    };
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&serde_json::json!({
+            "amodal_mode": masks.mode(),
+            "objects": args.objects,
+            "targets": ms.len(),
+            "perceived_mask_ms": {
+                "mean": ms.iter().sum::<f64>() / ms.len().max(1) as f64,
+                "p50": at(0.5),
+                "p90": at(0.9),
+            },
+            "threads": tch::get_num_threads(),
+        }))?
     );
     Ok(())
 }

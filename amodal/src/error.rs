@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use opg_actor::sim::SimError;
+use opg_sim::SimError;
 
 /// What can go wrong in dataset generation, reading, training and evaluation.
 #[derive(Debug, thiserror::Error)]

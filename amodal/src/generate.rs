@@ -1,7 +1,7 @@
 //! Dataset generation (`opg-amodal generate`): random clutter scenes from the actors'
 //! simulator, and for every candidate target with occlusion in [0, `max_occlusion`] its
 //! visible mask (where the camera sees it first) and exact amodal mask (the object rendered
-//! alone in the same pose, DESIGN §6).
+//! alone in the same pose, ARCHITECTURE §6).
 //!
 //! Scene i is fully determined by the master seed and i (its seed, object count and palette
 //! derive from them), so scenes can be built in any order on any number of threads and the
@@ -10,9 +10,9 @@
 use std::fs;
 use std::path::Path;
 
-use opg_actor::sim::masks::occlusion_ratio;
-use opg_actor::sim::{Camera, Palette, Simulator};
 use opg_common::config::SimConfig;
+use opg_sim::masks::occlusion_ratio;
+use opg_sim::{Camera, Palette, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -83,7 +83,7 @@ pub fn scene_plan(options: &GenerateOptions, index: usize) -> ScenePlan {
 
 fn check(options: &GenerateOptions) -> Result<(), AmodalError> {
     let [lo, hi] = options.objects;
-    let max = opg_actor::sim::world::MAX_OBJECTS as u32;
+    let max = opg_sim::world::MAX_OBJECTS as u32;
     if lo == 0 || lo > hi || hi > max {
         return Err(AmodalError::Settings {
             field: "objects",

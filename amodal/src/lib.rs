@@ -1,4 +1,4 @@
-//! OPG's amodal segmentation module (DESIGN §6, paper §III-B): the data it learns from and
+//! OPG's amodal segmentation module (ARCHITECTURE §6, paper §III-B): the data it learns from and
 //! the measurements that say whether it beats the visible mask.
 //!
 //! Owns the dataset format (scene files with the camera's RGB-D frame and, per candidate

@@ -1,4 +1,4 @@
-//! The coordinator's domain-knowledge features (DESIGN §5), computed once here so the actor
+//! The coordinator's domain-knowledge features (ARCHITECTURE §5), computed once here so the actor
 //! that decides and the transition it records agree exactly.
 //!
 //! With the target's full (amodal) mask in heightmap space:
@@ -8,7 +8,24 @@
 //!   the table — outside the target's mask, any height is another object);
 //! - a_b = o_b / t_b, a_n = o_b / t_m (0 when the denominator is 0).
 
-use crate::wire::CoordinatorFeatures;
+use serde::{Deserialize, Serialize};
+
+/// The coordinator's inputs (q_p, q_g, o, a_b, a_n, f_c) at the state (ARCHITECTURE §5).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CoordinatorFeatures {
+    /// Best push Q.
+    pub best_push_q: f32,
+    /// Best grasp Q.
+    pub best_grasp_q: f32,
+    /// Occlusion ratio o.
+    pub occlusion: f32,
+    /// a_b = o_b / t_b.
+    pub boundary_occupancy: f32,
+    /// a_n = o_b / t_m.
+    pub boundary_to_mask: f32,
+    /// f_c: grasp failures so far on this target.
+    pub grasp_failures: u32,
+}
 
 /// The geometry behind a_b and a_n.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

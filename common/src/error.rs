@@ -12,7 +12,7 @@ pub enum ConfigError {
         /// The I/O error.
         source: std::io::Error,
     },
-    /// The TOML is malformed, has an unknown key, or a value of the wrong type.
+    /// The document is not TOML.
     #[error("invalid config {origin}: {message}")]
     Parse {
         /// Where the document came from.
@@ -20,27 +20,32 @@ pub enum ConfigError {
         /// toml's message, which names the key, line and column.
         message: String,
     },
-    /// A value breaks a rule of the schema.
-    #[error("invalid config {origin}: field `{field}` {rule}")]
+    /// Sections or values break the schema: every problem found in the document.
+    #[error("invalid config {origin}: {}", list(problems))]
     Invalid {
         /// Where the document came from.
         origin: String,
-        /// Dotted path of the field, e.g. `sim.camera.fx`.
-        field: String,
-        /// The rule it broke, e.g. "must be a finite number > 0".
-        rule: String,
+        /// Each problem, in the order of the sections.
+        problems: Vec<Problem>,
     },
 }
 
-impl ConfigError {
-    pub(crate) fn with_origin(self, origin: &str) -> Self {
-        match self {
-            ConfigError::Invalid { field, rule, .. } => ConfigError::Invalid {
-                origin: origin.to_string(),
-                field,
-                rule,
-            },
-            other => other,
-        }
+/// One problem of a configuration: the field (or section) and what is wrong with it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Problem {
+    /// Dotted path of the field, e.g. `sim.camera.fx`, or the section a key or type error is in.
+    pub field: String,
+    /// The rule it broke, e.g. "must be a finite number > 0", or what could not be read.
+    pub rule: String,
+}
+
+fn list(problems: &[Problem]) -> String {
+    let each: Vec<String> = problems
+        .iter()
+        .map(|p| format!("field `{}` {}", p.field, p.rule))
+        .collect();
+    match each.len() {
+        1 => each[0].clone(),
+        n => format!("{n} problems: {}", each.join("; ")),
     }
 }

@@ -1,12 +1,13 @@
-//! Rewards, the adaptive push threshold T_g and the TD target (DESIGN §5, paper §III-D/E).
+//! Rewards, the adaptive push threshold T_g and the TD target (ARCHITECTURE §5, paper §III-D/E).
 //!
 //! The learner computes rewards from the outcome facts with its *current* T_g, so a
 //! transition's reward follows the threshold as it adapts rather than freezing the value the
 //! actor saw. They live here, not in the learner, because test-time learning in an evaluation
 //! trial (`eval.test_time_learning_rate`) trains on the same targets.
 
+use crate::action::Primitive;
 use crate::config::MethodConfig;
-use crate::wire::{OutcomeFacts, PrimitiveKind};
+use crate::transition::OutcomeFacts;
 
 /// The reward of a transition.
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
@@ -96,12 +97,12 @@ pub fn td_target(
     reward: f32,
     next_best_q: f32,
     terminal: bool,
-    primitive: PrimitiveKind,
+    primitive: Primitive,
     m: &MethodConfig,
 ) -> f32 {
     let gamma = match primitive {
-        PrimitiveKind::Push => m.gamma,
-        PrimitiveKind::Grasp => m.grasp_gamma,
+        Primitive::Push => m.gamma,
+        Primitive::Grasp => m.grasp_gamma,
     };
     if terminal {
         reward
@@ -167,8 +168,8 @@ mod tests {
         assert_eq!(GraspThreshold::with_value(&m(), 0.3).value(), 0.3);
     }
 
-    const PUSH: PrimitiveKind = PrimitiveKind::Push;
-    const GRASP: PrimitiveKind = PrimitiveKind::Grasp;
+    const PUSH: Primitive = Primitive::Push;
+    const GRASP: Primitive = Primitive::Grasp;
 
     #[test]
     fn terminal_transitions_carry_no_future_term() {

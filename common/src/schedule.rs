@@ -1,9 +1,26 @@
-//! Where the training schedule stands at a global iteration (DESIGN §5): the action-type
+//! Where the training schedule stands at a global iteration (ARCHITECTURE §5): the action-type
 //! stage and ε, the obstacle curriculum, the target-selection mode. The learner evaluates it
 //! and publishes the result in its control record.
 
 use crate::config::ScheduleConfig;
-use crate::learner_protocol::{Stage, TargetSelection};
+
+/// Which way the actors choose the action type.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum Stage {
+    /// ε-greedy on push vs grasp.
+    EpsilonGreedy,
+    /// The learned coordinator.
+    Coordinator,
+}
+
+/// How the actors pick the target among the candidates.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub enum TargetSelection {
+    /// Uniformly at random.
+    Random,
+    /// The most occluded candidate.
+    MostOccluded,
+}
 
 /// The schedule at one global iteration.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -14,15 +14,15 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use opg_actor::sim::SimError;
 use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
 use opg_common::config::AmodalMode;
 use opg_common::Config;
+use opg_sim::SimError;
 
-use crate::method::{load_checkpoint, Method, MethodError, Worker};
+use crate::method::{load_checkpoint, CheckpointInfo, Method, MethodError, Worker};
 use crate::report::{self, Results, SuiteResult, RESULTS_FORMAT};
 use crate::suite::{self, SuiteKind};
-use opg_actor::planner::{CostLog, DecisionCost};
+use opg_play::planner::{CostLog, DecisionCost};
 
 /// `opg-eval`: every method on the same scenes, under the paper's protocols.
 #[derive(Debug, Parser)]
@@ -192,18 +192,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         .out
         .clone()
         .ok_or_else(|| required("--out", "the directory results.json goes to"))?;
-    let checkpoint = match (&args.checkpoint, method.learned()) {
-        (Some(path), true) => Some(load_checkpoint(path)?),
-        (None, true) => {
-            return Err(BadInput(format!("--policy {} needs --checkpoint", method.name())).into())
-        }
-        (Some(_), false) => {
-            return Err(
-                BadInput(format!("--policy {} takes no --checkpoint", method.name())).into(),
-            )
-        }
-        (None, false) => None,
-    };
+    let checkpoint = checkpoint_for(method, &args)?;
     let config = resolve_config(
         config_args,
         &args,
@@ -218,53 +207,9 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         .into());
     }
     // Every trial spec first: a malformed case directory is refused before any work.
-    let earlier = match &args.retry_failed {
-        Some(dir) => {
-            if args.trials.is_some() || args.seed != 0 {
-                return Err(BadInput(
-                    "--retry-failed takes the trials and the seed of the run it retries; \
-                     leave out --trials and --seed"
-                        .into(),
-                )
-                .into());
-            }
-            Some(
-                report::read_results(dir)
-                    .map_err(|e| BadInput(format!("--retry-failed: {e:#}")))?,
-            )
-        }
-        None => None,
-    };
+    let earlier = retried_run(&args)?;
     let seed = earlier.as_ref().map_or(args.seed, |r| r.seed);
-    let mut plan = Vec::new();
-    for kind in &suites {
-        let mut trials = args.trials.unwrap_or(match kind {
-            SuiteKind::Challenging | SuiteKind::Cases(_) => 30,
-            _ => 100,
-        });
-        let mut retry: Option<Vec<(String, u32)>> = None;
-        if let (Some(r), Some(dir)) = (&earlier, &args.retry_failed) {
-            let found = r
-                .suites
-                .iter()
-                .find(|s| s.suite == kind.name())
-                .ok_or_else(|| {
-                    BadInput(format!(
-                        "--retry-failed: {} holds no suite {}",
-                        dir.display(),
-                        kind.name()
-                    ))
-                })?;
-            trials = found.trials_per_group;
-            retry = Some(report::failed_trials(found, args.retry_max as usize));
-        }
-        let mut specs = suite::trials(kind, trials, seed, &config)
-            .with_context(|| format!("suite {}", kind.name()))?;
-        if let Some(failed) = &retry {
-            specs.retain(|s| failed.iter().any(|(g, i)| *g == s.group && *i == s.index));
-        }
-        plan.push((kind.clone(), trials, specs));
-    }
+    let plan = plan_trials(&suites, &args, earlier.as_ref(), seed, &config)?;
     let workers = args.workers.map_or_else(
         || std::thread::available_parallelism().map_or(1, |n| n.get()),
         |w| w as usize,
@@ -312,27 +257,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         .with_context(|| format!("suite {name}"))?;
         let suite = SuiteResult::new(&name, kind.limits(), *trials, &played);
         if earlier.is_some() {
-            let classes: Vec<String> = played
-                .iter()
-                .map(|p| {
-                    let class = if p.record.success {
-                        "budget-limited".to_string()
-                    } else {
-                        format!("unsolvable here ({:?})", p.record.end)
-                    };
-                    format!(
-                        "  {name} {} #{} (scene seed {}): {class}",
-                        p.group, p.index, p.scene_seed
-                    )
-                })
-                .collect();
-            bar.suspend(|| {
-                println!(
-                    "{name}: {} failed trials retried\n{}",
-                    played.len(),
-                    classes.join("\n")
-                )
-            });
+            bar.suspend(|| println!("{}", retry_classes(&name, &played)));
         }
         bar.suspend(|| {
             println!(
@@ -351,25 +276,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     std::fs::write(out.join("report.md"), md)
         .with_context(|| format!("writing {}", out.join("report.md").display()))?;
     if method == Method::Planner {
-        let costs = costs.lock().expect("cost log");
-        let summary = planner_costs(&costs);
-        let text = serde_json::to_string_pretty(&serde_json::json!({
-            "summary": summary,
-            "decisions": *costs,
-        }))?;
-        let file = out.join("planner-costs.json");
-        std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
-        println!(
-            "planner: {} decisions · {:.2} s median, {:.2} s p90 per decision · {:.0} median, \
-             {:.0} p90 primitives per decision · peak RSS {:.2} GB ({})",
-            costs.len(),
-            summary.median_seconds,
-            summary.p90_seconds,
-            summary.median_primitives,
-            summary.p90_primitives,
-            summary.peak_rss_gb,
-            file.display()
-        );
+        write_planner_costs(&out, &costs)?;
     }
     if let Err(e) = report::draw_plots(&out, &results) {
         eprintln!("opg-eval: plots not drawn: {e}");
@@ -377,6 +284,126 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     println!(
         "wrote {}, report.md and the plots · {seconds:.0} s on {workers} worker(s)",
         out.join("results.json").display()
+    );
+    Ok(())
+}
+
+/// The checkpoint a learned method plays, refused where the method takes none.
+fn checkpoint_for(method: Method, args: &RunArgs) -> anyhow::Result<Option<CheckpointInfo>> {
+    match (&args.checkpoint, method.learned()) {
+        (Some(path), true) => Ok(Some(load_checkpoint(path)?)),
+        (None, true) => {
+            Err(BadInput(format!("--policy {} needs --checkpoint", method.name())).into())
+        }
+        (Some(_), false) => {
+            Err(BadInput(format!("--policy {} takes no --checkpoint", method.name())).into())
+        }
+        (None, false) => Ok(None),
+    }
+}
+
+/// The earlier run `--retry-failed` names, whose trial counts and seed the retry takes.
+fn retried_run(args: &RunArgs) -> anyhow::Result<Option<Results>> {
+    let Some(dir) = &args.retry_failed else {
+        return Ok(None);
+    };
+    if args.trials.is_some() || args.seed != 0 {
+        return Err(BadInput(
+            "--retry-failed takes the trials and the seed of the run it retries; \
+             leave out --trials and --seed"
+                .into(),
+        )
+        .into());
+    }
+    let results =
+        report::read_results(dir).map_err(|e| BadInput(format!("--retry-failed: {e:#}")))?;
+    Ok(Some(results))
+}
+
+/// Every suite's trial specs (only the earlier run's failed ones under `--retry-failed`),
+/// with its trials per group.
+fn plan_trials(
+    suites: &[SuiteKind],
+    args: &RunArgs,
+    earlier: Option<&Results>,
+    seed: u64,
+    config: &Config,
+) -> anyhow::Result<Vec<(SuiteKind, u32, Vec<suite::TrialSpec>)>> {
+    let mut plan = Vec::new();
+    for kind in suites {
+        let mut trials = args.trials.unwrap_or(match kind {
+            SuiteKind::Challenging | SuiteKind::Cases(_) => 30,
+            _ => 100,
+        });
+        let mut retry: Option<Vec<(String, u32)>> = None;
+        if let (Some(r), Some(dir)) = (earlier, &args.retry_failed) {
+            let found = r
+                .suites
+                .iter()
+                .find(|s| s.suite == kind.name())
+                .ok_or_else(|| {
+                    BadInput(format!(
+                        "--retry-failed: {} holds no suite {}",
+                        dir.display(),
+                        kind.name()
+                    ))
+                })?;
+            trials = found.trials_per_group;
+            retry = Some(report::failed_trials(found, args.retry_max as usize));
+        }
+        let mut specs = suite::trials(kind, trials, seed, config)
+            .with_context(|| format!("suite {}", kind.name()))?;
+        if let Some(failed) = &retry {
+            specs.retain(|s| failed.iter().any(|(g, i)| *g == s.group && *i == s.index));
+        }
+        plan.push((kind.clone(), trials, specs));
+    }
+    Ok(plan)
+}
+
+/// How each retried trial came out: budget-limited (retrieved now) or unsolvable here.
+fn retry_classes(name: &str, played: &[crate::runner::PlayedTrial]) -> String {
+    let classes: Vec<String> = played
+        .iter()
+        .map(|p| {
+            let class = if p.record.success {
+                "budget-limited".to_string()
+            } else {
+                format!("unsolvable here ({:?})", p.record.end)
+            };
+            format!(
+                "  {name} {} #{} (scene seed {}): {class}",
+                p.group, p.index, p.scene_seed
+            )
+        })
+        .collect();
+    format!(
+        "{name}: {} failed trials retried\n{}",
+        played.len(),
+        classes.join("\n")
+    )
+}
+
+/// `planner-costs.json`: each decision's wall time and primitives, and their summary.
+fn write_planner_costs(out: &std::path::Path, costs: &CostLog) -> anyhow::Result<()> {
+    let costs = costs.lock().expect("cost log");
+    let summary = planner_costs(&costs);
+    let text = serde_json::to_string_pretty(&serde_json::json!({
+        "summary": summary,
+        "decisions": *costs,
+    }))?;
+    let file = out.join("planner-costs.json");
+    std::fs::write(&file, text).with_context(|| format!("writing {}", file.display()))?;
+    println!(
+        "planner: {} decisions · {:.2} s median, {:.2} s p90 per decision · {:.0} median, \
+         {:.0} p90 primitives per decision · peak RSS {:.2} GB ({})",
+        costs.len(),
+        summary.median_seconds,
+        summary.p90_seconds,
+        summary.median_primitives,
+        summary.p90_primitives,
+        summary.peak_rss_gb,
+        file.display()
     );
     Ok(())
 }
@@ -412,7 +439,7 @@ fn planner_costs(costs: &[DecisionCost]) -> CostSummary {
         median_primitives: quantile(primitives.clone(), 0.5),
         p90_primitives: quantile(primitives, 0.9),
         found_share: costs.iter().filter(|c| c.found).count() as f64 / costs.len().max(1) as f64,
-        peak_rss_gb: opg_actor::sim_cli::peak_rss_mb().unwrap_or(f64::NAN) / 1024.0,
+        peak_rss_gb: opg_common::memory::peak_rss_mb().unwrap_or(f64::NAN) / 1024.0,
     }
 }
 

@@ -10,25 +10,25 @@
 //! - `opg-visible`: the visible mask where OPG feeds the amodal one (`amodal = "visible"`);
 //!   meant for a checkpoint trained with `method.amodal = "visible"` (the paper's ablation);
 //!   results.json records what the checkpoint's run was trained with.
-//! - `heuristic`: the scripted baseline ([`crate::heuristic`]), no checkpoint.
-//! - `planner`: the privileged search on cloned simulators (`opg_actor::planner`), with the
+//! - `heuristic`: the scripted baseline (`opg_play::heuristic`), no checkpoint.
+//! - `planner`: the privileged search on cloned simulators (`opg_play::planner`), with the
 //!   heuristic's action always among its candidates; no checkpoint. Its figures are a lower
 //!   bound on what each suite allows.
 
 use std::path::{Path, PathBuf};
 
-use opg_actor::decide::DecisionContext;
-use opg_actor::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
-use opg_actor::planner::{CostLog, Planner};
-use opg_actor::sim::{Perception, SimError};
-use opg_actor::target_mask::MaskSource;
 use opg_common::config::{ActionTypeRule, AmodalMode, Config};
-use opg_common::learner_protocol::Stage;
-use opg_learner::checkpoint;
+use opg_common::schedule::Stage;
+use opg_play::decide::DecisionContext;
+use opg_play::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
+use opg_play::planner::{CostLog, Planner};
+use opg_play::target_mask::MaskSource;
+use opg_policy::checkpoint;
 use opg_policy::Policy;
+use opg_sim::{Perception, SimError};
 use serde::Serialize;
 
-use crate::heuristic::Heuristic;
+use opg_play::heuristic::Heuristic;
 
 /// A method on the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -188,11 +188,7 @@ impl Worker {
         let ckpt = checkpoint.ok_or_else(|| {
             MethodError::Usage(format!("--policy {} needs --checkpoint", method.name()))
         })?;
-        let policy = Policy::new(
-            &config.network,
-            config.sim.heightmap_side() as i64,
-            tch::Device::Cpu,
-        );
+        let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
         policy
             .load_safetensors(&ckpt.weights, &ckpt.dir.display().to_string())
             .map_err(|e| MethodError::Checkpoint(e.to_string()))?;

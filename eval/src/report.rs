@@ -102,7 +102,7 @@ impl SuiteResult {
     /// The result of one suite's played trials (in spec order).
     pub fn new(
         suite: &str,
-        limits: opg_actor::evaluate::TrialLimits,
+        limits: opg_play::evaluate::TrialLimits,
         trials_per_group: u32,
         played: &[PlayedTrial],
     ) -> Self {
@@ -420,7 +420,7 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
 
 /// Draws `success.png` and `attempts.png`: one bar per suite and group.
 pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
-    opg_actor::curve::register_chart_font();
+    crate::curve::register_chart_font();
     let mut bars: Vec<(String, &Figures)> = Vec::new();
     for s in &r.suites {
         bars.push((s.suite.clone(), &s.figures));
@@ -510,7 +510,7 @@ pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use opg_actor::evaluate::{TrialEnd, TrialRecord};
+    use opg_play::evaluate::{TrialEnd, TrialRecord};
 
     fn played(group: &str, success: bool, attempts: u32) -> PlayedTrial {
         PlayedTrial {
@@ -549,7 +549,7 @@ mod tests {
         assert_eq!(f.mean_attempts, 3.0);
         // Sample std of 1, 5, 3, 3: √(8/3).
         assert_eq!(f.std_attempts, round6((8.0f64 / 3.0).sqrt()));
-        let limits = opg_actor::evaluate::TrialLimits {
+        let limits = opg_play::evaluate::TrialLimits {
             max_actions: 5,
             max_consecutive_failures: 5,
         };

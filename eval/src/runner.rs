@@ -7,9 +7,9 @@
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc;
 
-use opg_actor::evaluate::TrialRecord;
-use opg_actor::sim::Perception;
 use opg_common::Config;
+use opg_play::evaluate::TrialRecord;
+use opg_sim::Perception;
 use serde::Serialize;
 
 use crate::method::Worker;

@@ -1,4 +1,4 @@
-//! The evaluation suites (DESIGN §7; paper §IV-A): which scenes, which target, which limits.
+//! The evaluation suites (ARCHITECTURE §7; paper §IV-A): which scenes, which target, which limits.
 //! Every trial is a pure function of the suite, the seed and its index, so trial i is the same
 //! scene and target for every method and every worker count.
 //!
@@ -30,13 +30,11 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use opg_actor::evaluate::{TrialLimits, TrialScene};
-use opg_actor::sim::masks::{occlusion_stats, OcclusionStats};
-use opg_actor::sim::mesh::{MeshId, MeshLibrary};
-use opg_actor::sim::{
-    parse_case, CaseFile, ObjectSpec, Palette, Perception, Pose, SimError, Simulator,
-};
 use opg_common::Config;
+use opg_play::evaluate::{TrialLimits, TrialScene};
+use opg_sim::masks::{occlusion_stats, OcclusionStats};
+use opg_sim::mesh::{MeshId, MeshLibrary};
+use opg_sim::{parse_case, CaseFile, ObjectSpec, Palette, Perception, Pose, SimError, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::Quat;
@@ -60,7 +58,7 @@ pub const CASE_JITTER_DEG: f32 = 2.0;
 const BAND_DRAWS: u64 = 200;
 /// The occlusion bands of the `occlusion` suite.
 pub const BANDS: [(f32, f32); 3] = [(0.2, 0.4), (0.4, 0.6), (0.6, 0.8)];
-/// Consecutive failed actions that end a trial (DESIGN §7).
+/// Consecutive failed actions that end a trial (ARCHITECTURE §7).
 const MAX_CONSECUTIVE_FAILURES: u32 = 5;
 
 /// The GTI coordination presets (`data/gti/preset`, see its LICENSE), embedded so the suite
@@ -234,11 +232,8 @@ pub struct BuiltTrial {
 
 /// SplitMix64 over a combination: independent seed streams per (seed, a, b).
 fn mix(seed: u64, a: u64, b: u64) -> u64 {
-    let mut z =
-        seed ^ a.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ b.wrapping_mul(0xd1b5_4a32_d192_ed03);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
+    use opg_common::seeds::{finalize, GOLDEN_GAMMA};
+    finalize(seed ^ a.wrapping_mul(GOLDEN_GAMMA) ^ b.wrapping_mul(0xd1b5_4a32_d192_ed03))
 }
 
 /// The case files of `dir` (`*.txt`, sorted by name), parsed; the first malformed one is the
@@ -268,7 +263,7 @@ pub fn load_case_dir(dir: &Path, config: &Config) -> Result<Vec<(String, CaseFil
     files
         .iter()
         .map(|p| {
-            let case = opg_actor::sim::load_case(p, &config.sim.workspace)?;
+            let case = opg_sim::load_case(p, &config.sim.workspace)?;
             let name = p.file_stem().map_or_else(
                 || p.display().to_string(),
                 |s| s.to_string_lossy().into_owned(),
@@ -460,8 +455,7 @@ impl TrialSpec {
             .find(|s| s.index == target)
             .map_or(1.0, |s| s.occlusion_ratio);
         let lib = MeshLibrary::get();
-        let block_color =
-            opg_actor::sim::scene::palette::gti_label_color("block").unwrap_or([128; 3]);
+        let block_color = opg_sim::scene::palette::gti_label_color("block").unwrap_or([128; 3]);
         let mut best: Option<(f32, u64)> = None;
         for attempt in 0..PLACEMENT_TRIES {
             let placement_seed = mix(self.seed, attempt, 1);

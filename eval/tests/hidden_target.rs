@@ -2,12 +2,12 @@
 //! builds, the masks that cannot see it give an empty view, and the scripted baseline acts on
 //! that empty view.
 
-use opg_actor::evaluate::{play, TrialLimits};
-use opg_actor::sim::{Perception, Primitive};
-use opg_actor::target_mask::MaskSource;
 use opg_common::Config;
-use opg_eval::heuristic::Heuristic;
 use opg_eval::suite::{trials, BuiltTrial, SuiteKind};
+use opg_play::evaluate::{play, TrialLimits};
+use opg_play::heuristic::Heuristic;
+use opg_play::target_mask::MaskSource;
+use opg_sim::{Perception, Primitive};
 
 const EXPLORATION_00: &str = include_str!("../../data/gti/preset/exploration-00.txt");
 

@@ -6,8 +6,8 @@
 use std::time::Instant;
 
 use opg_common::config::Config;
-use opg_common::replay_protocol::{Batch, BatchItem, BatchStatus};
-use opg_common::wire::{encode_transition, fixtures};
+use opg_ipc::replay_protocol::{Batch, BatchItem, BatchStatus};
+use opg_ipc::wire::{encode_transition, fixtures};
 use opg_policy::input::states_tensor;
 use serde::Serialize;
 
@@ -52,19 +52,6 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-/// VmHWM of this process, MB.
-pub fn peak_rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1))
-                .and_then(|kb| kb.parse::<f64>().ok())
-        })
-        .map_or(0.0, |kb| kb / 1024.0)
-}
-
 /// This process's GPU memory as `nvidia-smi` reports it, MB.
 fn gpu_mb() -> Option<f64> {
     let out = std::process::Command::new("nvidia-smi")
@@ -88,7 +75,7 @@ pub fn run(config: &Config, iterations: usize, warmup: usize) -> anyhow::Result<
         .map_err(anyhow::Error::msg)?;
     let side = config.sim.heightmap_side() as i64;
     tch::manual_seed(config.run.seed as i64);
-    let mut trainer = Trainer::new(config, side, device);
+    let mut trainer = Trainer::new(config, device);
     let weights_bytes = trainer.policy().to_safetensors()?.len();
 
     // Replay-like batch: encoded synthetic transitions with simulator-like statistics.
@@ -132,7 +119,7 @@ pub fn run(config: &Config, iterations: usize, warmup: usize) -> anyhow::Result<
     let mut whole = Vec::new();
     for i in 0..warmup + iterations {
         let t = Instant::now();
-        let (decoded, rejected) = decode_batch(&batch, side, config.network.rotations as i64);
+        let (decoded, rejected) = decode_batch(&batch, side, config.sim.rotations as i64);
         anyhow::ensure!(rejected.is_empty(), "fixture items rejected: {rejected:?}");
         let s = Instant::now();
         let report = trainer.step(&decoded, 0.5);
@@ -148,14 +135,14 @@ pub fn run(config: &Config, iterations: usize, warmup: usize) -> anyhow::Result<
         device: format!("{device:?}"),
         cpu_threads: tch::get_num_threads(),
         side,
-        rotations: config.network.rotations,
+        rotations: config.sim.rotations,
         infer_ms: median(infer),
         batch_size: b,
         train_step_ms: median(step),
         updates_per_s: 1.0 / median(whole),
         params: trainer.policy().parameter_count(),
         weights_bytes,
-        peak_rss_mb: peak_rss_mb(),
+        peak_rss_mb: opg_common::memory::peak_rss_mb().unwrap_or(0.0),
         gpu_peak_mb: matches!(device, tch::Device::Cuda(_))
             .then(gpu_mb)
             .flatten(),

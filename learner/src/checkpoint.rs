@@ -9,58 +9,28 @@
 //! <run>/checkpoints/latest                                 name of the newest complete one
 //! ```
 //!
+//! The format and its reading are `opg_policy::checkpoint` (evaluation reads checkpoints
+//! without linking the learner); this module writes checkpoints and restores a trainer.
+//!
 //! A checkpoint is written into a temporary folder, every file synced, then renamed into place;
 //! only then does `latest` (itself replaced by rename) point at it. A crash leaves either the old
 //! or the new checkpoint, never a half one. Loading checks each file's size and CRC against
 //! `state.json` before parsing, so truncation is named as such, and then loads strictly.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use opg_common::config::OptimizerKind;
+pub use opg_policy::checkpoint::{
+    checkpoints_dir, read_policy, read_state, resolve, CheckpointError, CheckpointState,
+};
+use opg_policy::checkpoint::{
+    err, read_checked, sync_dir, write_synced, CHECKPOINT_FORMAT, LATEST_FILE, OPTIMIZER_FILE,
+    POLICY_FILE, STATE_FILE, TARGET_FILE,
+};
 use opg_policy::params::{from_safetensors, tensors_by_name, to_safetensors};
-use opg_policy::policy::Architecture;
-use serde::{Deserialize, Serialize};
 
-use crate::progress::{ActorCursor, Progress};
+use crate::progress::Progress;
 use crate::trainer::Trainer;
-
-/// Layout version of `state.json`.
-pub const CHECKPOINT_FORMAT: u32 = 1;
-const POLICY_FILE: &str = "policy.safetensors";
-const OPTIMIZER_FILE: &str = "optimizer.safetensors";
-const TARGET_FILE: &str = "target.safetensors";
-const STATE_FILE: &str = "state.json";
-const LATEST_FILE: &str = "latest";
-/// Largest `state.json` read.
-const MAX_STATE_BYTES: u64 = 16 << 20;
-
-/// Why a checkpoint could not be written or read.
-#[derive(Debug, thiserror::Error)]
-#[error("checkpoint {path}: {detail}")]
-pub struct CheckpointError {
-    /// The file or folder concerned.
-    pub path: String,
-    /// What went wrong.
-    pub detail: String,
-}
-
-fn err(path: &Path, detail: impl Into<String>) -> CheckpointError {
-    CheckpointError {
-        path: path.display().to_string(),
-        detail: detail.into(),
-    }
-}
-
-/// Size and checksum of one file.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct FileRecord {
-    /// Bytes.
-    pub bytes: u64,
-    /// CRC-32.
-    pub crc32: u32,
-}
 
 /// The learner's counters, saved and restored together.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -73,64 +43,6 @@ pub struct Counters {
     pub coordinator_positives: u64,
     /// Grasps the coordinator has trained on (counted per sampled item).
     pub coordinator_examples: u64,
-}
-
-/// `state.json`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CheckpointState {
-    /// [`CHECKPOINT_FORMAT`].
-    pub format: u32,
-    /// Updates done.
-    pub updates: u64,
-    /// Actions by all actors.
-    pub global_iteration: u64,
-    /// Last weights version broadcast.
-    pub weights_version: u64,
-    /// Successful grasps the coordinator has trained on.
-    #[serde(default)]
-    pub coordinator_positives: u64,
-    /// Grasps the coordinator has trained on.
-    #[serde(default)]
-    pub coordinator_examples: u64,
-    /// T_g.
-    pub t_g: f32,
-    /// Per-actor report cursors.
-    pub actors: BTreeMap<u32, ActorCursor>,
-    /// Optimiser of the Q-networks.
-    pub optimizer: OptimizerKind,
-    /// Steps of the Q-network optimiser.
-    pub dqn_optimizer_steps: u64,
-    /// Steps of the coordinator optimiser.
-    pub coordinator_optimizer_steps: u64,
-    /// The run seed. libtorch's generator draws only at initialisation, which the saved
-    /// weights replace; on resume it is reseeded from this and `updates`.
-    pub seed: u64,
-    /// The networks the files are for.
-    pub architecture: Architecture,
-    /// The files beside this one.
-    pub files: BTreeMap<String, FileRecord>,
-}
-
-fn write_synced(path: &Path, bytes: &[u8]) -> Result<FileRecord, CheckpointError> {
-    let mut f = std::fs::File::create(path).map_err(|e| err(path, e.to_string()))?;
-    f.write_all(bytes).map_err(|e| err(path, e.to_string()))?;
-    f.sync_all().map_err(|e| err(path, e.to_string()))?;
-    Ok(FileRecord {
-        bytes: bytes.len() as u64,
-        crc32: crc32fast::hash(bytes),
-    })
-}
-
-fn sync_dir(dir: &Path) {
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-}
-
-/// Where a run's checkpoints live.
-pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
-    run_dir.join("checkpoints")
 }
 
 /// Writes a checkpoint under `run_dir` and points `latest` at it; keeps the newest `keep`.
@@ -237,88 +149,6 @@ fn prune(root: &Path, keep: usize, current: &str) {
             let _ = std::fs::remove_dir_all(root.join(n));
         }
     }
-}
-
-/// The checkpoint folder `path` designates: a run directory, its `checkpoints/`, or one
-/// `ckpt-*` folder.
-pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
-    if path.join(STATE_FILE).is_file() {
-        return Ok(path.to_path_buf());
-    }
-    for root in [checkpoints_dir(path), path.to_path_buf()] {
-        let latest = root.join(LATEST_FILE);
-        if latest.is_file() {
-            let name = std::fs::read_to_string(&latest).map_err(|e| err(&latest, e.to_string()))?;
-            let name = name.trim();
-            if name.is_empty() || name.contains('/') || name.len() > 64 {
-                return Err(err(
-                    &latest,
-                    format!("does not name a checkpoint: {name:?}"),
-                ));
-            }
-            return Ok(root.join(name));
-        }
-    }
-    Err(err(
-        path,
-        "no checkpoint here (expected a run directory, its checkpoints/ folder or a ckpt-* folder)",
-    ))
-}
-
-fn read_checked(dir: &Path, name: &str, record: &FileRecord) -> Result<Vec<u8>, CheckpointError> {
-    let path = dir.join(name);
-    let bytes = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
-    if bytes.len() as u64 != record.bytes {
-        return Err(err(
-            &path,
-            format!(
-                "{} bytes, state.json records {} (truncated or replaced)",
-                bytes.len(),
-                record.bytes
-            ),
-        ));
-    }
-    if crc32fast::hash(&bytes) != record.crc32 {
-        return Err(err(&path, "checksum does not match state.json (corrupted)"));
-    }
-    Ok(bytes)
-}
-
-/// The policy weights (`policy.safetensors`) of the checkpoint in `dir` whose state is
-/// `state`, checked against the size and CRC-32 it records: what evaluation loads.
-pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, CheckpointError> {
-    let record = state
-        .files
-        .get(POLICY_FILE)
-        .ok_or_else(|| err(&dir.join(STATE_FILE), format!("lists no {POLICY_FILE}")))?;
-    read_checked(dir, POLICY_FILE, record)
-}
-
-/// Reads `state.json` of a checkpoint folder.
-pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
-    let path = dir.join(STATE_FILE);
-    let len = std::fs::metadata(&path)
-        .map_err(|e| err(&path, e.to_string()))?
-        .len();
-    if len > MAX_STATE_BYTES {
-        return Err(err(
-            &path,
-            format!("{len} bytes is more than {MAX_STATE_BYTES}"),
-        ));
-    }
-    let text = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
-    let state: CheckpointState =
-        serde_json::from_slice(&text).map_err(|e| err(&path, format!("unreadable: {e}")))?;
-    if state.format != CHECKPOINT_FORMAT {
-        return Err(err(
-            &path,
-            format!(
-                "format {}, this build reads {CHECKPOINT_FORMAT}",
-                state.format
-            ),
-        ));
-    }
-    Ok(state)
 }
 
 /// Loads the checkpoint in `dir` into `trainer` (strictly) and returns the progress and

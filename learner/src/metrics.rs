@@ -1,5 +1,6 @@
 //! The learner's Prometheus metrics.
 
+use opg_ipc::metrics::register;
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -41,70 +42,90 @@ impl LearnerMetrics {
     /// Creates and registers every metric.
     pub fn new() -> Self {
         let registry = Registry::new();
-        macro_rules! reg {
-            ($m:expr) => {{
-                let m = $m.expect("valid metric");
-                registry
-                    .register(Box::new(m.clone()))
-                    .expect("unique metric");
-                m
-            }};
-        }
         LearnerMetrics {
-            updates: reg!(IntCounter::new("opg_learner_updates_total", "Updates done")),
-            global_iteration: reg!(IntGauge::new(
-                "opg_learner_global_iteration",
-                "Actions taken by all actors"
-            )),
-            weights_version: reg!(IntGauge::new(
-                "opg_learner_weights_version",
-                "Latest weights version broadcast"
-            )),
-            loss: reg!(Gauge::new(
-                "opg_learner_loss",
-                "Q-network Huber loss, last update"
-            )),
-            coordinator_loss: reg!(Gauge::new(
-                "opg_learner_coordinator_loss",
-                "Coordinator cross-entropy, last update with grasps"
-            )),
-            t_g: reg!(Gauge::new("opg_learner_t_g", "Adaptive push threshold T_g")),
-            batch_reward: reg!(Gauge::new(
-                "opg_learner_batch_reward",
-                "Mean reward, last batch"
-            )),
-            update_seconds: reg!(Histogram::with_opts(
-                HistogramOpts::new("opg_learner_update_seconds", "Seconds per update").buckets(
-                    vec![0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0]
-                )
-            )),
-            not_ready: reg!(IntCounterVec::new(
-                Opts::new(
-                    "opg_learner_batches_not_ready_total",
-                    "Sample requests answered without items"
+            updates: register(
+                &registry,
+                IntCounter::new("opg_learner_updates_total", "Updates done"),
+            ),
+            global_iteration: register(
+                &registry,
+                IntGauge::new(
+                    "opg_learner_global_iteration",
+                    "Actions taken by all actors",
                 ),
-                &["reason"]
-            )),
-            rejected_items: reg!(IntCounter::new(
-                "opg_learner_rejected_items_total",
-                "Batch items left out"
-            )),
-            bad_reports: reg!(IntCounter::new(
-                "opg_learner_bad_action_reports_total",
-                "Action reports that did not decode"
-            )),
-            checkpoints: reg!(IntCounter::new(
-                "opg_learner_checkpoints_total",
-                "Checkpoints written"
-            )),
-            demonstrations: {
-                let d: IntCounterVec = reg!(IntCounterVec::new(
-                    Opts::new(
-                        "opg_learner_demonstrations_total",
-                        "Batch rows whose action a teacher chose, by teacher"
+            ),
+            weights_version: register(
+                &registry,
+                IntGauge::new(
+                    "opg_learner_weights_version",
+                    "Latest weights version broadcast",
+                ),
+            ),
+            loss: register(
+                &registry,
+                Gauge::new("opg_learner_loss", "Q-network Huber loss, last update"),
+            ),
+            coordinator_loss: register(
+                &registry,
+                Gauge::new(
+                    "opg_learner_coordinator_loss",
+                    "Coordinator cross-entropy, last update with grasps",
+                ),
+            ),
+            t_g: register(
+                &registry,
+                Gauge::new("opg_learner_t_g", "Adaptive push threshold T_g"),
+            ),
+            batch_reward: register(
+                &registry,
+                Gauge::new("opg_learner_batch_reward", "Mean reward, last batch"),
+            ),
+            update_seconds: register(
+                &registry,
+                Histogram::with_opts(
+                    HistogramOpts::new("opg_learner_update_seconds", "Seconds per update").buckets(
+                        vec![
+                            0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
+                        ],
                     ),
-                    &["teacher"]
-                ));
+                ),
+            ),
+            not_ready: register(
+                &registry,
+                IntCounterVec::new(
+                    Opts::new(
+                        "opg_learner_batches_not_ready_total",
+                        "Sample requests answered without items",
+                    ),
+                    &["reason"],
+                ),
+            ),
+            rejected_items: register(
+                &registry,
+                IntCounter::new("opg_learner_rejected_items_total", "Batch items left out"),
+            ),
+            bad_reports: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_bad_action_reports_total",
+                    "Action reports that did not decode",
+                ),
+            ),
+            checkpoints: register(
+                &registry,
+                IntCounter::new("opg_learner_checkpoints_total", "Checkpoints written"),
+            ),
+            demonstrations: {
+                let d: IntCounterVec = register(
+                    &registry,
+                    IntCounterVec::new(
+                        Opts::new(
+                            "opg_learner_demonstrations_total",
+                            "Batch rows whose action a teacher chose, by teacher",
+                        ),
+                        &["teacher"],
+                    ),
+                );
                 for t in ["planner", "heuristic"] {
                     d.with_label_values(&[t]);
                 }

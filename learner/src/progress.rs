@@ -8,21 +8,13 @@
 
 use std::collections::BTreeMap;
 
+use opg_common::action::Primitive;
 use opg_common::config::MethodConfig;
-use opg_common::learner_protocol::ActionReport;
-use opg_common::wire::PrimitiveKind;
-use serde::{Deserialize, Serialize};
+use opg_ipc::learner_protocol::ActionReport;
 
 use opg_common::rewards::GraspThreshold;
 
-/// Where one actor stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub struct ActorCursor {
-    /// Its current process start.
-    pub incarnation: u64,
-    /// The last sequence number counted.
-    pub sequence: u64,
-}
+pub use opg_policy::checkpoint::ActorCursor;
 
 /// Global iteration, per-actor cursors and T_g.
 #[derive(Debug, Clone, PartialEq)]
@@ -91,7 +83,7 @@ impl Progress {
             },
         );
         self.global_iteration += added;
-        if r.primitive == PrimitiveKind::Push {
+        if r.primitive == Primitive::Push {
             self.t_g.update_after_push(r.next_best_grasp_q);
         }
         added
@@ -108,9 +100,9 @@ mod tests {
             incarnation,
             sequence,
             primitive: if push_q.is_some() {
-                PrimitiveKind::Push
+                Primitive::Push
             } else {
-                PrimitiveKind::Grasp
+                Primitive::Grasp
             },
             next_best_grasp_q: push_q.unwrap_or(0.9),
         }

@@ -10,17 +10,18 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use opg_common::config::Config;
-use opg_common::learner_protocol::{ControlRecord, WeightsMessage};
-use opg_common::replay_protocol::BatchStatus;
 use opg_common::schedule;
-use opg_policy::broadcast::{ActionReportReceiver, Broadcaster};
+use opg_common::transition::Teacher;
+use opg_ipc::broadcast::{ActionReportReceiver, Broadcaster};
+use opg_ipc::learner_protocol::{ControlRecord, WeightsMessage};
+use opg_ipc::replay_protocol::{Batch, BatchStatus};
 use opg_replay::client::{ClientError, ReplaySampler, SampleResult};
 use serde::Serialize;
 
 use crate::checkpoint::{self, Counters};
 use crate::metrics::LearnerMetrics;
 use crate::progress::Progress;
-use crate::trainer::{decode_batch, Trainer};
+use crate::trainer::{decode_batch, StepReport, Trainer, TrainingItem};
 
 /// How the learner was asked to run.
 #[derive(Debug, Clone, Default)]
@@ -64,7 +65,7 @@ pub struct ReadyInfo {
 /// Seed for libtorch after `updates` updates: a resumed run continues from a reproducible
 /// generator state instead of replaying the initial one.
 fn torch_seed(seed: u64, updates: u64) -> i64 {
-    (seed ^ updates.wrapping_mul(0x9e37_79b9_7f4a_7c15)) as i64 & i64::MAX
+    (seed ^ updates.wrapping_mul(opg_common::seeds::GOLDEN_GAMMA)) as i64 & i64::MAX
 }
 
 /// Runs until `shutdown`, `max_updates`, or an error.
@@ -83,45 +84,14 @@ pub fn run(
         .as_deref()
         .map(checkpoint::resolve)
         .transpose()?;
-    std::fs::create_dir_all(&options.run_dir)
-        .with_context(|| format!("creating {}", options.run_dir.display()))?;
-    std::fs::write(
-        options.run_dir.join("learner-config.toml"),
-        config.to_toml_string(),
-    )
-    .context("writing the resolved config")?;
+    write_resolved_config(config, &options.run_dir)?;
 
     let side = config.sim.heightmap_side() as i64;
-    tch::manual_seed(torch_seed(config.run.seed, 0));
-    let mut trainer = Trainer::new(config, side, device);
-    let (mut progress, mut counters) = match resume_dir {
-        Some(dir) => {
-            let (progress, counters, _) = checkpoint::load(&dir, &mut trainer, &config.method)?;
-            tch::manual_seed(torch_seed(config.run.seed, counters.updates));
-            tracing::info!(
-                checkpoint = %dir.display(),
-                updates = counters.updates,
-                global_iteration = progress.global_iteration(),
-                t_g = progress.t_g(),
-                "resumed"
-            );
-            (progress, counters)
-        }
-        None => {
-            if let Some(report) = trainer.policy().load_pretrained()? {
-                tracing::info!(
-                    loaded = report.loaded,
-                    not_loaded = report.not_loaded.len(),
-                    "ImageNet trunk weights loaded; input layers and heads start random"
-                );
-            }
-            (Progress::new(&config.method), Counters::default())
-        }
-    };
+    let (mut trainer, mut progress, mut counters) = start(config, resume_dir, device)?;
     let resumed_updates = counters.updates;
 
     let metrics = LearnerMetrics::new();
-    let endpoint = opg_common::metrics::serve(&l.metrics_addr, metrics.registry.clone())
+    let endpoint = opg_ipc::metrics::serve(&l.metrics_addr, metrics.registry.clone())
         .with_context(|| format!("serving metrics on {}", l.metrics_addr))?;
     let weights = trainer.policy().to_safetensors()?;
     let broadcaster = Broadcaster::connect(config, weights.len() + 256)?;
@@ -177,26 +147,11 @@ pub fn run(
             .set(progress.global_iteration() as i64);
         metrics.t_g.set(progress.t_g() as f64);
 
-        let batch = match sampler.sample(l.batch_size as u32, None, hold) {
-            Ok(SampleResult::Batch(b)) => b,
-            Ok(SampleResult::NotReady(status)) => {
-                let reason = match status {
-                    BatchStatus::NotEnoughData => "not_enough_data",
-                    BatchStatus::RateLimited => "rate_limited",
-                    BatchStatus::Empty => "empty",
-                    BatchStatus::Ok => "ok",
-                };
-                metrics.not_ready.with_label_values(&[reason]).inc();
-                continue;
-            }
-            Err(ClientError::ReplayUnavailable(after)) => {
-                tracing::warn!("replay did not answer within {after:?}; retrying");
-                continue;
-            }
-            Err(e) => return Err(e).context("sampling from replay"),
+        let Some(batch) = sample_batch(&mut sampler, l.batch_size, hold, &metrics)? else {
+            continue;
         };
         let started = Instant::now();
-        let (items, rejected) = decode_batch(&batch, side, config.network.rotations as i64);
+        let (items, rejected) = decode_batch(&batch, side, config.sim.rotations as i64);
         for (key, why) in &rejected {
             metrics.rejected_items.inc();
             tracing::warn!(key, "batch item left out: {why}");
@@ -204,17 +159,7 @@ pub fn run(
         if items.is_empty() {
             continue;
         }
-        // Demonstrations train as the policy's own actions for now; counted so a run shows
-        // what share of its updates a teacher made (#10 treats them apart).
-        for item in &items {
-            if let Some(teacher) = item.meta.teacher {
-                let label = match teacher {
-                    opg_common::wire::Teacher::Planner => "planner",
-                    opg_common::wire::Teacher::Heuristic => "heuristic",
-                };
-                metrics.demonstrations.with_label_values(&[label]).inc();
-            }
-        }
+        count_demonstrations(&items, &metrics);
         trainer.balance_coordinator(
             counters.coordinator_positives,
             counters.coordinator_examples,
@@ -226,17 +171,7 @@ pub fn run(
         counters.updates += 1;
         counters.coordinator_positives += report.coordinator_positives;
         counters.coordinator_examples += report.coordinator_examples;
-        metrics.updates.inc();
-        metrics.loss.set(report.loss);
-        if let Some(c) = report.coordinator_loss {
-            metrics.coordinator_loss.set(c);
-        }
-        metrics
-            .batch_reward
-            .set(report.rewards.iter().sum::<f32>() as f64 / report.rewards.len() as f64);
-        metrics
-            .update_seconds
-            .observe(started.elapsed().as_secs_f64());
+        record_update(&metrics, &report, started);
         if counters.updates % l.broadcast_every == 0 {
             publish_weights(&trainer, &mut counters, progress.global_iteration())?;
             metrics.weights_version.set(counters.weights_version as i64);
@@ -306,4 +241,98 @@ pub fn control_record(config: &Config, progress: &Progress, counters: &Counters)
 /// The checkpoint folder a resume path resolves to (for the launcher's messages).
 pub fn resolve_checkpoint(path: &Path) -> anyhow::Result<PathBuf> {
     Ok(checkpoint::resolve(path)?)
+}
+
+/// A fresh trainer (ImageNet trunk weights when configured), or the one `resume_dir` holds,
+/// with libtorch seeded for either.
+fn start(
+    config: &Config,
+    resume_dir: Option<std::path::PathBuf>,
+    device: tch::Device,
+) -> anyhow::Result<(Trainer, Progress, Counters)> {
+    tch::manual_seed(torch_seed(config.run.seed, 0));
+    let mut trainer = Trainer::new(config, device);
+    let Some(dir) = resume_dir else {
+        if let Some(report) = trainer.policy().load_pretrained()? {
+            tracing::info!(
+                loaded = report.loaded,
+                not_loaded = report.not_loaded.len(),
+                "ImageNet trunk weights loaded; input layers and heads start random"
+            );
+        }
+        return Ok((trainer, Progress::new(&config.method), Counters::default()));
+    };
+    let (progress, counters, _) = checkpoint::load(&dir, &mut trainer, &config.method)?;
+    tch::manual_seed(torch_seed(config.run.seed, counters.updates));
+    tracing::info!(
+        checkpoint = %dir.display(),
+        updates = counters.updates,
+        global_iteration = progress.global_iteration(),
+        t_g = progress.t_g(),
+        "resumed"
+    );
+    Ok((trainer, progress, counters))
+}
+
+/// One batch from replay, or `None` (counted) when replay has none ready or did not answer.
+fn sample_batch(
+    sampler: &mut ReplaySampler,
+    batch_size: usize,
+    hold: Duration,
+    metrics: &LearnerMetrics,
+) -> anyhow::Result<Option<Batch>> {
+    match sampler.sample(batch_size as u32, None, hold) {
+        Ok(SampleResult::Batch(b)) => Ok(Some(b)),
+        Ok(SampleResult::NotReady(status)) => {
+            let reason = match status {
+                BatchStatus::NotEnoughData => "not_enough_data",
+                BatchStatus::RateLimited => "rate_limited",
+                BatchStatus::Empty => "empty",
+                BatchStatus::Ok => "ok",
+            };
+            metrics.not_ready.with_label_values(&[reason]).inc();
+            Ok(None)
+        }
+        Err(ClientError::ReplayUnavailable(after)) => {
+            tracing::warn!("replay did not answer within {after:?}; retrying");
+            Ok(None)
+        }
+        Err(e) => Err(e).context("sampling from replay"),
+    }
+}
+
+/// Demonstrations train as the policy's own actions for now; counted so a run shows what
+/// share of its updates a teacher made (#10 treats them apart).
+fn count_demonstrations(items: &[TrainingItem], metrics: &LearnerMetrics) {
+    for item in items {
+        if let Some(teacher) = item.meta.teacher {
+            let label = match teacher {
+                Teacher::Planner => "planner",
+                Teacher::Heuristic => "heuristic",
+            };
+            metrics.demonstrations.with_label_values(&[label]).inc();
+        }
+    }
+}
+
+/// The update's figures into the metrics.
+fn record_update(metrics: &LearnerMetrics, report: &StepReport, started: Instant) {
+    metrics.updates.inc();
+    metrics.loss.set(report.loss);
+    if let Some(c) = report.coordinator_loss {
+        metrics.coordinator_loss.set(c);
+    }
+    metrics
+        .batch_reward
+        .set(report.rewards.iter().sum::<f32>() as f64 / report.rewards.len() as f64);
+    metrics
+        .update_seconds
+        .observe(started.elapsed().as_secs_f64());
+}
+
+/// The run directory, with the configuration the learner resolved (`learner-config.toml`).
+fn write_resolved_config(config: &Config, run_dir: &Path) -> anyhow::Result<()> {
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    std::fs::write(run_dir.join("learner-config.toml"), config.to_toml_string())
+        .context("writing the resolved config")
 }

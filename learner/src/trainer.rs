@@ -1,4 +1,4 @@
-//! One learner update (DESIGN §5, paper §III-D/E): rewards from outcome facts with the current
+//! One learner update (ARCHITECTURE §5, paper §III-D/E): rewards from outcome facts with the current
 //! T_g → TD target R + γ·max over both heads of Q(s′) (no future term once the target is
 //! grasped) → Huber loss at the executed pixel and rotation, importance-weighted → optimiser
 //! step → |δ| as new priorities. The coordinator trains alongside with binary cross-entropy
@@ -10,11 +10,12 @@
 //! terminal success a bootstrapped value near the ceiling makes a failed grasp look as good as
 //! a successful one.
 
+use opg_common::action::Action;
+use opg_common::action::Primitive;
 use opg_common::config::{Config, LearnerConfig, MethodConfig, NextQSource};
-use opg_common::replay_protocol::Batch;
-use opg_common::wire::{
-    self, ActionRecord, Heightmaps, OutcomeFacts, PrimitiveKind, TransitionMeta,
-};
+use opg_common::transition::{Heightmaps, OutcomeFacts, TransitionMeta};
+use opg_ipc::replay_protocol::Batch;
+use opg_ipc::wire;
 use opg_policy::coordinator::features_tensor;
 use opg_policy::input::states_tensor;
 use opg_policy::net::head_index;
@@ -124,11 +125,11 @@ pub struct Trainer {
 
 impl Trainer {
     /// Builds the networks (seed libtorch first for a reproducible start) and optimisers.
-    pub fn new(config: &Config, side: i64, device: Device) -> Self {
-        let policy = Policy::new(&config.network, side, device);
+    pub fn new(config: &Config, device: Device) -> Self {
+        let policy = Policy::new(&config.network, config.sim.action_space(), device);
         let l = &config.learner;
         let target = (l.target_network_every > 0).then(|| {
-            let target = Policy::new(&config.network, side, device);
+            let target = Policy::new(&config.network, config.sim.action_space(), device);
             target.copy_weights_from(&policy);
             target
         });
@@ -260,10 +261,46 @@ impl Trainer {
         }
     }
 
-    /// One update on `items` with the current T_g.
+    /// One update on `items` with the current T_g, in the algorithm's order: TD targets →
+    /// loss rows at the executed actions (and grasp twins) → rows outside the target's mask →
+    /// optimise → sync the target network → priorities; then the coordinator's step.
     pub fn step(&mut self, items: &[TrainingItem], t_g: f32) -> StepReport {
         assert!(!items.is_empty(), "an update needs items");
-        let device = self.policy.device();
+        let (rewards, targets) = self.targets(items, t_g);
+        let rows = self.loss_rows(items, &targets);
+        let (mut loss_sum, mut terms) = (rows.loss_sum.shallow_clone(), rows.actions.len());
+        if let Some((extra, n)) = self.outside_mask_loss(items, &rows) {
+            loss_sum += extra;
+            terms += n;
+        }
+        let loss = loss_sum / terms as f64;
+        self.optimise(&loss);
+        self.sync_target();
+
+        // Priorities and the report: the executed actions, not their twins.
+        let q = rows.q.narrow(0, 0, items.len() as i64);
+        let q_values: Vec<f32> = Vec::try_from(q.detach().to_device(Device::Cpu)).expect("q");
+        let priorities = items
+            .iter()
+            .zip(q_values.iter().zip(&targets))
+            .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
+            .collect();
+        let coordinator_loss = self.coordinator_step(items);
+        let (coordinator_positives, coordinator_examples) = coordinator_counts(items);
+        StepReport {
+            loss: loss.double_value(&[]),
+            coordinator_loss,
+            coordinator_positives,
+            coordinator_examples,
+            priorities,
+            rewards,
+            targets,
+            q: q_values,
+        }
+    }
+
+    /// Each item's reward from its outcome facts and the current T_g, and its TD target.
+    fn targets(&self, items: &[TrainingItem], t_g: f32) -> (Vec<f32>, Vec<f32>) {
         let m = &self.method;
         let next = self.next_values(items);
         let mut rewards = Vec::with_capacity(items.len());
@@ -277,30 +314,51 @@ impl Trainer {
             let primitive = item.meta.action.primitive;
             targets.push(td_target(r, best_next, next.is_none(), primitive, m));
         }
+        (rewards, targets)
+    }
 
-        let executed: Vec<ActionRecord> = items.iter().map(|i| i.meta.action).collect();
+    /// The Huber loss at the executed actions (and their grasp twins), weighted by importance.
+    fn loss_rows(&self, items: &[TrainingItem], targets: &[f32]) -> LossRows {
+        let device = self.policy.device();
+        let executed: Vec<Action> = items.iter().map(|i| i.meta.action).collect();
         let rotations = self.policy.dqn().shape().rotations as u8;
         let (actions, source) = training_rows(&executed, rotations, self.learner.grasp_twins);
         let states: Vec<&Heightmaps> = source.iter().map(|&b| &items[b].state).collect();
         let x = states_tensor(&states, self.depth_scale_m, device);
         let rotations: Vec<i64> = actions.iter().map(|a| a.rotation as i64).collect();
         let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [rows, 2, S, S]
-        let q_rows = q_at(&q_maps, actions.iter());
+        let q = q_at(&q_maps, actions.iter());
         let y = Tensor::from_slice(&source.iter().map(|&b| targets[b]).collect::<Vec<_>>())
             .to_device(device);
         let w = Tensor::from_slice(&source.iter().map(|&b| items[b].weight).collect::<Vec<_>>())
             .to_device(device);
-        let per_row = q_rows.huber_loss(&y, Reduction::None, self.learner.huber_delta);
-        let mut loss_sum = (&per_row * &w).sum(Kind::Float);
-        let mut terms = actions.len();
-        // Grasp cells just outside the target's mask, towards 0 (`learner.grasp_outside_negatives`).
+        let per_row = q.huber_loss(&y, Reduction::None, self.learner.huber_delta);
+        let loss_sum = (&per_row * &w).sum(Kind::Float);
+        LossRows {
+            actions,
+            source,
+            q_maps,
+            q,
+            loss_sum,
+        }
+    }
+
+    /// Grasp cells just outside the target's mask, towards 0 (`learner.grasp_outside_negatives`):
+    /// their summed weighted Huber terms and how many, or `None` without any.
+    fn outside_mask_loss(
+        &self,
+        items: &[TrainingItem],
+        rows: &LossRows,
+    ) -> Option<(Tensor, usize)> {
         let mut outside = Vec::new();
         let step = self.dqn_optimizer.steps();
-        for (row, (a, &b)) in actions.iter().zip(&source).enumerate() {
-            if a.primitive != PrimitiveKind::Grasp {
+        for (row, (a, &b)) in rows.actions.iter().zip(&rows.source).enumerate() {
+            if a.primitive != Primitive::Grasp {
                 continue;
             }
-            let seed = items[b].key ^ step.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ (row as u64) << 56;
+            let seed = items[b].key
+                ^ step.wrapping_mul(opg_common::seeds::GOLDEN_GAMMA)
+                ^ (row as u64) << 56;
             let state = &items[b].state;
             for (r, c) in outside_mask_cells(
                 &state.amodal,
@@ -312,74 +370,45 @@ impl Trainer {
                 outside.push((row, r, c, items[b].weight));
             }
         }
-        if !outside.is_empty() {
-            let side = q_maps.size()[3];
-            let grasp = head_index(PrimitiveKind::Grasp);
-            let index: Vec<i64> = outside
-                .iter()
-                .map(|&(row, r, c, _)| {
-                    ((row as i64 * 2 + grasp) * side + r as i64) * side + c as i64
-                })
-                .collect();
-            let q_out = q_maps
-                .flatten(0, -1)
-                .index_select(0, &Tensor::from_slice(&index).to_device(device));
-            let w_out = Tensor::from_slice(&outside.iter().map(|o| o.3).collect::<Vec<_>>())
-                .to_device(device);
-            let per_cell = q_out.huber_loss(
-                &q_out.zeros_like(),
-                Reduction::None,
-                self.learner.huber_delta,
-            );
-            loss_sum += (per_cell * w_out).sum(Kind::Float);
-            terms += outside.len();
+        if outside.is_empty() {
+            return None;
         }
-        let loss = loss_sum / terms as f64;
-        // Priorities and the report: the executed actions.
-        let q = q_rows.narrow(0, 0, items.len() as i64);
+        let device = self.policy.device();
+        let side = rows.q_maps.size()[3];
+        let grasp = head_index(Primitive::Grasp);
+        let index: Vec<i64> = outside
+            .iter()
+            .map(|&(row, r, c, _)| ((row as i64 * 2 + grasp) * side + r as i64) * side + c as i64)
+            .collect();
+        let q_out = rows
+            .q_maps
+            .flatten(0, -1)
+            .index_select(0, &Tensor::from_slice(&index).to_device(device));
+        let w_out =
+            Tensor::from_slice(&outside.iter().map(|o| o.3).collect::<Vec<_>>()).to_device(device);
+        let per_cell = q_out.huber_loss(
+            &q_out.zeros_like(),
+            Reduction::None,
+            self.learner.huber_delta,
+        );
+        Some(((per_cell * w_out).sum(Kind::Float), outside.len()))
+    }
+
+    /// One optimiser step of the Q-networks on `loss`.
+    fn optimise(&mut self, loss: &Tensor) {
         self.dqn_optimizer.zero_grad();
         loss.backward();
         self.dqn_optimizer.step();
+    }
+
+    /// Copies the online weights into the target network every `learner.target_network_every`
+    /// updates.
+    fn sync_target(&self) {
         let every = self.learner.target_network_every;
         if let Some(target) = &self.target {
             if every > 0 && self.dqn_optimizer.steps() % every == 0 {
                 target.copy_weights_from(&self.policy);
             }
-        }
-
-        let q_values: Vec<f32> = Vec::try_from(q.detach().to_device(Device::Cpu)).expect("q");
-        let priorities = items
-            .iter()
-            .zip(q_values.iter().zip(&targets))
-            .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
-            .collect();
-        let coordinator_loss = self.coordinator_step(items);
-        let coordinator_examples = items
-            .iter()
-            .filter(|i| i.meta.action.primitive == PrimitiveKind::Grasp && !i.meta.action.explored)
-            .count() as u64;
-        let coordinator_positives = items
-            .iter()
-            .filter(|i| {
-                !i.meta.action.explored
-                    && matches!(
-                        i.meta.outcome,
-                        OutcomeFacts::Grasp {
-                            target_grasped: true,
-                            ..
-                        }
-                    )
-            })
-            .count() as u64;
-        StepReport {
-            loss: loss.double_value(&[]),
-            coordinator_loss,
-            coordinator_positives,
-            coordinator_examples,
-            priorities,
-            rewards,
-            targets,
-            q: q_values,
         }
     }
 
@@ -390,8 +419,7 @@ impl Trainer {
             .filter_map(|i| match i.meta.outcome {
                 // Explored grasps did not go where the features' best grasp Q points.
                 OutcomeFacts::Grasp { target_grasped, .. }
-                    if i.meta.action.primitive == PrimitiveKind::Grasp
-                        && !i.meta.action.explored =>
+                    if i.meta.action.primitive == Primitive::Grasp && !i.meta.explored =>
                 {
                     Some((i.meta.coordinator, if target_grasped { 1.0 } else { 0.0 }))
                 }
@@ -420,9 +448,44 @@ impl Trainer {
     }
 }
 
+/// The loss rows of one update: the executed actions and their grasp twins.
+struct LossRows {
+    /// One action per row.
+    actions: Vec<Action>,
+    /// The item each row came from.
+    source: Vec<usize>,
+    /// Every row's maps, `[rows, 2, S, S]`.
+    q_maps: Tensor,
+    /// Q at each row's action, `[rows]`.
+    q: Tensor,
+    /// Σ weight · Huber(Q, y) over the rows.
+    loss_sum: Tensor,
+}
+
+/// The grasps the coordinator learns from (argmax grasps, not explored ones): (successes,
+/// examples), counted per sampled item.
+fn coordinator_counts(items: &[TrainingItem]) -> (u64, u64) {
+    let learned = || items.iter().filter(|i| !i.meta.explored);
+    let examples = learned()
+        .filter(|i| i.meta.action.primitive == Primitive::Grasp)
+        .count() as u64;
+    let positives = learned()
+        .filter(|i| {
+            matches!(
+                i.meta.outcome,
+                OutcomeFacts::Grasp {
+                    target_grasped: true,
+                    ..
+                }
+            )
+        })
+        .count() as u64;
+    (positives, examples)
+}
+
 /// Item b's Q at `actions[b]` (head, row, column) in `[B, 2, S, S]` maps: `[B]`, with the
 /// maps' gradient.
-fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a ActionRecord>) -> Tensor {
+fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a Action>) -> Tensor {
     let side = maps.size()[3];
     let index: Vec<i64> = actions
         .enumerate()
@@ -438,19 +501,15 @@ fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a ActionRecord>) -> T
 /// turned 180° (rotation k + R/2 mod R, same cell: the same physical grasp for a parallel-jaw
 /// gripper; `learner.grasp_twins`). Returns the rows and, per row, the index of the action it
 /// comes from (whose target and weight it takes).
-pub fn training_rows(
-    executed: &[ActionRecord],
-    rotations: u8,
-    twins: bool,
-) -> (Vec<ActionRecord>, Vec<usize>) {
+pub fn training_rows(executed: &[Action], rotations: u8, twins: bool) -> (Vec<Action>, Vec<usize>) {
     let mut rows = executed.to_vec();
     let mut source: Vec<usize> = (0..executed.len()).collect();
     if twins {
         for (b, a) in executed.iter().enumerate() {
-            if a.primitive == PrimitiveKind::Grasp {
+            if a.primitive == Primitive::Grasp {
                 let rotation =
                     ((a.rotation as u16 + rotations as u16 / 2) % rotations as u16) as u8;
-                rows.push(ActionRecord { rotation, ..*a });
+                rows.push(Action { rotation, ..*a });
                 source.push(b);
             }
         }
@@ -468,15 +527,8 @@ pub fn outside_mask_cells(
     seed: u64,
 ) -> Vec<(u16, u16)> {
     const RADIUS: i64 = 12;
-    let mut state = seed;
-    let mut next = move || {
-        // splitmix64
-        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    };
+    let mut stream = opg_common::seeds::SplitMix64::new(seed);
+    let mut next = move || stream.next();
     let mut cells = Vec::with_capacity(k);
     for _ in 0..8 * k {
         if cells.len() == k {

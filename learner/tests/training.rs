@@ -2,9 +2,11 @@
 //! targets, terminal masking, the configured learning rate, overfitting a fixed batch, and
 //! checkpoints that resume exactly.
 
+use opg_common::action::Primitive;
 use opg_common::config::{Config, OptimizerKind};
-use opg_common::learner_protocol::ActionReport;
-use opg_common::wire::{fixtures, OutcomeFacts, PrimitiveKind};
+use opg_common::transition::OutcomeFacts;
+use opg_ipc::learner_protocol::ActionReport;
+use opg_ipc::wire::fixtures;
 use opg_learner::checkpoint::{self, Counters};
 use opg_learner::progress::Progress;
 use opg_learner::trainer::{StepReport, Trainer, TrainingItem};
@@ -24,9 +26,14 @@ fn item(seed: u64, terminal: bool) -> TrainingItem {
     }
 }
 
+/// A trainer for `config` on the tests' `SIDE × SIDE` heightmaps (the fixtures' size).
 fn trainer(config: &Config, seed: i64) -> Trainer {
+    let mut config = config.clone();
+    let w = &config.sim.workspace;
+    config.sim.heightmap.resolution = (w.x[1] - w.x[0]) / f32::from(SIDE);
+    assert_eq!(config.sim.heightmap_side(), usize::from(SIDE));
     tch::manual_seed(seed);
-    Trainer::new(config, SIDE as i64, Device::Cpu)
+    Trainer::new(&config, Device::Cpu)
 }
 
 #[test]
@@ -148,14 +155,14 @@ fn the_coordinator_trains_on_grasps_only() {
     let pushes: Vec<_> = [0, 2, 4].iter().map(|&s| item(s, false)).collect();
     assert!(pushes
         .iter()
-        .all(|i| i.meta.action.primitive == PrimitiveKind::Push));
+        .all(|i| i.meta.action.primitive == Primitive::Push));
     assert_eq!(t.step(&pushes, 0.5).coordinator_loss, None);
     let grasps = [item(1, true), item(3, false)];
     assert!(t.step(&grasps, 0.5).coordinator_loss.is_some());
     // Item 3's grasp was placed by exploration (the fixture marks every third seed): its
     // outcome says nothing about the argmax grasp the features describe.
     let explored = item(3, false);
-    assert!(explored.meta.action.explored);
+    assert!(explored.meta.explored);
     assert_eq!(t.step(&[explored], 0.5).coordinator_loss, None);
 
     // Balanced: with 1 success in 10 grasps so far, a success weighs (9 + 1) / (1 + 1) = 5.
@@ -174,7 +181,7 @@ fn report(sequence: u64, push_q: f32) -> ActionReport {
         actor_id: 0,
         incarnation: 42,
         sequence,
-        primitive: PrimitiveKind::Push,
+        primitive: Primitive::Push,
         next_best_grasp_q: push_q,
     }
 }
@@ -363,7 +370,7 @@ fn double_q_values_the_actors_argmax_with_the_target_network_which_lags() {
 
     // A push with the actor's next-state argmax at grasp head, rotation 5, pixel (7, 9).
     let mut push = item(0, false);
-    push.meta.next_argmax.primitive = PrimitiveKind::Grasp;
+    push.meta.next_argmax.primitive = Primitive::Grasp;
     push.meta.next_argmax.rotation = 5;
     push.meta.next_argmax.row = 7;
     push.meta.next_argmax.col = 9;
@@ -374,7 +381,7 @@ fn double_q_values_the_actors_argmax_with_the_target_network_which_lags() {
     );
     let value_at_argmax = |t: &Trainer| {
         let maps = tch::no_grad(|| t.target().unwrap().dqn().q_maps(&next, &[5], false));
-        maps.double_value(&[0, head_index(PrimitiveKind::Grasp), 7, 9]) as f32
+        maps.double_value(&[0, head_index(Primitive::Grasp), 7, 9]) as f32
     };
     // T_g far above the recorded grasp Q: the reveal reward (0.6 → 0.4) only.
     let r = t.step(&[push.clone(), item(1, true)], 10.0);
@@ -398,19 +405,18 @@ fn double_q_values_the_actors_argmax_with_the_target_network_which_lags() {
 
 #[test]
 fn each_grasp_also_trains_its_twin_turned_half_a_turn() {
-    use opg_common::wire::ActionRecord;
+    use opg_common::action::Action;
     use opg_learner::trainer::training_rows;
-    let action = |primitive, rotation, row, col| ActionRecord {
+    let action = |primitive, rotation, row, col| Action {
         primitive,
         rotation,
         row,
         col,
-        explored: false,
     };
     let executed = [
-        action(PrimitiveKind::Push, 3, 10, 11),
-        action(PrimitiveKind::Grasp, 3, 20, 21),
-        action(PrimitiveKind::Grasp, 12, 30, 31),
+        action(Primitive::Push, 3, 10, 11),
+        action(Primitive::Grasp, 3, 20, 21),
+        action(Primitive::Grasp, 12, 30, 31),
     ];
     let (rows, source) = training_rows(&executed, 16, true);
     assert_eq!(
@@ -421,8 +427,8 @@ fn each_grasp_also_trains_its_twin_turned_half_a_turn() {
     assert_eq!(
         &rows[3..],
         &[
-            action(PrimitiveKind::Grasp, 11, 20, 21),
-            action(PrimitiveKind::Grasp, 4, 30, 31), // 12 + 8 wraps to 4
+            action(Primitive::Grasp, 11, 20, 21),
+            action(Primitive::Grasp, 4, 30, 31), // 12 + 8 wraps to 4
         ]
     );
     assert_eq!(

@@ -4,8 +4,9 @@
 
 use std::path::PathBuf;
 
-use opg_common::cli::{shutdown_on_signals, ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
 use opg_common::config::Config;
+use opg_ipc::shutdown::shutdown_on_signals;
 
 use crate::supervisor::{supervise, Limits, Plan};
 
@@ -123,7 +124,7 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         std::fs::write(run_dir.join(name), text)
             .with_context(|| format!("writing {name} into {}", run_dir.display()))?;
     }
-    let cleaned = opg_common::ipc::cleanup_stale(&config.ipc)?;
+    let cleaned = opg_ipc::services::cleanup_stale(&config.ipc)?;
     if cleaned > 0 {
         eprintln!("opg-launch: removed iceoryx2 resources of {cleaned} crashed process(es)");
     }

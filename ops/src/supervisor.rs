@@ -1,4 +1,4 @@
-//! The launcher's supervision (DESIGN §2): replay, learner and N actors as child processes with
+//! The launcher's supervision (ARCHITECTURE §2): replay, learner and N actors as child processes with
 //! per-process logs, restarts with back-off up to a limit, children reaped (tokio waits on each,
 //! which is waitpid — iceoryx2 cannot see an unreaped zombie as dead), a live progress line,
 //! and an orderly stop: actors first, then the learner (final checkpoint), then replay
@@ -181,7 +181,7 @@ pub fn metric_sum(text: &str, name: &str, label: Option<&str>) -> f64 {
 }
 
 fn scrape(addr: Option<SocketAddr>) -> String {
-    addr.and_then(|a| opg_common::metrics::http_get(a, "/metrics").ok())
+    addr.and_then(|a| opg_ipc::metrics::http_get(a, "/metrics").ok())
         .unwrap_or_default()
 }
 
@@ -202,7 +202,7 @@ async fn spawn(
         .stderr(Stdio::from(log.try_clone()?))
         .stdin(Stdio::null())
         // Stop on their own should this launcher die without stopping them (SIGKILL).
-        .env(opg_common::cli::EXIT_WITH_PARENT_ENV, "1")
+        .env(opg_ipc::shutdown::EXIT_WITH_PARENT_ENV, "1")
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("starting {}", role.name()))?;
@@ -352,69 +352,130 @@ pub async fn supervise(
     write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
 
     let mut ticker = tokio::time::interval(Duration::from_millis(500));
-    let started = Instant::now();
-    let mut last_print = Instant::now() - Duration::from_secs(10);
-    let mut history: VecDeque<(Instant, f64, f64)> = VecDeque::new();
-    let mut recent: VecDeque<bool> = VecDeque::new();
-    let mut last_attempts = (0.0, 0.0);
-    let mut progress = Progress::default();
-    let reason;
-    loop {
+    let mut watch = Watch::new();
+    let reason = loop {
         ticker.tick().await;
         if shutdown.load(Ordering::Relaxed) {
-            reason = "signal".to_string();
-            break;
+            break "signal".to_string();
         }
-        // Exits and restarts.
-        let mut give_up = None;
-        let mut restarted = false;
-        for p in procs.iter_mut() {
-            p.drain_lines();
-            if let Some(status) = p.exited() {
-                p.restarts += 1;
-                let delay = plan
-                    .limits
-                    .first_backoff
-                    .saturating_mul(1 << (p.restarts - 1).min(16))
-                    .min(plan.limits.max_backoff);
-                eprintln!(
-                    "opg-launch: {} exited ({status}); restart {} of {} in {delay:?}",
-                    p.role.name(),
-                    p.restarts,
-                    plan.limits.max_restarts
-                );
-                if p.restarts > plan.limits.max_restarts {
-                    give_up = Some(format!(
-                        "{} exceeded {} restarts",
-                        p.role.name(),
-                        plan.limits.max_restarts
-                    ));
-                }
-                p.restart_at = Some(Instant::now() + delay);
-            }
-            if p.child.is_none()
-                && p.restart_at.is_some_and(|t| Instant::now() >= t)
-                && give_up.is_none()
-            {
-                p.restart_at = None;
-                if let Err(e) = p.start(plan, &log_dir).await {
-                    eprintln!("opg-launch: {e:#}");
-                    p.restart_at = Some(Instant::now() + plan.limits.first_backoff);
-                } else {
-                    eprintln!("opg-launch: {} restarted", p.role.name());
-                    restarted = true;
-                }
-            }
-        }
+        let (restarted, give_up) = restart_exited(&mut procs, plan, &log_dir).await;
         if restarted {
             write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
         }
         if let Some(why) = give_up {
-            reason = why;
-            break;
+            break why;
         }
+        watch.scrape(&procs);
+        if let Some(k) = plan.max_iterations {
+            if watch.progress.iteration >= k as f64 {
+                break format!("reached {k} iterations");
+            }
+        }
+        watch.print(plan);
+    };
 
-        // Progress from the metrics.
+    eprintln!("opg-launch: stopping ({reason}): actors, then the learner (final checkpoint), then replay (snapshot)");
+    let timeout = plan.limits.stop_timeout;
+    for p in procs.iter_mut().skip(2) {
+        p.stop(timeout).await;
+    }
+    let learner_status = procs[1].stop(timeout).await;
+    let learner_summary = procs[1]
+        .last_line
+        .clone()
+        .filter(|v| v.get("checkpoint").is_some());
+    procs[0].stop(timeout).await;
+    if let Some(s) = learner_status {
+        if !s.success() {
+            eprintln!("opg-launch: the learner exited with {s} while stopping");
+        }
+    }
+    Ok(Outcome {
+        progress: watch.progress,
+        learner_summary,
+        restarts: procs.iter().map(|p| (p.role.name(), p.restarts)).collect(),
+        reason,
+    })
+}
+
+/// Notes each child that exited and restarts those whose back-off is over. Returns whether
+/// any was restarted, and why to give up when one ran out of restarts.
+async fn restart_exited(
+    procs: &mut [Process],
+    plan: &Plan,
+    log_dir: &Path,
+) -> (bool, Option<String>) {
+    let mut give_up = None;
+    let mut restarted = false;
+    for p in procs.iter_mut() {
+        p.drain_lines();
+        if let Some(status) = p.exited() {
+            p.restarts += 1;
+            let delay = plan
+                .limits
+                .first_backoff
+                .saturating_mul(1 << (p.restarts - 1).min(16))
+                .min(plan.limits.max_backoff);
+            eprintln!(
+                "opg-launch: {} exited ({status}); restart {} of {} in {delay:?}",
+                p.role.name(),
+                p.restarts,
+                plan.limits.max_restarts
+            );
+            if p.restarts > plan.limits.max_restarts {
+                give_up = Some(format!(
+                    "{} exceeded {} restarts",
+                    p.role.name(),
+                    plan.limits.max_restarts
+                ));
+            }
+            p.restart_at = Some(Instant::now() + delay);
+        }
+        if p.child.is_none()
+            && p.restart_at.is_some_and(|t| Instant::now() >= t)
+            && give_up.is_none()
+        {
+            p.restart_at = None;
+            if let Err(e) = p.start(plan, log_dir).await {
+                eprintln!("opg-launch: {e:#}");
+                p.restart_at = Some(Instant::now() + plan.limits.first_backoff);
+            } else {
+                eprintln!("opg-launch: {} restarted", p.role.name());
+                restarted = true;
+            }
+        }
+    }
+    (restarted, give_up)
+}
+
+/// The run's progress as the children's metrics show it, and the progress line.
+struct Watch {
+    progress: Progress,
+    started: Instant,
+    last_print: Instant,
+    /// (when, iteration, updates) over the last 30 s: the rates.
+    history: VecDeque<(Instant, f64, f64)>,
+    /// The last 100 attempts' results.
+    recent: VecDeque<bool>,
+    /// Retrieved and failed attempts at the last look.
+    last_attempts: (f64, f64),
+}
+
+impl Watch {
+    fn new() -> Self {
+        Watch {
+            progress: Progress::default(),
+            started: Instant::now(),
+            last_print: Instant::now() - Duration::from_secs(10),
+            history: VecDeque::new(),
+            recent: VecDeque::new(),
+            last_attempts: (0.0, 0.0),
+        }
+    }
+
+    /// Reads the learner's, replay's and actors' metrics into the progress.
+    fn scrape(&mut self, procs: &[Process]) {
+        let progress = &mut self.progress;
         let learner = scrape(procs[1].metrics.filter(|_| procs[1].child.is_some()));
         let replay = scrape(procs[0].metrics.filter(|_| procs[0].child.is_some()));
         if !learner.is_empty() {
@@ -436,98 +497,79 @@ pub async fn supervise(
         }
         // Attempts since the last look, into the window of the last 100.
         let (dr, df) = (
-            (retrieved - last_attempts.0).max(0.0),
-            (failed - last_attempts.1).max(0.0),
+            (retrieved - self.last_attempts.0).max(0.0),
+            (failed - self.last_attempts.1).max(0.0),
         );
-        last_attempts = (retrieved, failed);
+        self.last_attempts = (retrieved, failed);
         for _ in 0..df as usize {
-            recent.push_back(false);
+            self.recent.push_back(false);
         }
         for _ in 0..dr as usize {
-            recent.push_back(true);
+            self.recent.push_back(true);
         }
-        while recent.len() > 100 {
-            recent.pop_front();
+        while self.recent.len() > 100 {
+            self.recent.pop_front();
         }
         progress.retrieved += dr;
         progress.failed += df;
         progress.actor_version = version;
-
         let now = Instant::now();
-        history.push_back((now, progress.iteration, progress.updates));
-        while history.len() > 2 && now.duration_since(history[0].0) > Duration::from_secs(30) {
-            history.pop_front();
-        }
-        if let Some(k) = plan.max_iterations {
-            if progress.iteration >= k as f64 {
-                reason = format!("reached {k} iterations");
-                break;
-            }
-        }
-        if now.duration_since(last_print) >= Duration::from_secs(2) {
-            last_print = now;
-            let (t0, i0, u0) = history[0];
-            let dt = now.duration_since(t0).as_secs_f64().max(1e-3);
-            let actions_per_s = (progress.iteration - i0) / dt;
-            let updates_per_s = (progress.updates - u0) / dt;
-            let success = if recent.is_empty() {
-                "–".to_string()
-            } else {
-                format!(
-                    "{:.0}% of {}",
-                    100.0 * recent.iter().filter(|&&r| r).count() as f64 / recent.len() as f64,
-                    recent.len()
-                )
-            };
-            let eta = plan.max_iterations.map(|k| {
-                let left = (k as f64 - progress.iteration).max(0.0);
-                let eta = if actions_per_s > 0.0 {
-                    human_eta(left / actions_per_s)
-                } else {
-                    "–".into()
-                };
-                format!(" · ETA {eta}")
-            });
-            eprintln!(
-                "[{}] iteration {:.0} · {:.2} actions/s · replay {:.0} · {:.0} updates ({:.1}/s) · loss {:.4} · T_g {:.3} · success {} · weights v{:.0}/v{:.0}{}",
-                human_eta(started.elapsed().as_secs_f64()),
-                progress.iteration,
-                actions_per_s,
-                progress.replay_items,
-                progress.updates,
-                updates_per_s,
-                progress.loss,
-                progress.t_g,
-                success,
-                progress.actor_version,
-                progress.learner_version,
-                eta.unwrap_or_default()
-            );
+        self.history
+            .push_back((now, progress.iteration, progress.updates));
+        while self.history.len() > 2
+            && now.duration_since(self.history[0].0) > Duration::from_secs(30)
+        {
+            self.history.pop_front();
         }
     }
 
-    eprintln!("opg-launch: stopping ({reason}): actors, then the learner (final checkpoint), then replay (snapshot)");
-    let timeout = plan.limits.stop_timeout;
-    for p in procs.iter_mut().skip(2) {
-        p.stop(timeout).await;
-    }
-    let learner_status = procs[1].stop(timeout).await;
-    let learner_summary = procs[1]
-        .last_line
-        .clone()
-        .filter(|v| v.get("checkpoint").is_some());
-    procs[0].stop(timeout).await;
-    if let Some(s) = learner_status {
-        if !s.success() {
-            eprintln!("opg-launch: the learner exited with {s} while stopping");
+    /// The progress line, every 2 s.
+    fn print(&mut self, plan: &Plan) {
+        let now = Instant::now();
+        if now.duration_since(self.last_print) < Duration::from_secs(2) {
+            return;
         }
+        self.last_print = now;
+        let progress = &self.progress;
+        let (t0, i0, u0) = self.history[0];
+        let dt = now.duration_since(t0).as_secs_f64().max(1e-3);
+        let actions_per_s = (progress.iteration - i0) / dt;
+        let updates_per_s = (progress.updates - u0) / dt;
+        let recent = &self.recent;
+        let success = if recent.is_empty() {
+            "–".to_string()
+        } else {
+            format!(
+                "{:.0}% of {}",
+                100.0 * recent.iter().filter(|&&r| r).count() as f64 / recent.len() as f64,
+                recent.len()
+            )
+        };
+        let eta = plan.max_iterations.map(|k| {
+            let left = (k as f64 - progress.iteration).max(0.0);
+            let eta = if actions_per_s > 0.0 {
+                human_eta(left / actions_per_s)
+            } else {
+                "–".into()
+            };
+            format!(" · ETA {eta}")
+        });
+        eprintln!(
+            "[{}] iteration {:.0} · {:.2} actions/s · replay {:.0} · {:.0} updates ({:.1}/s) · loss {:.4} · T_g {:.3} · success {} · weights v{:.0}/v{:.0}{}",
+            human_eta(self.started.elapsed().as_secs_f64()),
+            progress.iteration,
+            actions_per_s,
+            progress.replay_items,
+            progress.updates,
+            updates_per_s,
+            progress.loss,
+            progress.t_g,
+            success,
+            progress.actor_version,
+            progress.learner_version,
+            eta.unwrap_or_default()
+        );
     }
-    Ok(Outcome {
-        progress,
-        learner_summary,
-        restarts: procs.iter().map(|p| (p.role.name(), p.restarts)).collect(),
-        reason,
-    })
 }
 
 fn procs_snapshot(procs: &[Process]) -> Vec<(String, Option<SocketAddr>)> {

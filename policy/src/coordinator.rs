@@ -1,11 +1,11 @@
-//! The coordinator (DESIGN §5, paper §III-F): a 3-layer MLP that reads
+//! The coordinator (ARCHITECTURE §5, paper §III-F): a 3-layer MLP that reads
 //! (q_p, q_g, o, a_b, a_n, f_c) and outputs the probability that grasping now succeeds; the
 //! actor grasps when it exceeds `method.coordinator_grasp_probability` (paper: 0.5). Trained with binary cross-entropy on grasp outcomes only.
 //!
 //! The features themselves are computed once, in `opg_common::coordinator`, for the actor
 //! that decides and the transition it records.
 
-use opg_common::wire::CoordinatorFeatures;
+use opg_common::coordinator::CoordinatorFeatures;
 use tch::nn::{self, Module};
 use tch::{Device, Tensor};
 

@@ -1,6 +1,6 @@
 //! Errors of the policy crate.
 
-/// Why a network, a parameter file or a broadcast failed.
+/// Why a network or a parameter file failed.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum PolicyError {
@@ -28,12 +28,6 @@ pub enum PolicyError {
         /// The I/O error.
         source: std::io::Error,
     },
-    /// The iceoryx2 transport failed.
-    #[error(transparent)]
-    Ipc(#[from] opg_common::ipc::IpcError),
-    /// A broadcast message is malformed.
-    #[error(transparent)]
-    Protocol(#[from] opg_common::replay_protocol::ProtocolError),
 }
 
 impl PolicyError {

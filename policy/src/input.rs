@@ -1,7 +1,7 @@
 //! Heightmaps → the network's input: five planes per state, channel order R, G, B (colour I,
 //! ImageNet-normalised as DenseNet expects), D (height / `depth_scale_m`), A (amodal mask, 0/1).
 
-use opg_common::wire::Heightmaps;
+use opg_common::transition::Heightmaps;
 use tch::{Device, Kind, Tensor};
 
 /// Planes per state.

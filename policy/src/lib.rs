@@ -3,12 +3,12 @@
 //! Owns what the learner trains and the actors run: the push and grasp deep Q-networks over
 //! colour, depth and amodal-mask heightmaps at 16 rotations ([`QNetwork`]), the coordinator
 //! MLP ([`Coordinator`]), both bundled with their parameter files as a [`Policy`], and the
-//! iceoryx2 broadcast that carries weights and the learner's control record to the actors.
+//! checkpoint format with its reading (evaluation loads weights without the learner).
 //! Also the amodal completion network ([`amodal::AmodalNet`]) that predicts a target's whole
 //! mask from the camera frame, shared by the actors and `opg-amodal`.
 //!
-//! Depends on `opg-common` and `tch`; must not depend on the simulator, on replay or on any
-//! process crate (actor and learner both depend on this one).
+//! Depends on `opg-common`, `tch` and safetensors; must not depend on the simulator, on any IPC
+//! or on any process crate (actor and learner both depend on this one).
 //!
 //! # Layout (the data path of one decision)
 //! - [`input`]: heightmaps → the network's input planes (I, D, A).
@@ -18,12 +18,12 @@
 //! - [`coordinator`]: the push-or-grasp classifier on (q_p, q_g, o, a_b, a_n, f_c).
 //! - [`params`]: named tensors ↔ safetensors bytes, strict loading with named mismatches.
 //! - [`policy`]: the DQN and the coordinator together, as actors and learner hold them.
-//! - [`broadcast`]: weights and control out to the actors, action reports back.
+//! - [`checkpoint`]: the on-disk checkpoint format; reading a checkpoint's weights.
 //! - [`device`]: `auto | cpu | cuda[:N]` resolution and a runtime report.
 //! - [`amodal`]: the window around a target's visible part and the amodal completion network.
 
 pub mod amodal;
-pub mod broadcast;
+pub mod checkpoint;
 pub mod coordinator;
 pub mod densenet;
 pub mod device;

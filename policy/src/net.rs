@@ -1,4 +1,4 @@
-//! The push and grasp deep Q-networks (DESIGN §5, paper §III-C):
+//! The push and grasp deep Q-networks (ARCHITECTURE §5, paper §III-C):
 //!
 //! ```text
 //! state [N, 5, S, S] ─pad, R(θ_k)─▶ [N, 5, P, P] ─▶ input convolutions ×2 ─▶ trunk ─┬▶ push head  ─┐
@@ -14,8 +14,8 @@
 //!
 //! Channel 0 of the output is the push Q map, channel 1 the grasp Q map.
 
+use opg_common::action::{Action, ActionSpace, BestAction, Primitive};
 use opg_common::config::{NetworkConfig, TrunkKind};
-use opg_common::wire::PrimitiveKind;
 use tch::nn::{self, ModuleT};
 use tch::Tensor;
 
@@ -23,12 +23,9 @@ use crate::densenet::{self, DenseNetFeatures};
 use crate::input::{INPUT_CHANNELS, MASK_PLANE};
 use crate::rotation::{self, Direction};
 
-/// Output channel of a primitive's Q map.
-pub fn head_index(p: PrimitiveKind) -> i64 {
-    match p {
-        PrimitiveKind::Push => 0,
-        PrimitiveKind::Grasp => 1,
-    }
+/// Output channel of a primitive's Q map, as a tensor index ([`Primitive::head`]).
+pub fn head_index(p: Primitive) -> i64 {
+    p.head() as i64
 }
 
 /// Convolution, batch norm and (optionally) ReLU.
@@ -142,8 +139,9 @@ pub struct QNetwork {
 }
 
 impl QNetwork {
-    /// Builds the network under `p` for `side × side` heightmaps.
-    pub fn new(p: &nn::Path, cfg: &NetworkConfig, side: i64) -> Self {
+    /// Builds the network under `p` for the action `space` (heightmap side, rotations).
+    pub fn new(p: &nn::Path, cfg: &NetworkConfig, space: ActionSpace) -> Self {
+        let side = space.side as i64;
         let [c0, c1, c2, c3] = cfg.light_channels.map(|c| c as i64);
         let (input_layers, trunk, trunk_out, stride) = match cfg.trunk {
             TrunkKind::Light => (
@@ -183,7 +181,7 @@ impl QNetwork {
             shape: NetShape {
                 side,
                 padded: rotation::padded_side(side, stride),
-                rotations: cfg.rotations as i64,
+                rotations: space.rotations as i64,
                 stride,
             },
         }
@@ -268,6 +266,18 @@ impl QNetwork {
         tch::no_grad(|| self.q_maps(&state.expand([r, -1, -1, -1], false), &ks, false))
     }
 
+    /// The Q maps a decision reads for one state `[1, 5, S, S]`: every rotation, both heads,
+    /// the grasp head restricted to the target's mask when `grasp_inside_mask`
+    /// (`method.grasp_inside_mask`). No gradients, eval mode.
+    pub fn decision_maps(&self, state: &Tensor, grasp_inside_mask: bool) -> Tensor {
+        let q = self.infer(state);
+        if grasp_inside_mask {
+            grasps_inside_mask(&q, state)
+        } else {
+            q
+        }
+    }
+
     /// Best (push, grasp) Q over every rotation and every cell, for each of `states`
     /// (`[N, 5, S, S]`), `chunk` rotations per forward pass; the grasp over the target's mask
     /// only with `grasp_inside_mask` ([`grasps_inside_mask`]). No gradients, eval mode.
@@ -318,25 +328,39 @@ pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
         return q.shallow_clone();
     }
     let grasp = q
-        .select(1, head_index(PrimitiveKind::Grasp))
+        .select(1, head_index(Primitive::Grasp))
         .masked_fill(&outside, f64::NEG_INFINITY);
-    let push = q.select(1, head_index(PrimitiveKind::Push));
+    let push = q.select(1, head_index(Primitive::Push));
     // Channel order as `head_index`: push 0, grasp 1.
     Tensor::stack(&[push, grasp], 1)
 }
 
-/// The argmax of `[R, 2, S, S]` Q maps for one primitive: (rotation, row, col, Q).
-pub fn best_action(q: &Tensor, primitive: PrimitiveKind) -> (i64, i64, i64, f32) {
+/// The argmax of `[R, 2, S, S]` Q maps for one primitive.
+pub fn best_action(q: &Tensor, primitive: Primitive) -> BestAction {
     let m = q.select(1, head_index(primitive));
     let size = m.size();
     let (side_r, side_c) = (size[1], size[2]);
     let flat = m.flatten(0, -1);
     let i = flat.argmax(0, false).int64_value(&[]);
     let value = flat.double_value(&[i]) as f32;
-    (
-        i / (side_r * side_c),
-        (i / side_c) % side_r,
-        i % side_c,
-        value,
-    )
+    let at = |v: i64| usize::try_from(v).expect("an argmax index is not negative");
+    BestAction {
+        action: Action::at(
+            primitive,
+            at((i / side_c) % side_r),
+            at(i % side_c),
+            at(i / (side_r * side_c)),
+        ),
+        q: value,
+    }
+}
+
+/// Q of `action` in `[R, 2, S, S]` maps.
+pub fn q_at(q: &Tensor, action: Action) -> f32 {
+    q.double_value(&[
+        action.rotation as i64,
+        head_index(action.primitive),
+        action.row as i64,
+        action.col as i64,
+    ]) as f32
 }

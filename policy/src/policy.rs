@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
+use opg_common::action::ActionSpace;
 use opg_common::config::{NetworkConfig, TrunkKind};
 use tch::nn::VarStore;
 use tch::{Device, Tensor};
@@ -45,14 +46,14 @@ pub struct Architecture {
 }
 
 impl Architecture {
-    fn of(cfg: &NetworkConfig, side: i64) -> Self {
+    fn of(cfg: &NetworkConfig, space: ActionSpace) -> Self {
         Architecture {
             trunk: cfg.trunk,
             light_channels: cfg.light_channels,
             head_channels: cfg.head_channels,
             coordinator_hidden: cfg.coordinator_hidden,
-            rotations: cfg.rotations,
-            side,
+            rotations: space.rotations,
+            side: space.side as i64,
             depth_scale_m: cfg.depth_scale_m,
             mask_to_heads: cfg.mask_to_heads,
             light_decoder: cfg.light_decoder && cfg.trunk == TrunkKind::Light,
@@ -74,15 +75,15 @@ pub struct Policy {
 
 impl Policy {
     /// Builds both networks, randomly initialised (seed libtorch first for a reproducible
-    /// start), for `side × side` heightmaps on `device`.
-    pub fn new(cfg: &NetworkConfig, side: i64, device: Device) -> Self {
+    /// start), for the simulator's action `space` on `device`.
+    pub fn new(cfg: &NetworkConfig, space: ActionSpace, device: Device) -> Self {
         let dqn_vars = VarStore::new(device);
-        let dqn = QNetwork::new(&dqn_vars.root(), cfg, side);
+        let dqn = QNetwork::new(&dqn_vars.root(), cfg, space);
         let coordinator_vars = VarStore::new(device);
         let coordinator = Coordinator::new(&coordinator_vars.root(), cfg.coordinator_hidden as i64);
         Policy {
             config: cfg.clone(),
-            architecture: Architecture::of(cfg, side),
+            architecture: Architecture::of(cfg, space),
             device,
             dqn_vars,
             dqn,

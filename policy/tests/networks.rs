@@ -3,12 +3,10 @@
 //! broadcast's latest-value guarantee.
 
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
 
-use opg_common::config::{Config, NetworkConfig, TrunkKind};
-use opg_common::learner_protocol::WeightsMessage;
-use opg_common::wire::PrimitiveKind;
-use opg_policy::broadcast::{Broadcaster, PolicyListener};
+use opg_common::action::ActionSpace;
+use opg_common::action::Primitive;
+use opg_common::config::{NetworkConfig, TrunkKind};
 use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
 use opg_policy::net::{best_action, grasps_inside_mask};
 use opg_policy::params::to_safetensors;
@@ -17,6 +15,11 @@ use opg_policy::Policy;
 use tch::{nn, Device, Kind, Tensor};
 
 const DATA: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data");
+
+const SPACE: ActionSpace = ActionSpace {
+    side: 224,
+    rotations: 16,
+};
 
 fn light() -> NetworkConfig {
     NetworkConfig::default()
@@ -34,43 +37,57 @@ fn max_abs(t: &Tensor) -> f64 {
 }
 
 #[test]
-fn rotation_consistency_a_quarter_turn_shifts_the_rotation_index_by_four() {
-    tch::manual_seed(1);
-    let policy = Policy::new(&light(), 224, Device::Cpu);
-    let x = random_state(224, 2);
-    let turned = rotate_world_90(&x);
-    let q = policy.dqn().infer(&x); // [16, 2, S, S]
-    let q_turned = policy.dqn().infer(&turned);
-    let scale = max_abs(&q).max(1e-6);
-    let mut worst_right = 0.0f64;
-    let mut best_wrong = f64::INFINITY;
-    for k in 0..16 {
-        let expected = rotate_world_90(&q.get(k));
-        // Rotating the world by +90° turns the action at θ_k into the action at θ_k + 90°.
-        worst_right = worst_right.max(max_abs(&(q_turned.get((k + 4) % 16) - &expected)));
-        // The opposite convention would match k − 4: it must not.
-        best_wrong = best_wrong.min(max_abs(&(q_turned.get((k + 12) % 16) - &expected)));
+fn rotation_consistency_a_quarter_turn_shifts_the_rotation_index_by_a_quarter() {
+    // The networks honour `sim.rotations`: at 16 a quarter turn is 4 indices, at 8 it is 2.
+    for rotations in [16, 8] {
+        tch::manual_seed(1);
+        let space = ActionSpace {
+            side: 224,
+            rotations,
+        };
+        let policy = Policy::new(&light(), space, Device::Cpu);
+        let x = random_state(224, 2);
+        let turned = rotate_world_90(&x);
+        let q = policy.dqn().infer(&x); // [R, 2, S, S]
+        assert_eq!(q.size()[0], rotations as i64);
+        let q_turned = policy.dqn().infer(&turned);
+        let scale = max_abs(&q).max(1e-6);
+        let (r, quarter) = (rotations as i64, rotations as i64 / 4);
+        let mut worst_right = 0.0f64;
+        let mut best_wrong = f64::INFINITY;
+        for k in 0..r {
+            let expected = rotate_world_90(&q.get(k));
+            // Rotating the world by +90° turns the action at θ_k into the action at θ_k + 90°.
+            worst_right = worst_right.max(max_abs(&(q_turned.get((k + quarter) % r) - &expected)));
+            // The opposite convention would match k − a quarter: it must not.
+            best_wrong =
+                best_wrong.min(max_abs(&(q_turned.get((k + r - quarter) % r) - &expected)));
+        }
+        assert!(
+            worst_right < 1e-3 * scale,
+            "{rotations} rotations: Q at k + {quarter} differs from rotated Q at k by \
+             {worst_right} (scale {scale})"
+        );
+        assert!(
+            best_wrong > 20.0 * worst_right.max(1e-7 * scale),
+            "{rotations} rotations: the test cannot tell k + {quarter} from k − {quarter} \
+             ({best_wrong} vs {worst_right})"
+        );
     }
-    assert!(
-        worst_right < 1e-3 * scale,
-        "rotated input: Q at k + 4 differs from rotated Q at k by {worst_right} (scale {scale})"
-    );
-    assert!(
-        best_wrong > 20.0 * worst_right.max(1e-7 * scale),
-        "the test cannot tell k + 4 from k − 4 ({best_wrong} vs {worst_right})"
-    );
 }
 
 #[test]
 fn inference_batches_all_rotations_and_finds_the_argmax() {
     tch::manual_seed(3);
-    let policy = Policy::new(&light(), 224, Device::Cpu);
+    let policy = Policy::new(&light(), SPACE, Device::Cpu);
     let q = policy.dqn().infer(&random_state(224, 4));
     assert_eq!(q.size(), vec![16, 2, 224, 224]);
-    let (k, row, col, value) = best_action(&q, PrimitiveKind::Grasp);
+    let best = best_action(&q, Primitive::Grasp);
+    let (a, value) = (best.action, best.q);
     let grasp = q.select(1, 1);
     assert_eq!(value as f64, grasp.max().double_value(&[]));
-    assert_eq!(grasp.double_value(&[k, row, col]) as f32, value);
+    let at = [a.rotation as i64, a.row as i64, a.col as i64];
+    assert_eq!(grasp.double_value(&at) as f32, value);
     // One item at one rotation is the same map as that rotation of the batched inference.
     let single = tch::no_grad(|| {
         policy
@@ -97,7 +114,7 @@ fn layout() -> Vec<(String, Vec<i64>)> {
 fn densenet_trunk_has_torchvision_layout() {
     let mut cfg = light();
     cfg.trunk = TrunkKind::Densenet121;
-    let policy = Policy::new(&cfg, 224, Device::Cpu);
+    let policy = Policy::new(&cfg, SPACE, Device::Cpu);
     let ours: BTreeMap<String, Vec<i64>> = policy
         .dqn_vars()
         .variables()
@@ -233,9 +250,9 @@ fn imagenet_loader_names_what_does_not_match() {
 #[test]
 fn policy_file_round_trip_is_strict() {
     tch::manual_seed(5);
-    let a = Policy::new(&light(), 224, Device::Cpu);
+    let a = Policy::new(&light(), SPACE, Device::Cpu);
     tch::manual_seed(6);
-    let b = Policy::new(&light(), 224, Device::Cpu);
+    let b = Policy::new(&light(), SPACE, Device::Cpu);
     let bytes = a.to_safetensors().unwrap();
     b.load_safetensors(&bytes, "a.safetensors").unwrap();
     for ((na, ta), (nb, tb)) in a.named_tensors().iter().zip(b.named_tensors().iter()) {
@@ -245,7 +262,7 @@ fn policy_file_round_trip_is_strict() {
     // Another architecture is refused by name.
     let mut other = light();
     other.head_channels = 32;
-    let err = Policy::new(&other, 224, Device::Cpu)
+    let err = Policy::new(&other, SPACE, Device::Cpu)
         .load_safetensors(&bytes, "a.safetensors")
         .unwrap_err()
         .to_string();
@@ -274,53 +291,6 @@ fn policy_file_round_trip_is_strict() {
     assert!(err.contains("missing 1: coordinator.fc2.bias"), "{err}");
 }
 
-fn test_config(tag: &str) -> Config {
-    let mut c = Config::default();
-    c.ipc.namespace = format!("pt{tag}{}", std::process::id());
-    c
-}
-
-#[test]
-fn a_late_subscriber_gets_the_latest_weights_at_once() {
-    let config = test_config("w");
-    let policy = Policy::new(&light(), 224, Device::Cpu);
-    let bytes = policy.to_safetensors().unwrap();
-    let broadcaster = Broadcaster::connect(&config, bytes.len() + 64).unwrap();
-    for version in 1..=3 {
-        let m = WeightsMessage {
-            version,
-            updates: version * 10,
-            global_iteration: 100 + version,
-            safetensors: &bytes,
-        };
-        broadcaster.publish_weights(&m).unwrap();
-    }
-    // Connects after all three went out.
-    let mut listener = PolicyListener::connect(&config, "late-actor").unwrap();
-    let start = Instant::now();
-    let got = loop {
-        broadcaster.update_connections();
-        if let Some(w) = listener.latest_weights().unwrap() {
-            break w;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "no weights arrived"
-        );
-        std::thread::sleep(Duration::from_millis(5));
-    };
-    assert_eq!(
-        (got.version, got.updates, got.global_iteration),
-        (3, 30, 103)
-    );
-    let fresh = Policy::new(&light(), 224, Device::Cpu);
-    fresh
-        .load_safetensors(&got.safetensors, "broadcast")
-        .unwrap();
-    drop((listener, broadcaster));
-    opg_common::ipc::remove_namespace_files(&config.ipc);
-}
-
 #[test]
 fn grasps_restricted_to_the_mask_take_their_argmax_inside_it_and_leave_pushes_alone() {
     let side = 16;
@@ -335,20 +305,25 @@ fn grasps_restricted_to_the_mask_take_their_argmax_inside_it_and_leave_pushes_al
         .narrow(1, 5, 3)
         .fill_(1.0);
     let restricted = grasps_inside_mask(&q, &state);
-    let (_, row, col, value) = best_action(&restricted, PrimitiveKind::Grasp);
-    assert_eq!((row, col), (4, 7), "the mask cell with the highest Q");
+    let best = best_action(&restricted, Primitive::Grasp);
+    let value = best.q;
+    assert_eq!(
+        best.action.cell(),
+        (4, 7),
+        "the mask cell with the highest Q"
+    );
     assert_eq!(value, (4 * side + 7) as f32);
     let outside = restricted.get(0).get(1).get(0).get(0).double_value(&[]);
     assert_eq!(outside, f64::NEG_INFINITY);
     assert_eq!(
-        best_action(&restricted, PrimitiveKind::Push),
-        best_action(&q, PrimitiveKind::Push)
+        best_action(&restricted, Primitive::Push),
+        best_action(&q, Primitive::Push)
     );
     // An empty mask restricts nothing.
     let empty = Tensor::zeros([5, side, side], (Kind::Float, Device::Cpu));
     let same = grasps_inside_mask(&q, &empty);
     assert_eq!(
-        best_action(&same, PrimitiveKind::Grasp),
-        best_action(&q, PrimitiveKind::Grasp)
+        best_action(&same, Primitive::Grasp),
+        best_action(&q, Primitive::Grasp)
     );
 }

@@ -11,7 +11,7 @@ use anyhow::{bail, Context, Result};
 use serde_json::{json, Value};
 
 use opg_common::config::Config;
-use opg_common::wire::{self, fixtures};
+use opg_ipc::wire::{self, fixtures};
 
 use crate::client::{ReplayAdder, ReplaySampler, SampleResult};
 
@@ -34,22 +34,9 @@ pub fn cpu_seconds() -> f64 {
     (ticks(11) + ticks(12)) / 100.0
 }
 
-/// Peak resident memory of a process, MB (VmHWM).
-pub fn peak_rss_mb(pid: &str) -> Option<f64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: f64 = status
-        .lines()
-        .find(|l| l.starts_with("VmHWM:"))?
-        .split_whitespace()
-        .nth(1)?
-        .parse()
-        .ok()?;
-    Some(kb / 1024.0)
-}
-
-/// Reads a file of length-prefixed wire messages (as `opg-sim export-wire` writes), decoding
+/// Reads a file of length-prefixed wire messages (as `opg-actor export-wire` writes), decoding
 /// and so validating each.
-pub fn load_messages(path: &Path) -> Result<Vec<wire::Transition>> {
+pub fn load_messages(path: &Path) -> Result<Vec<opg_common::transition::Transition>> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let (mut at, mut out) = (0usize, Vec::new());
     while at < bytes.len() {
@@ -89,7 +76,7 @@ pub fn writer(
         Duration::from_secs(30),
     )?;
     // A pool of distinct transitions, so compression sees varied content.
-    let pool: Vec<wire::Transition> = match messages {
+    let pool: Vec<opg_common::transition::Transition> = match messages {
         Some(path) => load_messages(path)?,
         None => (0..32)
             .map(|k| fixtures::transition(224, id as u64 * 1000 + k, k % 9 == 8))
@@ -202,13 +189,13 @@ pub struct BenchPlan {
     pub items: u64,
     /// Total insert rate of the two writers, per second (0: unpaced).
     pub insert_rate: f64,
-    /// Real transitions to publish (from `opg-sim export-wire`), or synthetic ones.
+    /// Real transitions to publish (from `opg-actor export-wire`), or synthetic ones.
     pub messages: Option<std::path::PathBuf>,
 }
 
 /// Runs the whole benchmark; `config_path` is a file the children can read.
 pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value> {
-    let (seconds, items) = (plan.seconds, plan.items);
+    let seconds = plan.seconds;
     let exe = std::env::current_exe()?;
     let cfg = config_path.display().to_string();
     let replay = spawn(
@@ -240,28 +227,7 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         .context("metrics address")?
         .parse()?;
     let secs = seconds.to_string();
-    let per_writer = items.div_ceil(2).to_string();
-    let writers: Vec<Child> = (0..2)
-        .map(|i| {
-            let mut args: Vec<String> = vec![
-                "--config".into(),
-                cfg.clone(),
-                "bench-writer".into(),
-                "--id".into(),
-                i.to_string(),
-                "--seconds".into(),
-                secs.clone(),
-                "--items".into(),
-                per_writer.clone(),
-                "--rate".into(),
-                (plan.insert_rate / 2.0).to_string(),
-            ];
-            if let Some(m) = &plan.messages {
-                args.extend(["--messages".into(), m.display().to_string()]);
-            }
-            spawn(&exe, &args)
-        })
-        .collect::<Result<_>>()?;
+    let writers = spawn_writers(&exe, &cfg, plan, &secs)?;
     let sampler = spawn(
         &exe,
         &[
@@ -277,8 +243,8 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         .map(last_json_line)
         .collect::<Result<_>>()?;
     let sampler_report = last_json_line(sampler)?;
-    let scrape = opg_common::metrics::http_get(metrics_addr, "/metrics")?;
-    let replay_rss = peak_rss_mb(&replay_pid);
+    let scrape = opg_ipc::metrics::http_get(metrics_addr, "/metrics")?;
+    let replay_rss = opg_common::memory::peak_rss_mb_of(&replay_pid);
     let replay_cpu = proc_cpu_seconds(&replay_pid);
     // Stop the service; it prints its summary (with exact latency quantiles) and snapshots.
     std::process::Command::new("kill")
@@ -319,7 +285,7 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
     Ok(json!({
         "writers": 2,
         "insert_rate_target": plan.insert_rate,
-        "data": if plan.messages.is_some() { "simulator (opg-sim export-wire)" } else { "synthetic" },
+        "data": if plan.messages.is_some() { "simulator (opg-actor export-wire)" } else { "synthetic" },
         "batch_size": 16,
         "heightmap_side": 224,
         "seconds": wall,
@@ -343,6 +309,32 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         "sampler": sampler_report,
         "service_summary": summary,
     }))
+}
+
+/// The two writer processes, each with half the items and half the insert rate.
+fn spawn_writers(exe: &Path, cfg: &str, plan: &BenchPlan, secs: &str) -> Result<Vec<Child>> {
+    let per_writer = plan.items.div_ceil(2).to_string();
+    (0..2)
+        .map(|i| {
+            let mut args: Vec<String> = vec![
+                "--config".into(),
+                cfg.to_string(),
+                "bench-writer".into(),
+                "--id".into(),
+                i.to_string(),
+                "--seconds".into(),
+                secs.to_string(),
+                "--items".into(),
+                per_writer.clone(),
+                "--rate".into(),
+                (plan.insert_rate / 2.0).to_string(),
+            ];
+            if let Some(m) = &plan.messages {
+                args.extend(["--messages".into(), m.display().to_string()]);
+            }
+            spawn(exe, &args)
+        })
+        .collect()
 }
 
 /// Kills (SIGKILL) and reaps a child when dropped, unless it already exited.

@@ -12,12 +12,12 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
+use opg_common::action::Primitive;
 use opg_common::config::Config;
-use opg_common::ipc::{self, IpcError, ServiceNames};
-use opg_common::replay_protocol::{
-    Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest,
-};
-use opg_common::wire::{encode_transition_sent_at, PrimitiveKind, Transition};
+use opg_common::transition::Transition;
+use opg_ipc::replay_protocol::{Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest};
+use opg_ipc::services::{self as ipc, IpcError, ServiceNames};
+use opg_ipc::wire::encode_transition_sent_at;
 
 use crate::service::{batches_qos, bounded_publisher, learner_qos, publish, transitions_qos};
 
@@ -225,7 +225,7 @@ impl ReplaySampler {
     pub fn sample(
         &mut self,
         batch_size: u32,
-        primitive: Option<PrimitiveKind>,
+        primitive: Option<Primitive>,
         hold: Duration,
     ) -> Result<SampleResult, ClientError> {
         self.next_request += 1;
@@ -275,7 +275,7 @@ impl ReplaySampler {
 
     /// Sends new priorities (|δ| per key).
     pub fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<(), ClientError> {
-        for chunk in updates.chunks(opg_common::replay_protocol::MAX_ITEMS) {
+        for chunk in updates.chunks(opg_ipc::replay_protocol::MAX_ITEMS) {
             let bytes = PriorityUpdate {
                 updates: chunk.to_vec(),
             }

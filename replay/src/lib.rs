@@ -19,11 +19,11 @@
 //! - [`metrics`]: its Prometheus metrics.
 //! - [`snapshot`]: crash-consistent snapshots and their restore.
 
-/// `expr?` with an iceoryx2 error turned into an [`opg_common::ipc::IpcError`] naming what was
+/// `expr?` with an iceoryx2 error turned into an [`opg_ipc::services::IpcError`] naming what was
 /// being done. Defined before the modules so all of them can use it.
 macro_rules! ipc_try {
     ($e:expr, $what:expr) => {
-        $e.map_err(|e| opg_common::ipc::IpcError {
+        $e.map_err(|e| opg_ipc::services::IpcError {
             what: $what.to_string(),
             detail: format!("{e:?}"),
         })?

@@ -4,7 +4,8 @@ use prometheus::{
     Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, IntGaugeVec, Opts, Registry,
 };
 
-use opg_common::wire::RejectReason;
+use opg_ipc::metrics::register;
+use opg_ipc::wire::RejectReason;
 
 /// Every replay metric, registered in one registry.
 #[derive(Debug, Clone)]
@@ -53,54 +54,35 @@ impl ReplayMetrics {
     /// Creates and registers every metric.
     pub fn new() -> Self {
         let registry = Registry::new();
-        let g = |name: &str, help: &str| {
-            let m = IntGauge::new(name, help).expect("valid metric");
-            registry
-                .register(Box::new(m.clone()))
-                .expect("unique metric");
-            m
-        };
-        let c = |name: &str, help: &str| {
-            let m = IntCounter::new(name, help).expect("valid metric");
-            registry
-                .register(Box::new(m.clone()))
-                .expect("unique metric");
-            m
-        };
+        let g = |name: &str, help: &str| register(&registry, IntGauge::new(name, help));
+        let c = |name: &str, help: &str| register(&registry, IntCounter::new(name, help));
         let cv = |name: &str, help: &str, label: &str| {
-            let m = IntCounterVec::new(Opts::new(name, help), &[label]).expect("valid metric");
-            registry
-                .register(Box::new(m.clone()))
-                .expect("unique metric");
-            m
+            register(
+                &registry,
+                IntCounterVec::new(Opts::new(name, help), &[label]),
+            )
         };
         let h = |name: &str, help: &str| {
-            let m = Histogram::with_opts(HistogramOpts::new(name, help).buckets(latency_buckets()))
-                .expect("valid");
-            registry
-                .register(Box::new(m.clone()))
-                .expect("unique metric");
-            m
+            let opts = HistogramOpts::new(name, help).buckets(latency_buckets());
+            register(&registry, Histogram::with_opts(opts))
         };
-        let items_by_primitive = IntGaugeVec::new(
-            Opts::new(
-                "opg_replay_items_by_primitive",
-                "Items stored per primitive",
+        let items_by_primitive = register(
+            &registry,
+            IntGaugeVec::new(
+                Opts::new(
+                    "opg_replay_items_by_primitive",
+                    "Items stored per primitive",
+                ),
+                &["primitive"],
             ),
-            &["primitive"],
-        )
-        .expect("valid metric");
-        registry
-            .register(Box::new(items_by_primitive.clone()))
-            .expect("unique metric");
-        let snapshot_seconds = prometheus::Gauge::new(
-            "opg_replay_snapshot_seconds",
-            "Seconds the last snapshot took",
-        )
-        .expect("valid");
-        registry
-            .register(Box::new(snapshot_seconds.clone()))
-            .expect("unique metric");
+        );
+        let snapshot_seconds = register(
+            &registry,
+            prometheus::Gauge::new(
+                "opg_replay_snapshot_seconds",
+                "Seconds the last snapshot took",
+            ),
+        );
         let m = ReplayMetrics {
             items: g("opg_replay_items", "Transitions stored"),
             items_by_primitive,

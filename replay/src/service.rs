@@ -17,10 +17,11 @@ use iceoryx2::prelude::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use opg_common::action::Primitive;
 use opg_common::config::Config;
-use opg_common::ipc::{self, IpcError, ServiceNames, StreamQos};
-use opg_common::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
-use opg_common::wire::{decode_meta, PrimitiveKind, RejectReason};
+use opg_ipc::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
+use opg_ipc::services::{self as ipc, IpcError, ServiceNames, StreamQos};
+use opg_ipc::wire::{decode_meta, RejectReason};
 
 use crate::metrics::ReplayMetrics;
 use crate::rate_limiter::{Admission, RateLimiter};
@@ -170,78 +171,20 @@ pub fn run(
             "removed iceoryx2 resources of crashed processes"
         );
     }
-    let node = ipc::node(&config.ipc, "opg-replay")?;
-    let transitions = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
-    let transitions_sub = ipc_try!(
-        transitions.subscriber_builder().create(),
-        "transitions subscriber"
-    );
-    let transitions_ready = ipc::open_event(&node, &names.transitions_ready)?;
-    let transitions_listener = ipc_try!(
-        transitions_ready.listener_builder().create(),
-        "transitions listener"
-    );
-    let requests = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
-    let requests_sub = ipc_try!(
-        requests.subscriber_builder().create(),
-        "requests subscriber"
-    );
-    let priorities = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
-    let priorities_sub = ipc_try!(
-        priorities.subscriber_builder().create(),
-        "priorities subscriber"
-    );
-    let learner_ready = ipc::open_event(&node, &names.learner_ready)?;
-    let learner_listener = ipc_try!(
-        learner_ready.listener_builder().create(),
-        "learner listener"
-    );
-    let batches = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
-    // A learner that stopped reading must not stall the actors' replay.
-    let batch_pub = bounded_publisher(&batches, 1 << 20, BATCH_SEND_TIMEOUT, "batches publisher")?;
-    let batches_ready = ipc::open_event(&node, &names.batches_ready)?;
-    let batch_notifier = ipc_try!(
-        batches_ready.notifier_builder().create(),
-        "batches notifier"
-    );
-    // Attach to writers that already exist, so their back-pressure holds from the first sample.
-    ipc_try!(
-        transitions_sub.update_connections(),
-        "connecting to writers"
-    );
-    ipc_try!(requests_sub.update_connections(), "connecting to samplers");
-    ipc_try!(
-        priorities_sub.update_connections(),
-        "connecting to samplers"
-    );
+    let ports = Ports::open(config, &names)?;
 
     let mut store = ReplayStore::new(r);
     let mut limiter = RateLimiter::new(r.min_size_to_sample, r.samples_per_insert, r.error_buffer);
     let snapshot_dir = run_dir.to_path_buf();
-    let max_snapshot = r.capacity_bytes + r.capacity_items as u64 * 64 + (1 << 20);
-    let restored = match snapshot::restore(&snapshot_dir, &mut store, max_snapshot) {
-        RestoreOutcome::Missing => 0,
-        RestoreOutcome::Restored(c) => {
-            // The limiter continues where it stopped, as Reverb restores it with a checkpoint.
-            limiter.set_counts(c.inserts.max(store.len() as u64), c.samples);
-            tracing::info!(items = store.len(), "restored replay snapshot");
-            store.len() as u64
-        }
-        RestoreOutcome::SetAside { error, set_aside } => {
-            tracing::error!(
-                "{error}; moved to {} and starting empty",
-                set_aside.display()
-            );
-            0
-        }
-    };
+    let restored = restore(r, &snapshot_dir, &mut store, &mut limiter);
     let metrics = ReplayMetrics::new();
-    let endpoint = opg_common::metrics::serve(&r.metrics_addr, metrics.registry.clone()).map_err(
-        |source| ServiceError::Metrics {
-            addr: r.metrics_addr.clone(),
-            source,
-        },
-    )?;
+    let endpoint =
+        opg_ipc::metrics::serve(&r.metrics_addr, metrics.registry.clone()).map_err(|source| {
+            ServiceError::Metrics {
+                addr: r.metrics_addr.clone(),
+                source,
+            }
+        })?;
     tracing::info!("replay metrics at http://{}/metrics", endpoint.addr);
     on_ready(&ServiceInfo {
         metrics_addr: endpoint.addr,
@@ -256,21 +199,26 @@ pub fn run(
         "waitset"
     );
     let transitions_guard = ipc_try!(
-        waitset.attach_notification(&transitions_listener),
+        waitset.attach_notification(&ports.transitions_listener),
         "waitset attach"
     );
     let learner_guard = ipc_try!(
-        waitset.attach_notification(&learner_listener),
+        waitset.attach_notification(&ports.learner_listener),
         "waitset attach"
     );
 
-    let mut rng = ChaCha8Rng::seed_from_u64(config.run.seed ^ r.seed ^ 0x5265_706c_6179);
-    let mut pending: VecDeque<Pending> = VecDeque::new();
-    let mut batch_buf = Vec::new();
+    let mut replay = Replay {
+        store,
+        limiter,
+        metrics,
+        rng: ChaCha8Rng::seed_from_u64(config.run.seed ^ r.seed ^ 0x5265_706c_6179),
+        pending: VecDeque::new(),
+        batch_buf: Vec::new(),
+        insert_waiting: false,
+        latencies: LatencyRecorder::default(),
+    };
     let mut snapshotter = Snapshotter::new(snapshot_dir.clone(), r.snapshot_interval_s);
-    let start_inserts = store.counters().inserts;
-    let mut insert_waiting = false;
-    let mut latencies = LatencyRecorder::default();
+    let start_inserts = replay.store.counters().inserts;
     let mut last_connect = Instant::now();
 
     while !shutdown.load(Ordering::Relaxed) {
@@ -278,10 +226,10 @@ pub fn run(
             waitset.wait_and_process_once_with_timeout(
                 |id| {
                     if id.has_event_from(&transitions_guard) {
-                        let _ = transitions_listener.try_wait(|_| {});
+                        let _ = ports.transitions_listener.try_wait(|_| {});
                     }
                     if id.has_event_from(&learner_guard) {
-                        let _ = learner_listener.try_wait(|_| {});
+                        let _ = ports.learner_listener.try_wait(|_| {});
                     }
                     CallbackProgression::Continue
                 },
@@ -291,181 +239,26 @@ pub fn run(
         );
         if last_connect.elapsed() > Duration::from_millis(200) {
             // New writers and samplers are picked up by receive(); this also covers quiet ones.
-            let _ = transitions_sub.update_connections();
-            let _ = requests_sub.update_connections();
-            let _ = priorities_sub.update_connections();
-            let _ = batch_pub.update_connections();
+            let _ = ports.transitions_sub.update_connections();
+            let _ = ports.requests_sub.update_connections();
+            let _ = ports.priorities_sub.update_connections();
+            let _ = ports.batch_pub.update_connections();
             last_connect = Instant::now();
         }
-        // 1. Priority updates.
-        while let Some(sample) = ipc_try!(priorities_sub.receive(), "receiving priorities") {
-            match PriorityUpdate::decode(sample.payload()) {
-                Ok(u) => {
-                    let before = store.counters();
-                    store.update_priorities(&u.updates);
-                    let after = store.counters();
-                    metrics
-                        .priority_updates
-                        .with_label_values(&["applied"])
-                        .inc_by(after.priority_updates - before.priority_updates);
-                    metrics
-                        .priority_updates
-                        .with_label_values(&["stale"])
-                        .inc_by(after.stale_updates - before.stale_updates);
-                }
-                Err(e) => {
-                    tracing::warn!("{e}");
-                    metrics.rejects.with_label_values(&["protocol"]).inc();
-                }
-            }
-        }
-        // 2. Sample requests join the queue.
-        while let Some(sample) = ipc_try!(requests_sub.receive(), "receiving requests") {
-            match SampleRequest::decode(sample.payload()) {
-                Ok(request) => {
-                    let received = Instant::now();
-                    let deadline = received + Duration::from_millis(request.timeout_ms as u64);
-                    pending.push_back(Pending {
-                        request,
-                        received,
-                        deadline,
-                        waited: false,
-                    });
-                }
-                Err(e) => {
-                    tracing::warn!("{e}");
-                    metrics.rejects.with_label_values(&["protocol"]).inc();
-                }
-            }
-        }
-        // 3. Transitions, while the rate limiter lets inserts through (when it may hold them:
-        //    `replay.block_inserts`). Held transitions stay in iceoryx2's buffer and
-        //    back-pressure the writers.
-        for _ in 0..DRAIN_PER_ROUND {
-            if r.block_inserts && limiter.can_insert() != Admission::Go {
-                if !insert_waiting {
-                    metrics
-                        .rate_limiter_waits
-                        .with_label_values(&["insert"])
-                        .inc();
-                    insert_waiting = true;
-                }
-                break;
-            }
-            insert_waiting = false;
-            let Some(sample) = ipc_try!(transitions_sub.receive(), "receiving transitions") else {
-                break;
-            };
-            let bytes = sample.payload();
-            if bytes.len() > r.max_message_bytes {
-                tracing::debug!(
-                    "rejected a {}-byte message (limit {})",
-                    bytes.len(),
-                    r.max_message_bytes
-                );
-                metrics
-                    .rejects
-                    .with_label_values(&[RejectReason::Oversized.label()])
-                    .inc();
-                continue;
-            }
-            match decode_meta(bytes) {
-                Ok((_, meta)) => {
-                    store.insert(meta, Arc::from(bytes));
-                    drop(sample);
-                    limiter.inserted();
-                    metrics.inserts.inc();
-                    if meta.sent_at_ns > 0 {
-                        let latency = now_ns().saturating_sub(meta.sent_at_ns) as f64 * 1e-9;
-                        metrics.insert_latency.observe(latency);
-                        latencies.record(latency * 1e3);
-                    }
-                }
-                Err(e) => {
-                    tracing::debug!("{e}");
-                    metrics.rejects.with_label_values(&[e.reason.label()]).inc();
-                }
-            }
-        }
-        // 4. Answer what can be answered, in order.
-        let now = Instant::now();
-        let mut still_pending = VecDeque::new();
-        while let Some(mut p) = pending.pop_front() {
-            let n = p.request.batch_size as u64;
-            let pool = p.request.primitive.map_or(store.len(), |k| store.len_of(k));
-            let admission = limiter.can_sample(n);
-            let status = match admission {
-                Admission::Go if pool == 0 => Some(BatchStatus::Empty),
-                Admission::Go => None,
-                Admission::WaitForMinSize if now >= p.deadline => Some(BatchStatus::NotEnoughData),
-                Admission::WaitForRatio if now >= p.deadline => Some(BatchStatus::RateLimited),
-                _ => {
-                    if !p.waited {
-                        metrics
-                            .rate_limiter_waits
-                            .with_label_values(&["sample"])
-                            .inc();
-                        p.waited = true;
-                    }
-                    still_pending.push_back(p);
-                    continue;
-                }
-            };
-            match status {
-                Some(refusal) => encode_batch(
-                    &mut batch_buf,
-                    p.request.sampler_id,
-                    p.request.request_id,
-                    refusal,
-                    std::iter::empty(),
-                ),
-                None => {
-                    let items = store.sample(n as usize, p.request.primitive, &mut rng);
-                    limiter.sampled(items.len() as u64);
-                    metrics.samples.inc_by(items.len() as u64);
-                    encode_batch(
-                        &mut batch_buf,
-                        p.request.sampler_id,
-                        p.request.request_id,
-                        BatchStatus::Ok,
-                        items
-                            .iter()
-                            .map(|it| (it.key, it.probability, it.weight, &it.message[..])),
-                    );
-                }
-            }
-            match publish(&batch_pub, &batch_buf) {
-                Ok(_) => {
-                    let _ = batch_notifier.notify();
-                    metrics.batches.inc();
-                    metrics
-                        .sample_latency
-                        .observe(p.received.elapsed().as_secs_f64());
-                }
-                Err(e) => tracing::warn!("batch for sampler {} dropped: {e}", p.request.sampler_id),
-            }
-        }
-        pending = still_pending;
-        // 5. Gauges and snapshots.
-        metrics.items.set(store.len() as i64);
-        metrics
-            .items_by_primitive
-            .with_label_values(&["push"])
-            .set(store.len_of(PrimitiveKind::Push) as i64);
-        metrics
-            .items_by_primitive
-            .with_label_values(&["grasp"])
-            .set(store.len_of(PrimitiveKind::Grasp) as i64);
-        metrics.stored_bytes.set(store.bytes() as i64);
-        metrics.raw_bytes.set(store.raw_bytes() as i64);
-        let evictions = store.counters().evictions;
-        if evictions > metrics.evictions.get() {
-            metrics
-                .evictions
-                .inc_by(evictions - metrics.evictions.get());
-        }
-        snapshotter.poll(&store, &limiter, &metrics);
+        replay.apply_priorities(&ports.priorities_sub)?;
+        replay.queue_requests(&ports.requests_sub)?;
+        replay.insert_transitions(&ports.transitions_sub, r)?;
+        replay.answer_requests(&ports.batch_pub, &ports.batch_notifier);
+        replay.update_gauges();
+        snapshotter.poll(&replay.store, &replay.limiter, &replay.metrics);
     }
+    let Replay {
+        store,
+        limiter,
+        metrics,
+        latencies,
+        ..
+    } = replay;
     tracing::info!(
         items = store.len(),
         "shutting down: writing the final snapshot"
@@ -481,6 +274,329 @@ pub fn run(
         insert_latency_p50_ms: latencies.quantile(0.5),
         insert_latency_p99_ms: latencies.quantile(0.99),
     })
+}
+
+/// Every iceoryx2 port the service uses, with the services and the node they belong to
+/// (fields drop in order: ports first, the node last).
+struct Ports {
+    transitions_sub: Subscriber,
+    transitions_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    requests_sub: Subscriber,
+    priorities_sub: Subscriber,
+    learner_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    batch_pub: Publisher,
+    batch_notifier: Notifier,
+    _events: (ipc::Event, ipc::Event, ipc::Event),
+    _services: (ipc::Stream, ipc::Stream, ipc::Stream, ipc::Stream),
+    _node: Node<ipc::Ipc>,
+}
+
+impl Ports {
+    /// Opens every service with its QoS and attaches to the writers and samplers that already
+    /// exist, so their back-pressure holds from the first sample.
+    fn open(config: &Config, names: &ServiceNames) -> Result<Self, ServiceError> {
+        let node = ipc::node(&config.ipc, "opg-replay")?;
+        let transitions = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
+        let transitions_sub = ipc_try!(
+            transitions.subscriber_builder().create(),
+            "transitions subscriber"
+        );
+        let transitions_ready = ipc::open_event(&node, &names.transitions_ready)?;
+        let transitions_listener = ipc_try!(
+            transitions_ready.listener_builder().create(),
+            "transitions listener"
+        );
+        let requests = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
+        let requests_sub = ipc_try!(
+            requests.subscriber_builder().create(),
+            "requests subscriber"
+        );
+        let priorities = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
+        let priorities_sub = ipc_try!(
+            priorities.subscriber_builder().create(),
+            "priorities subscriber"
+        );
+        let learner_ready = ipc::open_event(&node, &names.learner_ready)?;
+        let learner_listener = ipc_try!(
+            learner_ready.listener_builder().create(),
+            "learner listener"
+        );
+        let batches = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
+        // A learner that stopped reading must not stall the actors' replay.
+        let batch_pub =
+            bounded_publisher(&batches, 1 << 20, BATCH_SEND_TIMEOUT, "batches publisher")?;
+        let batches_ready = ipc::open_event(&node, &names.batches_ready)?;
+        let batch_notifier = ipc_try!(
+            batches_ready.notifier_builder().create(),
+            "batches notifier"
+        );
+        // Attach to writers that already exist, so their back-pressure holds from the first sample.
+        ipc_try!(
+            transitions_sub.update_connections(),
+            "connecting to writers"
+        );
+        ipc_try!(requests_sub.update_connections(), "connecting to samplers");
+        ipc_try!(
+            priorities_sub.update_connections(),
+            "connecting to samplers"
+        );
+        Ok(Ports {
+            _node: node,
+            _services: (transitions, requests, priorities, batches),
+            _events: (transitions_ready, learner_ready, batches_ready),
+            transitions_sub,
+            transitions_listener,
+            requests_sub,
+            priorities_sub,
+            learner_listener,
+            batch_pub,
+            batch_notifier,
+        })
+    }
+}
+
+/// Restores the snapshot in `dir`, if any, into the store and the limiter's counts; returns
+/// the items restored. A snapshot that does not read is set aside, and the service starts empty.
+fn restore(
+    r: &opg_common::config::ReplayConfig,
+    dir: &Path,
+    store: &mut ReplayStore,
+    limiter: &mut RateLimiter,
+) -> u64 {
+    let max_snapshot = r.capacity_bytes + r.capacity_items as u64 * 64 + (1 << 20);
+    match snapshot::restore(dir, store, max_snapshot) {
+        RestoreOutcome::Missing => 0,
+        RestoreOutcome::Restored(c) => {
+            // The limiter continues where it stopped, as Reverb restores it with a checkpoint.
+            limiter.set_counts(c.inserts.max(store.len() as u64), c.samples);
+            tracing::info!(items = store.len(), "restored replay snapshot");
+            store.len() as u64
+        }
+        RestoreOutcome::SetAside { error, set_aside } => {
+            tracing::error!(
+                "{error}; moved to {} and starting empty",
+                set_aside.display()
+            );
+            0
+        }
+    }
+}
+
+type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Ipc, ipc::Bytes, ()>;
+type Publisher = iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>;
+type Notifier = iceoryx2::port::notifier::Notifier<ipc::Ipc>;
+
+/// The service's state between rounds: the store, the rate limiter, the queued requests.
+struct Replay {
+    store: ReplayStore,
+    limiter: RateLimiter,
+    metrics: ReplayMetrics,
+    rng: ChaCha8Rng,
+    pending: VecDeque<Pending>,
+    batch_buf: Vec<u8>,
+    /// The limiter is holding inserts (counted once per wait).
+    insert_waiting: bool,
+    latencies: LatencyRecorder,
+}
+
+impl Replay {
+    /// Step 1 of a round: the learner's priority updates.
+    fn apply_priorities(&mut self, sub: &Subscriber) -> Result<(), ServiceError> {
+        while let Some(sample) = ipc_try!(sub.receive(), "receiving priorities") {
+            match PriorityUpdate::decode(sample.payload()) {
+                Ok(u) => {
+                    let before = self.store.counters();
+                    self.store.update_priorities(&u.updates);
+                    let after = self.store.counters();
+                    let counted = &self.metrics.priority_updates;
+                    counted
+                        .with_label_values(&["applied"])
+                        .inc_by(after.priority_updates - before.priority_updates);
+                    counted
+                        .with_label_values(&["stale"])
+                        .inc_by(after.stale_updates - before.stale_updates);
+                }
+                Err(e) => {
+                    tracing::warn!("{e}");
+                    self.metrics.rejects.with_label_values(&["protocol"]).inc();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Step 2: sample requests join the queue.
+    fn queue_requests(&mut self, sub: &Subscriber) -> Result<(), ServiceError> {
+        while let Some(sample) = ipc_try!(sub.receive(), "receiving requests") {
+            match SampleRequest::decode(sample.payload()) {
+                Ok(request) => {
+                    let received = Instant::now();
+                    let deadline = received + Duration::from_millis(request.timeout_ms as u64);
+                    self.pending.push_back(Pending {
+                        request,
+                        received,
+                        deadline,
+                        waited: false,
+                    });
+                }
+                Err(e) => {
+                    tracing::warn!("{e}");
+                    self.metrics.rejects.with_label_values(&["protocol"]).inc();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Step 3: transitions, while the rate limiter lets inserts through (when it may hold
+    /// them: `replay.block_inserts`). Held transitions stay in iceoryx2's buffer and
+    /// back-pressure the writers.
+    fn insert_transitions(
+        &mut self,
+        sub: &Subscriber,
+        r: &opg_common::config::ReplayConfig,
+    ) -> Result<(), ServiceError> {
+        for _ in 0..DRAIN_PER_ROUND {
+            if r.block_inserts && self.limiter.can_insert() != Admission::Go {
+                if !self.insert_waiting {
+                    self.metrics
+                        .rate_limiter_waits
+                        .with_label_values(&["insert"])
+                        .inc();
+                    self.insert_waiting = true;
+                }
+                break;
+            }
+            self.insert_waiting = false;
+            let Some(sample) = ipc_try!(sub.receive(), "receiving transitions") else {
+                break;
+            };
+            let bytes = sample.payload();
+            if bytes.len() > r.max_message_bytes {
+                tracing::debug!(
+                    "rejected a {}-byte message (limit {})",
+                    bytes.len(),
+                    r.max_message_bytes
+                );
+                self.metrics
+                    .rejects
+                    .with_label_values(&[RejectReason::Oversized.label()])
+                    .inc();
+                continue;
+            }
+            match decode_meta(bytes) {
+                Ok((_, meta)) => {
+                    self.store.insert(meta, Arc::from(bytes));
+                    drop(sample);
+                    self.limiter.inserted();
+                    self.metrics.inserts.inc();
+                    if meta.sent_at_ns > 0 {
+                        let latency = now_ns().saturating_sub(meta.sent_at_ns) as f64 * 1e-9;
+                        self.metrics.insert_latency.observe(latency);
+                        self.latencies.record(latency * 1e3);
+                    }
+                }
+                Err(e) => {
+                    tracing::debug!("{e}");
+                    let reason = e.reason.label();
+                    self.metrics.rejects.with_label_values(&[reason]).inc();
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Step 4: answer what can be answered, in order; the rest waits for the limiter or its
+    /// deadline.
+    fn answer_requests(&mut self, batch_pub: &Publisher, notifier: &Notifier) {
+        let now = Instant::now();
+        let mut still_pending = VecDeque::new();
+        while let Some(mut p) = self.pending.pop_front() {
+            let n = p.request.batch_size as u64;
+            let pool = p
+                .request
+                .primitive
+                .map_or(self.store.len(), |k| self.store.len_of(k));
+            let status = match self.limiter.can_sample(n) {
+                Admission::Go if pool == 0 => Some(BatchStatus::Empty),
+                Admission::Go => None,
+                Admission::WaitForMinSize if now >= p.deadline => Some(BatchStatus::NotEnoughData),
+                Admission::WaitForRatio if now >= p.deadline => Some(BatchStatus::RateLimited),
+                _ => {
+                    if !p.waited {
+                        self.metrics
+                            .rate_limiter_waits
+                            .with_label_values(&["sample"])
+                            .inc();
+                        p.waited = true;
+                    }
+                    still_pending.push_back(p);
+                    continue;
+                }
+            };
+            self.encode_answer(&p.request, status);
+            match publish(batch_pub, &self.batch_buf) {
+                Ok(_) => {
+                    let _ = notifier.notify();
+                    self.metrics.batches.inc();
+                    self.metrics
+                        .sample_latency
+                        .observe(p.received.elapsed().as_secs_f64());
+                }
+                Err(e) => tracing::warn!("batch for sampler {} dropped: {e}", p.request.sampler_id),
+            }
+        }
+        self.pending = still_pending;
+    }
+
+    /// Encodes the answer to `request` into the batch buffer: `refusal`, or a sampled batch.
+    fn encode_answer(&mut self, request: &SampleRequest, refusal: Option<BatchStatus>) {
+        let (sampler, id) = (request.sampler_id, request.request_id);
+        match refusal {
+            Some(refusal) => encode_batch(
+                &mut self.batch_buf,
+                sampler,
+                id,
+                refusal,
+                std::iter::empty(),
+            ),
+            None => {
+                let n = request.batch_size as usize;
+                let items = self.store.sample(n, request.primitive, &mut self.rng);
+                self.limiter.sampled(items.len() as u64);
+                self.metrics.samples.inc_by(items.len() as u64);
+                encode_batch(
+                    &mut self.batch_buf,
+                    sampler,
+                    id,
+                    BatchStatus::Ok,
+                    items
+                        .iter()
+                        .map(|it| (it.key, it.probability, it.weight, &it.message[..])),
+                );
+            }
+        }
+    }
+
+    /// Step 5: the gauges.
+    fn update_gauges(&self) {
+        let (store, metrics) = (&self.store, &self.metrics);
+        metrics.items.set(store.len() as i64);
+        for (label, primitive) in [("push", Primitive::Push), ("grasp", Primitive::Grasp)] {
+            metrics
+                .items_by_primitive
+                .with_label_values(&[label])
+                .set(store.len_of(primitive) as i64);
+        }
+        metrics.stored_bytes.set(store.bytes() as i64);
+        metrics.raw_bytes.set(store.raw_bytes() as i64);
+        let evictions = store.counters().evictions;
+        if evictions > metrics.evictions.get() {
+            metrics
+                .evictions
+                .inc_by(evictions - metrics.evictions.get());
+        }
+    }
 }
 
 /// A byte-stream publisher whose slices grow as needed (from `initial_len` bytes) and whose
@@ -510,7 +626,7 @@ pub fn bounded_publisher(
     ))
 }
 
-pub use opg_common::ipc::publish;
+pub use opg_ipc::services::publish;
 
 /// Periodic snapshots: the loop captures (cheap, shared buffers), a thread writes.
 struct Snapshotter {

@@ -20,7 +20,8 @@ use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use opg_common::wire::{decode_meta, TransitionMeta};
+use opg_common::transition::TransitionMeta;
+use opg_ipc::wire::decode_meta;
 
 use crate::store::ReplayStore;
 
@@ -285,7 +286,7 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
 mod tests {
     use super::*;
     use opg_common::config::ReplayConfig;
-    use opg_common::wire::{encode_transition, fixtures};
+    use opg_ipc::wire::{encode_transition, fixtures};
 
     fn filled(n: u64) -> ReplayStore {
         let mut s = ReplayStore::new(&ReplayConfig {

@@ -7,8 +7,9 @@
 
 use std::sync::Arc;
 
+use opg_common::action::Primitive;
 use opg_common::config::{ReplayConfig, SamplerKind};
-use opg_common::wire::{PrimitiveKind, TransitionMeta};
+use opg_common::transition::TransitionMeta;
 use rand::Rng;
 
 use crate::sum_tree::SumTree;
@@ -55,10 +56,10 @@ pub struct StoreCounters {
     pub stale_updates: u64,
 }
 
-fn pool(kind: PrimitiveKind) -> usize {
+fn pool(kind: Primitive) -> usize {
     match kind {
-        PrimitiveKind::Push => 0,
-        PrimitiveKind::Grasp => 1,
+        Primitive::Push => 0,
+        Primitive::Grasp => 1,
     }
 }
 
@@ -116,7 +117,7 @@ impl ReplayStore {
     }
 
     /// Items stored of one primitive.
-    pub fn len_of(&self, kind: PrimitiveKind) -> usize {
+    pub fn len_of(&self, kind: Primitive) -> usize {
         self.count[pool(kind)].total().round() as usize
     }
 
@@ -215,7 +216,7 @@ impl ReplayStore {
     pub fn sample(
         &mut self,
         n: usize,
-        kind: Option<PrimitiveKind>,
+        kind: Option<Primitive>,
         rng: &mut impl Rng,
     ) -> Vec<SampledItem> {
         let pools: Vec<usize> = match kind {
@@ -319,13 +320,13 @@ impl ReplayStore {
 
 /// Uncompressed heightmap bytes a message stands for.
 fn raw_len_of(meta: &TransitionMeta) -> u64 {
-    opg_common::wire::Heightmaps::raw_len(meta.side) as u64 * (1 + meta.has_next_state as u64)
+    opg_common::transition::Heightmaps::raw_len(meta.side) as u64 * (1 + meta.has_next_state as u64)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use opg_common::wire::{encode_transition, fixtures};
+    use opg_ipc::wire::{encode_transition, fixtures};
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -339,7 +340,7 @@ mod tests {
         }
     }
 
-    fn item(seed: u64, kind: PrimitiveKind) -> (TransitionMeta, Arc<[u8]>) {
+    fn item(seed: u64, kind: Primitive) -> (TransitionMeta, Arc<[u8]>) {
         let mut t = fixtures::transition(16, seed, false);
         t.meta.action.primitive = kind;
         (t.meta, encode_transition(&t).unwrap().into())
@@ -350,7 +351,7 @@ mod tests {
         let mut s = ReplayStore::new(&config(3, 1 << 30));
         let keys: Vec<u64> = (0..5)
             .map(|i| {
-                let (m, b) = item(i, PrimitiveKind::Push);
+                let (m, b) = item(i, Primitive::Push);
                 s.insert(m, b)
             })
             .collect();
@@ -361,19 +362,19 @@ mod tests {
         );
         assert_eq!(s.counters().evictions, 2);
         assert!(s.get(keys[0]).is_none());
-        let raw_one = 2 * opg_common::wire::Heightmaps::raw_len(16) as u64;
+        let raw_one = 2 * opg_common::transition::Heightmaps::raw_len(16) as u64;
         assert_eq!(s.raw_bytes(), 3 * raw_one, "raw bytes follow evictions");
 
         // Same-size items; the byte capacity holds two and a half.
-        let size = item(0, PrimitiveKind::Grasp).1.len() as u64;
+        let size = item(0, Primitive::Grasp).1.len() as u64;
         let mut s = ReplayStore::new(&config(100, 2 * size + size / 2));
         for _ in 0..4 {
-            let (m, b) = item(0, PrimitiveKind::Grasp);
+            let (m, b) = item(0, Primitive::Grasp);
             s.insert(m, b);
         }
         assert_eq!(s.len(), 2, "byte capacity holds two items");
         assert_eq!(s.bytes(), 2 * size);
-        assert_eq!(s.len_of(PrimitiveKind::Grasp), 2);
+        assert_eq!(s.len_of(Primitive::Grasp), 2);
         assert_eq!(s.iter().map(|i| i.key).collect::<Vec<_>>(), vec![2, 3]);
     }
 
@@ -382,7 +383,7 @@ mod tests {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
         let keys: Vec<u64> = (0..4)
             .map(|i| {
-                let (m, b) = item(i, PrimitiveKind::Push);
+                let (m, b) = item(i, Primitive::Push);
                 s.insert(m, b)
             })
             .collect();
@@ -398,7 +399,7 @@ mod tests {
         let mut hits = [0usize; 4];
         let draws = 40_000;
         for _ in 0..draws / 8 {
-            for it in s.sample(8, Some(PrimitiveKind::Push), &mut rng) {
+            for it in s.sample(8, Some(Primitive::Push), &mut rng) {
                 hits[it.key as usize] += 1;
             }
         }
@@ -416,16 +417,16 @@ mod tests {
     fn importance_weights_follow_probabilities() {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
         let a = {
-            let (m, b) = item(0, PrimitiveKind::Push);
+            let (m, b) = item(0, Primitive::Push);
             s.insert(m, b)
         };
         let b = {
-            let (m, b) = item(1, PrimitiveKind::Push);
+            let (m, b) = item(1, Primitive::Push);
             s.insert(m, b)
         };
         s.update_priorities(&[(a, 1.0 - 1e-3), (b, 3.0 - 1e-3)]);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let batch = s.sample(64, Some(PrimitiveKind::Push), &mut rng);
+        let batch = s.sample(64, Some(Primitive::Push), &mut rng);
         for it in &batch {
             // β = 1: w ∝ 1/P; the rarer item (P = 1/4) has weight 1, the other (P = 3/4) 1/3.
             let expected = if it.key == a { 1.0 } else { 1.0 / 3.0 };
@@ -439,12 +440,12 @@ mod tests {
     fn new_items_enter_at_the_current_maximum_priority() {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
         let a = {
-            let (m, b) = item(0, PrimitiveKind::Grasp);
+            let (m, b) = item(0, Primitive::Grasp);
             s.insert(m, b)
         };
         s.update_priorities(&[(a, 5.0)]);
         let b = {
-            let (m, b) = item(1, PrimitiveKind::Grasp);
+            let (m, b) = item(1, Primitive::Grasp);
             s.insert(m, b)
         };
         assert!((s.get(b).unwrap().priority - 5.001).abs() < 1e-9);
@@ -455,15 +456,15 @@ mod tests {
         let mut s = ReplayStore::new(&config(64, 1 << 30));
         for i in 0..20 {
             let kind = if i % 3 == 0 {
-                PrimitiveKind::Grasp
+                Primitive::Grasp
             } else {
-                PrimitiveKind::Push
+                Primitive::Push
             };
             let (m, b) = item(i, kind);
             s.insert(m, b);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for kind in [PrimitiveKind::Push, PrimitiveKind::Grasp] {
+        for kind in [Primitive::Push, Primitive::Grasp] {
             for it in s.sample(16, Some(kind), &mut rng) {
                 assert_eq!(s.get(it.key).unwrap().meta.action.primitive, kind);
             }
@@ -478,7 +479,7 @@ mod tests {
         let mut s = ReplayStore::new(&config(2, 1 << 30));
         let keys: Vec<u64> = (0..3)
             .map(|i| {
-                let (m, b) = item(i, PrimitiveKind::Push);
+                let (m, b) = item(i, Primitive::Push);
                 s.insert(m, b)
             })
             .collect();
@@ -494,7 +495,7 @@ mod tests {
         let mut s = ReplayStore::new(&cfg);
         let keys: Vec<u64> = (0..4)
             .map(|i| {
-                let (m, b) = item(i, PrimitiveKind::Push);
+                let (m, b) = item(i, Primitive::Push);
                 s.insert(m, b)
             })
             .collect();
@@ -516,7 +517,7 @@ mod tests {
     fn eviction_clears_sampling_mass() {
         let mut s = ReplayStore::new(&config(2, 1 << 30));
         for i in 0..10 {
-            let (m, b) = item(i, PrimitiveKind::Push);
+            let (m, b) = item(i, Primitive::Push);
             s.insert(m, b);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(5);

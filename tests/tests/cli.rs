@@ -456,9 +456,15 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
     assert!(report["samples"].as_u64().unwrap() > 0);
     assert!(ckpt.parent().unwrap().join("examples.png").exists());
 
-    // The policy side: opg-sim renders what a policy under `method.amodal` perceives.
+    renders_what_a_policy_perceives(dir.path(), ckpt_s, data_s);
+    refuses_bad_input(data_s);
+}
+
+/// `opg-amodal render` under `method.amodal` = learned and visible, and a refused checkpoint.
+fn renders_what_a_policy_perceives(dir: &Path, ckpt_s: &str, data_s: &str) {
+    // The policy side: opg-amodal renders what a policy under `method.amodal` perceives.
     let render = |mode: &str, checkpoint: &str, out: &Path| {
-        let config = dir.path().join(format!("{mode}.toml"));
+        let config = dir.join(format!("{mode}.toml"));
         let text = format!("[method]\namodal = \"{mode}\"\namodal_checkpoint = {checkpoint:?}\n");
         std::fs::write(&config, text).unwrap();
         let args = [
@@ -474,9 +480,9 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
             "--out",
             out.to_str().unwrap(),
         ];
-        run("opg-sim", &args)
+        run("opg-amodal", &args)
     };
-    let learned = dir.path().join("learned");
+    let learned = dir.join("learned");
     let o = render("learned", ckpt_s, &learned);
     assert!(o.status.success(), "{}", stderr(&o));
     let scene = read_json(&learned.join("scene.json"));
@@ -487,7 +493,7 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
         "the prediction holds the visible mask: {perceived}"
     );
     assert!(learned.join("hm_perceived.png").exists());
-    let visible = dir.path().join("visible");
+    let visible = dir.join("visible");
     let o = render("visible", "", &visible);
     assert!(o.status.success(), "{}", stderr(&o));
     let scene = read_json(&visible.join("scene.json"));
@@ -496,14 +502,17 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
         scene["heightmap"]["visible_pixels"]
     );
     assert_eq!(scene["perceived"]["occlusion_ratio"], 0.0);
-    let o = render("learned", data_s, &dir.path().join("refused"));
+    let o = render("learned", data_s, &dir.join("refused"));
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("method.amodal_checkpoint"),
         "{}",
         stderr(&o)
     );
+}
 
+/// Bad flags and inputs of every subcommand exit 2 naming what is wrong.
+fn refuses_bad_input(data_s: &str) {
     for (args, named) in [
         (
             vec![

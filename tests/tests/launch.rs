@@ -7,8 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use opg_common::metrics::http_get;
 use opg_integration_tests::binary;
+use opg_ipc::metrics::http_get;
 use serde_json::Value;
 
 fn smoke_config(dir: &Path, tag: &str) -> PathBuf {

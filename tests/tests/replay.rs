@@ -11,9 +11,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use opg_common::config::Config;
-use opg_common::metrics::http_get;
-use opg_common::wire::{self, fixtures};
 use opg_integration_tests::binary;
+use opg_ipc::metrics::http_get;
+use opg_ipc::wire::{self, fixtures};
 use opg_replay::client::{ReplayAdder, ReplaySampler, SampleResult};
 use serde_json::Value;
 
@@ -123,7 +123,7 @@ struct ShmCleanup(opg_common::config::IpcConfig);
 
 impl Drop for ShmCleanup {
     fn drop(&mut self) {
-        opg_common::ipc::remove_namespace_files(&self.0);
+        opg_ipc::services::remove_namespace_files(&self.0);
     }
 }
 
@@ -162,7 +162,11 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
 
     let mut sampler = ReplaySampler::connect(&config, 7).unwrap();
     let batch = match sampler
-        .sample(16, Some(wire::PrimitiveKind::Grasp), Duration::from_secs(2))
+        .sample(
+            16,
+            Some(opg_common::action::Primitive::Grasp),
+            Duration::from_secs(2),
+        )
         .unwrap()
     {
         SampleResult::Batch(b) => b,
@@ -171,7 +175,10 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
     assert_eq!(batch.items.len(), 16);
     for item in &batch.items {
         let t = wire::decode_transition(&item.message).unwrap();
-        assert_eq!(t.meta.action.primitive, wire::PrimitiveKind::Grasp);
+        assert_eq!(
+            t.meta.action.primitive,
+            opg_common::action::Primitive::Grasp
+        );
         assert!(t.meta.sent_at_ns > 0, "the adder stamps the publish time");
         assert!(item.weight > 0.0 && item.weight <= 1.0);
     }
@@ -206,10 +213,9 @@ fn sampling_waits_for_the_minimum_size() {
         replay.metric("opg_replay_rejects_total{reason=\"oversized\"}") == 1.0
     });
     match sampler.sample(4, None, Duration::from_millis(300)).unwrap() {
-        SampleResult::NotReady(status) => assert_eq!(
-            status,
-            opg_common::replay_protocol::BatchStatus::NotEnoughData
-        ),
+        SampleResult::NotReady(status) => {
+            assert_eq!(status, opg_ipc::replay_protocol::BatchStatus::NotEnoughData)
+        }
         other => panic!("{other:?}"),
     }
     for i in 3..8 {
@@ -265,7 +271,7 @@ fn sigkill_under_load_then_restart_restores_the_snapshot_and_writers_reconnect()
         u64::from_le_bytes(std::fs::read(&snapshot).unwrap()[8..16].try_into().unwrap());
     replay.sigkill();
     assert!(
-        opg_common::ipc::dead_nodes(&config.ipc).unwrap() >= 1,
+        opg_ipc::services::dead_nodes(&config.ipc).unwrap() >= 1,
         "the killed service left a dead node"
     );
     let before_restart = delivered.load(Ordering::Relaxed);
@@ -283,7 +289,7 @@ fn sigkill_under_load_then_restart_restores_the_snapshot_and_writers_reconnect()
         replay.ready
     );
     assert_eq!(
-        opg_common::ipc::dead_nodes(&config.ipc).unwrap(),
+        opg_ipc::services::dead_nodes(&config.ipc).unwrap(),
         0,
         "stale resources were cleaned"
     );
@@ -393,9 +399,10 @@ impl Drop for Learner {
 
 #[test]
 fn learner_trains_from_replay_broadcasts_weights_and_resumes() {
-    use opg_common::learner_protocol::{ActionReport, Stage};
-    use opg_common::wire::PrimitiveKind;
-    use opg_policy::broadcast::{ActionReporter, PolicyListener};
+    use opg_common::action::Primitive;
+    use opg_common::schedule::Stage;
+    use opg_ipc::broadcast::{ActionReporter, PolicyListener};
+    use opg_ipc::learner_protocol::ActionReport;
 
     let dir = tempfile::tempdir().unwrap();
     let (config, path) = isolated_config(
@@ -421,9 +428,9 @@ fn learner_trains_from_replay_broadcasts_weights_and_resumes() {
                 incarnation: 77,
                 sequence,
                 primitive: if push {
-                    PrimitiveKind::Push
+                    Primitive::Push
                 } else {
-                    PrimitiveKind::Grasp
+                    Primitive::Grasp
                 },
                 next_best_grasp_q: if push { 0.8 } else { 0.1 },
             })

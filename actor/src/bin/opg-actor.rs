@@ -1,10 +1,12 @@
 //! `opg-actor`: one actor process — episodes in the simulator with the learner's policy,
 //! transitions to replay. Prints a JSON line when ready and a JSON summary at the end.
+//! `opg-actor export-wire` writes real transitions in the wire format instead.
 
 use std::io::Write;
 
 use clap::Parser;
-use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
+use opg_common::cli::{init_tracing, ConfigArgs};
+use opg_ipc::shutdown::shutdown_on_signals;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -12,9 +14,12 @@ use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
     version,
     about = "OPG actor: simulates, acts, streams transitions"
 )]
+#[command(args_conflicts_with_subcommands = true)]
 struct Cli {
     #[command(flatten)]
     config: ConfigArgs,
+    #[command(subcommand)]
+    command: Option<Command>,
     /// This actor's id, distinct within a run.
     #[arg(long, default_value_t = 0)]
     actor_id: u32,
@@ -29,10 +34,27 @@ struct Cli {
     run_dir: Option<std::path::PathBuf>,
 }
 
+#[derive(Debug, clap::Subcommand)]
+enum Command {
+    /// Write real-simulator transitions in the wire format (length-prefixed), for replay
+    /// benchmarks and tests that must not link the simulator.
+    ExportWire(opg_actor::export_wire::ExportArgs),
+}
+
 fn main() {
     let cli = Cli::parse();
     init_tracing();
     let config = cli.config.load_or_exit("opg-actor");
+    if let Some(Command::ExportWire(args)) = &cli.command {
+        match opg_actor::export_wire::export_wire(&config, args) {
+            Ok(n) => println!("{n} transitions written to {}", args.out.display()),
+            Err(e) => {
+                eprintln!("opg-actor export-wire: {e:#}");
+                std::process::exit(1);
+            }
+        }
+        return;
+    }
     let shutdown = shutdown_on_signals();
     if cli.evaluator {
         let run_dir = cli.run_dir.expect("clap requires it");

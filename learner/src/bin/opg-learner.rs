@@ -4,7 +4,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
-use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
+use opg_common::cli::{init_tracing, ConfigArgs};
+use opg_ipc::shutdown::shutdown_on_signals;
 
 #[derive(Debug, Parser)]
 #[command(

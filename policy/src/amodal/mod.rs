@@ -1,4 +1,4 @@
-//! The amodal segmentation module's network side (DESIGN §6), defined here beside the
+//! The amodal segmentation module's network side (ARCHITECTURE §6), defined here beside the
 //! Q-networks so that the actors (inference) and `opg-amodal` (training) share one
 //! definition: the window a target is seen through, and the completion network.
 

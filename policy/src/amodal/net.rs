@@ -1,4 +1,4 @@
-//! The amodal completion network (DESIGN §6): target-conditioned, it reads the window around
+//! The amodal completion network (ARCHITECTURE §6): target-conditioned, it reads the window around
 //! the target's visible part — RGB, relative depth and the visible mask ([`super::window`]) —
 //! and outputs amodal-mask logits on the same grid. A small U-Net: three 2× poolings with a
 //! skip at each scale, two 3 × 3 convolutions with batch norm per stage. Loss: binary

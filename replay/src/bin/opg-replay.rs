@@ -4,7 +4,8 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
-use opg_common::cli::{init_tracing, shutdown_on_signals, ConfigArgs};
+use opg_common::cli::{init_tracing, ConfigArgs};
+use opg_ipc::shutdown::shutdown_on_signals;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -38,7 +39,7 @@ enum Command {
         /// Total insert rate of the two writers, per second; 0 publishes as fast as they can.
         #[arg(long, default_value_t = 1000.0)]
         insert_rate: f64,
-        /// Publish these real transitions (`opg-sim export-wire --out FILE`) instead of synthetic.
+        /// Publish these real transitions (`opg-actor export-wire --out FILE`) instead of synthetic.
         #[arg(long)]
         messages: Option<PathBuf>,
     },
@@ -131,7 +132,7 @@ fn bench(config: &opg_common::Config, plan: opg_replay::bench::BenchPlan) -> any
         opg_replay::bench::load_messages(m)?; // a bad file fails here, before any process starts
     }
     let report = opg_replay::bench::run(&path, &dir.path().join("run"), &plan);
-    opg_common::ipc::remove_namespace_files(&c.ipc);
+    opg_ipc::services::remove_namespace_files(&c.ipc);
     let report = report?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())

@@ -1,0 +1,110 @@
+//! The actor processes: episodes, exploration, teachers, pacing, device.
+
+use serde::{Deserialize, Serialize};
+
+use super::{valid_device, Validator};
+
+/// The actor processes: episodes and their process settings (ARCHITECTURE §2, §5).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActorConfig {
+    /// "cpu", "auto", "cuda" or "cuda:N" for inference. Default "cpu" (the learner gets the GPU).
+    pub device: String,
+    /// libtorch intra-op threads per actor; 0: libtorch's default. Default 1 (several actors
+    /// and a learner share the cores).
+    pub threads: usize,
+    /// A target attempt fails after this many actions without grasping it.
+    pub attempt_max_actions: u32,
+    /// A scene is replaced after this many failed attempts (or once every candidate is
+    /// retrieved or lost).
+    pub scene_max_failed_attempts: u32,
+    /// How long an actor waits for the learner's first weights before it gives up, s.
+    pub wait_for_learner_s: u64,
+    /// How long a transition may wait for replay before the actor gives up, s.
+    pub replay_timeout_s: u64,
+    /// Wait while the run's actions are ahead of the learner at `replay.samples_per_insert`
+    /// (beyond `replay.error_buffer`): the ratio kept fairly from the actors' side.
+    pub pace_to_learner: bool,
+    /// Training only: the probability that a grasp goes to a uniformly drawn cell of the
+    /// target's amodal mask at a uniformly drawn rotation instead of the grasp head's argmax.
+    /// The paper explores only the action type; argmax grasps alone rarely touch a target
+    /// that covers 1–2 % of the workspace, so the grasp head would never see the reward it
+    /// must learn.
+    pub grasp_exploration: f32,
+    /// Who may act instead of the policy in a share of training episodes (`teacher_share`):
+    /// `none`, `planner` (the privileged search on cloned simulators, `[planner]`) or
+    /// `heuristic` (the scripted baseline). Their transitions carry the teacher on the wire
+    /// (a demonstration) so the learner can treat them apart.
+    pub teacher: TeacherChoice,
+    /// The share of training episodes (target attempts) the teacher plays, drawn per episode.
+    pub teacher_share: f32,
+    /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
+    pub metrics_addr: String,
+}
+
+/// A training actor's teacher (`actor.teacher`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum TeacherChoice {
+    /// No teacher: the policy plays every episode.
+    #[default]
+    None,
+    /// The privileged planner.
+    Planner,
+    /// The scripted heuristic.
+    Heuristic,
+}
+
+impl Default for ActorConfig {
+    fn default() -> Self {
+        Self {
+            device: "cpu".into(),
+            threads: 1,
+            attempt_max_actions: 10,
+            scene_max_failed_attempts: 2,
+            wait_for_learner_s: 300,
+            replay_timeout_s: 60,
+            pace_to_learner: true,
+            grasp_exploration: 0.3,
+            teacher: TeacherChoice::None,
+            teacher_share: 0.0,
+            metrics_addr: "127.0.0.1:0".into(),
+        }
+    }
+}
+
+impl ActorConfig {
+    /// Checks this section's rules that serde cannot express, each broken one into `v`.
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        let a = self;
+        if !valid_device(&a.device) {
+            v.fail("actor.device", "must be auto, cpu, cuda or cuda:N");
+        }
+        if a.threads > 1024 {
+            v.fail("actor.threads", "must be in 0..=1024");
+        }
+        if a.attempt_max_actions == 0 {
+            v.fail("actor.attempt_max_actions", "must be at least 1");
+        }
+        if a.scene_max_failed_attempts == 0 {
+            v.fail("actor.scene_max_failed_attempts", "must be at least 1");
+        }
+        if !(0.0..=1.0).contains(&a.grasp_exploration) {
+            v.fail("actor.grasp_exploration", "must be a probability in [0, 1]");
+        }
+        if !(a.teacher_share.is_finite() && (0.0..=1.0).contains(&a.teacher_share)) {
+            v.fail("actor.teacher_share", "must be a number in [0, 1]");
+        } else if a.teacher_share > 0.0 && a.teacher == TeacherChoice::None {
+            v.fail(
+                "actor.teacher_share",
+                "is above 0 but actor.teacher is \"none\": name the teacher (planner or heuristic)",
+            );
+        }
+        if a.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
+            v.fail(
+                "actor.metrics_addr",
+                "must be an IP address and port, e.g. 127.0.0.1:9102",
+            );
+        }
+    }
+}

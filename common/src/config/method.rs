@@ -1,0 +1,169 @@
+//! The method's constants (ARCHITECTURE §5, paper §III): discounts, T_g, rewards, the
+//! coordinator's features and rule, the target mask the policy perceives.
+
+use serde::{Deserialize, Serialize};
+
+use super::Validator;
+
+/// The constants of OPG-Policy. The paper fixes γ, β, the reward values and the 0.1 occlusion
+/// drop; the initial T_g, the strip width and the occupancy height are this platform's choices.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MethodConfig {
+    /// Discount γ of the TD target. Paper: 0.5.
+    pub gamma: f32,
+    /// Discount of a grasp's TD target (a push's uses `gamma`). The paper's is γ = 0.5 for
+    /// both. Default 0: a grasp is valued by its own outcome. With γ = 0.5 a failed grasp
+    /// inside the mask leaves the scene as it was, and its target 0.25 + γ·V(s′) — V(s′) the
+    /// best push, ≈ 1.5, since a push earns 1 whenever the next best grasp Q beats its own
+    /// running mean T_g — equals a successful grasp's 1: the grasp head could not tell success
+    /// from failure (measured: T_g 1.2–1.5, argmax grasps retrieving one time in four, and a
+    /// greedy policy repeating a failed grasp on unoccluded targets).
+    pub grasp_gamma: f32,
+    /// Smoothing β of the adaptive push threshold: T_g ← β·T_g + (1 − β)·Q_g. Paper: 0.95.
+    pub t_g_beta: f32,
+    /// T_g before the first push (the paper leaves it open).
+    pub t_g_initial: f32,
+    /// Grasp reward when the target is grasped. Paper: 1.
+    pub reward_grasp_target: f32,
+    /// Grasp reward when the grasp point lies inside the target's amodal mask. Paper: 0.25.
+    pub reward_grasp_inside_amodal: f32,
+    /// Push reward when the next best grasp Q exceeds T_g. Paper: 1.
+    pub reward_push_enables_grasp: f32,
+    /// Push reward when the occlusion ratio fell by at least `occlusion_drop`. Paper: 0.5.
+    pub reward_push_reveals: f32,
+    /// Occlusion drop that earns `reward_push_reveals`. Paper: 0.1.
+    pub occlusion_drop: f32,
+    /// Width of the strip m_b around the amodal mask, heightmap cells. ARCHITECTURE §5: 10.
+    pub boundary_strip_px: usize,
+    /// A strip cell higher than this above the table is occupied by another object, m.
+    pub occupied_height_m: f32,
+    /// The best grasp — the argmax an actor executes, the next state's best grasp Q that the
+    /// push reward, T_g and the TD target read — is taken over the cells of the target's
+    /// amodal mask only (when the mask has any). Not the paper's, which takes it over the whole
+    /// map and teaches the location with the 0.25 inside-the-mask reward. Default true:
+    /// measured over a one-hour run, 51 % of the argmax grasps landed outside the mask or on
+    /// another block, and a greedy policy that grasps elsewhere cannot retrieve the target.
+    pub grasp_inside_mask: bool,
+    /// How the coordinator stage picks push or grasp once the coordinator is ready (before,
+    /// and in the ε-greedy stage, it is always "best grasp Q > T_g"). Paper: `coordinator`.
+    /// Default `coordinator_or_t_g`: the coordinator models only whether a grasp now succeeds,
+    /// and where it says push its pushes rarely make a grasp succeed within the protocol's
+    /// five actions. Measured on a one-hour run's last checkpoint, 100 random-15 trials on the
+    /// curve's seeds / held-out seeds: coordinator 46 / 37 %, T_g rule 58 / 56 %, either
+    /// 61 / 59 %, coordinator at probability 0.3 60 / 50 %; under the coordinator alone 29 of
+    /// 100 trials pushed five times and never grasped.
+    pub action_type: ActionTypeRule,
+    /// The coordinator says grasp when its success probability exceeds this. Paper: 0.5.
+    pub coordinator_grasp_probability: f32,
+    /// Where the target mask the policy perceives comes from: the A heightmap plane the DQNs
+    /// read, the coordinator's occlusion and strip features, the cells `grasp_inside_mask`
+    /// and `actor.grasp_exploration` keep. Rewards never read it: they are the simulator's,
+    /// from its exact masks, in every mode.
+    pub amodal: AmodalMode,
+    /// The `opg-amodal train` checkpoint `amodal = "learned"` loads; a path relative to the
+    /// working directory (opg-launch saves it absolute in the run's config). Ignored by the
+    /// other modes.
+    pub amodal_checkpoint: String,
+}
+
+/// The source of the target mask the policy perceives (`method.amodal`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AmodalMode {
+    /// The simulator's exact amodal mask (the target rendered alone).
+    Oracle,
+    /// The amodal module's prediction from the camera frame and the visible mask
+    /// (`method.amodal_checkpoint`), projected onto the heightmap.
+    Learned,
+    /// The visible mask alone, as if there were no amodal module (the paper's ablation); the
+    /// coordinator's occlusion feature reads 0, since nothing hidden is known.
+    Visible,
+}
+
+/// The coordinator stage's action-type decision (`method.action_type`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ActionTypeRule {
+    /// The paper's: grasp when the coordinator's probability exceeds
+    /// `coordinator_grasp_probability`.
+    Coordinator,
+    /// Grasp when the best grasp Q exceeds T_g; the coordinator is trained but not asked.
+    TG,
+    /// Grasp when either says grasp: the coordinator can add grasps the T_g rule would push
+    /// through, never take one away.
+    CoordinatorOrTG,
+    /// No coordinator and no T_g: the head whose best Q is higher (grasp on a tie), in every
+    /// stage once ε is spent. The "without coordinator" ablation (`opg-eval --policy
+    /// opg-no-coordinator`); see `actor/src/decide.rs` for why it pushes under the paper's
+    /// rewards.
+    HigherQ,
+}
+
+impl Default for MethodConfig {
+    fn default() -> Self {
+        Self {
+            gamma: 0.5,
+            grasp_gamma: 0.0,
+            t_g_beta: 0.95,
+            t_g_initial: 0.5,
+            reward_grasp_target: 1.0,
+            reward_grasp_inside_amodal: 0.25,
+            reward_push_enables_grasp: 1.0,
+            reward_push_reveals: 0.5,
+            occlusion_drop: 0.1,
+            boundary_strip_px: 10,
+            occupied_height_m: 0.005,
+            grasp_inside_mask: true,
+            action_type: ActionTypeRule::CoordinatorOrTG,
+            coordinator_grasp_probability: 0.5,
+            amodal: AmodalMode::Oracle,
+            amodal_checkpoint: String::new(),
+        }
+    }
+}
+
+impl MethodConfig {
+    /// Checks this section's rules that serde cannot express, each broken one into `v`.
+    pub(crate) fn validate(&self, v: &mut Validator) {
+        let m = self;
+        for (name, value) in [
+            ("method.gamma", m.gamma),
+            ("method.grasp_gamma", m.grasp_gamma),
+            ("method.t_g_beta", m.t_g_beta),
+        ] {
+            if !(value.is_finite() && (0.0..1.0).contains(&value)) {
+                v.fail(name, "must be in [0, 1)");
+            }
+        }
+        if !(m.coordinator_grasp_probability > 0.0 && m.coordinator_grasp_probability < 1.0) {
+            v.fail("method.coordinator_grasp_probability", "must be in (0, 1)");
+        }
+        if m.amodal == AmodalMode::Learned && m.amodal_checkpoint.trim().is_empty() {
+            v.fail(
+                "method.amodal_checkpoint",
+                "must name an opg-amodal checkpoint when method.amodal = \"learned\"",
+            );
+        }
+        for (name, value) in [
+            ("method.t_g_initial", m.t_g_initial),
+            ("method.reward_grasp_target", m.reward_grasp_target),
+            (
+                "method.reward_grasp_inside_amodal",
+                m.reward_grasp_inside_amodal,
+            ),
+            (
+                "method.reward_push_enables_grasp",
+                m.reward_push_enables_grasp,
+            ),
+            ("method.reward_push_reveals", m.reward_push_reveals),
+            ("method.occlusion_drop", m.occlusion_drop),
+            ("method.occupied_height_m", m.occupied_height_m),
+        ] {
+            v.non_negative(name, value);
+        }
+        if m.boundary_strip_px == 0 || m.boundary_strip_px > 64 {
+            v.fail("method.boundary_strip_px", "must be in 1..=64");
+        }
+    }
+}

@@ -1,0 +1,308 @@
+//! The learner's broadcasts over iceoryx2 and the actors' action reports (ARCHITECTURE §2):
+//! - [`Broadcaster`] (learner): weights and control out; the services keep the latest sample
+//!   as history, so an actor that starts late has both as soon as it connects;
+//! - [`PolicyListener`] (actor): the newest weights and control, between actions;
+//! - [`ActionReporter`] (actor) and [`ActionReportReceiver`] (learner): one report per action.
+//!
+//! Weights and control are "latest value" streams: a slow subscriber loses old versions
+//! (safe overflow), never the newest. Action reports also overflow safely: a learner that is
+//! down must not stall the actors, and counts survive a lost report because each carries the
+//! actor's running sequence number.
+
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+
+use crate::learner_protocol::{ActionReport, ControlRecord, WeightsMessage};
+use crate::replay_protocol::ProtocolError;
+use crate::services::{self as ipc, publish, Bytes, Ipc, IpcError, ServiceNames, StreamQos};
+use opg_common::config::Config;
+
+/// Why a broadcast or a report could not be sent or read.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum BroadcastError {
+    /// The iceoryx2 transport failed.
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    /// A message is malformed.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+}
+
+type Publisher = iceoryx2::port::publisher::Publisher<Ipc, Bytes, ()>;
+type Subscriber = iceoryx2::port::subscriber::Subscriber<Ipc, Bytes, ()>;
+
+fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> IpcError + '_ {
+    move |e| IpcError {
+        what: what.to_string(),
+        detail: format!("{e:?}"),
+    }
+}
+
+macro_rules! ipc_try {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| ipc_err($what)(&e))?
+    };
+}
+
+/// Subscribers the weights and control streams allow: every actor plus evaluators and tools.
+fn subscribers(config: &Config) -> usize {
+    config.replay.max_publishers + 4
+}
+
+/// QoS of the weights and control streams: latest value kept for late subscribers.
+pub fn latest_value_qos(config: &Config) -> StreamQos {
+    StreamQos {
+        // A restarted learner may overlap its predecessor for a moment.
+        max_publishers: 2,
+        max_subscribers: subscribers(config),
+        buffer: 1,
+        safe_overflow: true,
+        history: 1,
+    }
+}
+
+/// QoS of the action-report stream.
+pub fn action_qos(config: &Config) -> StreamQos {
+    StreamQos {
+        max_publishers: config.replay.max_publishers + 2,
+        max_subscribers: 2,
+        buffer: 4096,
+        safe_overflow: true,
+        history: 0,
+    }
+}
+
+/// The learner's side: publishes weights and control.
+pub struct Broadcaster {
+    _node: Node<Ipc>,
+    weights: Publisher,
+    control: Publisher,
+}
+
+impl std::fmt::Debug for Broadcaster {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Broadcaster").finish_non_exhaustive()
+    }
+}
+
+impl Broadcaster {
+    /// Opens the weights and control services; `weights_bytes` sizes the first allocation
+    /// (larger messages later still go out: the allocation grows).
+    pub fn connect(config: &Config, weights_bytes: usize) -> Result<Self, BroadcastError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, "opg-learner-broadcast")?;
+        let qos = latest_value_qos(config);
+        let weights_stream = ipc::open_stream(&node, &names.weights, qos)?;
+        let weights = ipc_try!(
+            weights_stream
+                .publisher_builder()
+                .initial_max_slice_len(weights_bytes.max(64))
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create(),
+            "weights publisher"
+        );
+        let control_stream = ipc::open_stream(&node, &names.control, qos)?;
+        let control = ipc_try!(
+            control_stream
+                .publisher_builder()
+                .initial_max_slice_len(256)
+                .create(),
+            "control publisher"
+        );
+        Ok(Broadcaster {
+            _node: node,
+            weights,
+            control,
+        })
+    }
+
+    /// Publishes weights; returns how many subscribers got them now.
+    pub fn publish_weights(&self, message: &WeightsMessage<'_>) -> Result<usize, BroadcastError> {
+        let len = message.encoded_len();
+        let sample = ipc_try!(
+            self.weights.loan_slice_uninit(len),
+            "loaning a weights sample"
+        );
+        let sample = sample.write_from_fn(|_| 0u8);
+        let mut sample = sample;
+        message.encode_into(sample.payload_mut());
+        Ok(ipc_try!(sample.send(), "sending weights"))
+    }
+
+    /// Publishes a control record.
+    pub fn publish_control(&self, record: &ControlRecord) -> Result<usize, BroadcastError> {
+        Ok(publish(&self.control, &record.encode())?)
+    }
+
+    /// Hands the kept latest samples to subscribers that connected since the last call (iceoryx2
+    /// delivers history when the publisher updates its connections); call it regularly.
+    pub fn update_connections(&self) {
+        let _ = self.weights.update_connections();
+        let _ = self.control.update_connections();
+    }
+}
+
+/// Weights as received: header fields and the parameter bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReceivedWeights {
+    /// Broadcast version.
+    pub version: u64,
+    /// Learner updates behind them.
+    pub updates: u64,
+    /// Global iteration when sent.
+    pub global_iteration: u64,
+    /// safetensors bytes (load with [`crate::Policy::load_safetensors`]).
+    pub safetensors: Vec<u8>,
+}
+
+/// The actors' side: the newest weights and control record.
+pub struct PolicyListener {
+    _node: Node<Ipc>,
+    weights: Subscriber,
+    control: Subscriber,
+}
+
+impl std::fmt::Debug for PolicyListener {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("PolicyListener").finish_non_exhaustive()
+    }
+}
+
+impl PolicyListener {
+    /// Subscribes to the weights and control services; `name` names the node.
+    pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, name)?;
+        let qos = latest_value_qos(config);
+        let weights = ipc_try!(
+            ipc::open_stream(&node, &names.weights, qos)?
+                .subscriber_builder()
+                .create(),
+            "weights subscriber"
+        );
+        let control = ipc_try!(
+            ipc::open_stream(&node, &names.control, qos)?
+                .subscriber_builder()
+                .create(),
+            "control subscriber"
+        );
+        Ok(PolicyListener {
+            _node: node,
+            weights,
+            control,
+        })
+    }
+
+    /// The newest weights that arrived since the last call, if any. A malformed message is an
+    /// error (the caller keeps its current weights).
+    pub fn latest_weights(&mut self) -> Result<Option<ReceivedWeights>, BroadcastError> {
+        let mut newest = None;
+        while let Some(sample) = ipc_try!(self.weights.receive(), "receiving weights") {
+            let m = WeightsMessage::decode(sample.payload())?;
+            newest = Some(ReceivedWeights {
+                version: m.version,
+                updates: m.updates,
+                global_iteration: m.global_iteration,
+                safetensors: m.safetensors.to_vec(),
+            });
+        }
+        Ok(newest)
+    }
+
+    /// The newest control record that arrived since the last call, if any.
+    pub fn latest_control(&mut self) -> Result<Option<ControlRecord>, BroadcastError> {
+        let mut newest = None;
+        while let Some(sample) = ipc_try!(self.control.receive(), "receiving control") {
+            newest = Some(ControlRecord::decode(sample.payload())?);
+        }
+        Ok(newest)
+    }
+}
+
+/// An actor's report channel.
+pub struct ActionReporter {
+    _node: Node<Ipc>,
+    publisher: Publisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+}
+
+impl std::fmt::Debug for ActionReporter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ActionReporter").finish_non_exhaustive()
+    }
+}
+
+impl ActionReporter {
+    /// Opens the action-report service.
+    pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, name)?;
+        let publisher = ipc_try!(
+            ipc::open_stream(&node, &names.actions, action_qos(config))?
+                .publisher_builder()
+                .initial_max_slice_len(64)
+                .create(),
+            "action-report publisher"
+        );
+        let notifier = ipc_try!(
+            ipc::open_event(&node, &names.actions_ready)?
+                .notifier_builder()
+                .create(),
+            "action-report notifier"
+        );
+        Ok(ActionReporter {
+            _node: node,
+            publisher,
+            notifier,
+        })
+    }
+
+    /// Sends one report; returns how many learners got it (0 while none runs).
+    pub fn report(&self, report: &ActionReport) -> Result<usize, BroadcastError> {
+        let _ = self.publisher.update_connections();
+        let n = publish(&self.publisher, &report.encode())?;
+        let _ = self.notifier.notify();
+        Ok(n)
+    }
+}
+
+/// The learner's side of the action reports.
+pub struct ActionReportReceiver {
+    _node: Node<Ipc>,
+    subscriber: Subscriber,
+}
+
+impl std::fmt::Debug for ActionReportReceiver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ActionReportReceiver")
+            .finish_non_exhaustive()
+    }
+}
+
+impl ActionReportReceiver {
+    /// Subscribes to the action reports.
+    pub fn connect(config: &Config) -> Result<Self, BroadcastError> {
+        let names = ServiceNames::new(&config.ipc.namespace);
+        let node = ipc::node(&config.ipc, "opg-learner-actions")?;
+        let subscriber = ipc_try!(
+            ipc::open_stream(&node, &names.actions, action_qos(config))?
+                .subscriber_builder()
+                .create(),
+            "action-report subscriber"
+        );
+        Ok(ActionReportReceiver {
+            _node: node,
+            subscriber,
+        })
+    }
+
+    /// Every report waiting, in arrival order; malformed ones come as errors in place.
+    pub fn drain(&mut self) -> Result<Vec<Result<ActionReport, ProtocolError>>, BroadcastError> {
+        let mut out = Vec::new();
+        while let Some(sample) = ipc_try!(self.subscriber.receive(), "receiving action reports") {
+            out.push(ActionReport::decode(sample.payload()));
+        }
+        Ok(out)
+    }
+}

@@ -1,0 +1,216 @@
+//! The checkpoint format, and reading one: what a run leaves on disk for evaluation, for
+//! resuming and for reading back its weights. Writing and restoring the optimiser belong to the
+//! learner (`opg_learner::checkpoint`); reading the weights back is here, beside the networks,
+//! so evaluation loads a checkpoint without linking the learner.
+//!
+//! ```text
+//! <run>/checkpoints/ckpt-0000000500/policy.safetensors     DQN + coordinator (strict load)
+//!                                  /optimizer.safetensors  momentum / Adam moments
+//!                                  /target.safetensors     target network (when configured)
+//!                                  /state.json             counters, T_g, cursors, sizes + CRCs
+//! <run>/checkpoints/latest                                 name of the newest complete one
+//! ```
+//!
+//! Every file's size and CRC-32 are checked against `state.json` before it is parsed, so
+//! truncation is named as such.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use opg_common::config::OptimizerKind;
+use serde::{Deserialize, Serialize};
+
+use crate::policy::Architecture;
+
+/// Where one actor's action reports stand, as the learner counted them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ActorCursor {
+    /// Its current process start.
+    pub incarnation: u64,
+    /// The last sequence number counted.
+    pub sequence: u64,
+}
+
+/// Layout version of `state.json`.
+pub const CHECKPOINT_FORMAT: u32 = 1;
+pub const POLICY_FILE: &str = "policy.safetensors";
+pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
+pub const TARGET_FILE: &str = "target.safetensors";
+pub const STATE_FILE: &str = "state.json";
+pub const LATEST_FILE: &str = "latest";
+/// Largest `state.json` read.
+pub const MAX_STATE_BYTES: u64 = 16 << 20;
+
+/// Why a checkpoint could not be written or read.
+#[derive(Debug, thiserror::Error)]
+#[error("checkpoint {path}: {detail}")]
+pub struct CheckpointError {
+    /// The file or folder concerned.
+    pub path: String,
+    /// What went wrong.
+    pub detail: String,
+}
+
+/// A [`CheckpointError`] about `path`.
+pub fn err(path: &Path, detail: impl Into<String>) -> CheckpointError {
+    CheckpointError {
+        path: path.display().to_string(),
+        detail: detail.into(),
+    }
+}
+
+/// Size and checksum of one file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FileRecord {
+    /// Bytes.
+    pub bytes: u64,
+    /// CRC-32.
+    pub crc32: u32,
+}
+
+/// `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CheckpointState {
+    /// [`CHECKPOINT_FORMAT`].
+    pub format: u32,
+    /// Updates done.
+    pub updates: u64,
+    /// Actions by all actors.
+    pub global_iteration: u64,
+    /// Last weights version broadcast.
+    pub weights_version: u64,
+    /// Successful grasps the coordinator has trained on.
+    #[serde(default)]
+    pub coordinator_positives: u64,
+    /// Grasps the coordinator has trained on.
+    #[serde(default)]
+    pub coordinator_examples: u64,
+    /// T_g.
+    pub t_g: f32,
+    /// Per-actor report cursors.
+    pub actors: BTreeMap<u32, ActorCursor>,
+    /// Optimiser of the Q-networks.
+    pub optimizer: OptimizerKind,
+    /// Steps of the Q-network optimiser.
+    pub dqn_optimizer_steps: u64,
+    /// Steps of the coordinator optimiser.
+    pub coordinator_optimizer_steps: u64,
+    /// The run seed. libtorch's generator draws only at initialisation, which the saved
+    /// weights replace; on resume it is reseeded from this and `updates`.
+    pub seed: u64,
+    /// The networks the files are for.
+    pub architecture: Architecture,
+    /// The files beside this one.
+    pub files: BTreeMap<String, FileRecord>,
+}
+
+/// Writes `bytes` to `path` and syncs it; returns its size and CRC-32.
+pub fn write_synced(path: &Path, bytes: &[u8]) -> Result<FileRecord, CheckpointError> {
+    let mut f = std::fs::File::create(path).map_err(|e| err(path, e.to_string()))?;
+    f.write_all(bytes).map_err(|e| err(path, e.to_string()))?;
+    f.sync_all().map_err(|e| err(path, e.to_string()))?;
+    Ok(FileRecord {
+        bytes: bytes.len() as u64,
+        crc32: crc32fast::hash(bytes),
+    })
+}
+
+/// Syncs a folder (so a rename into it is durable); best effort.
+pub fn sync_dir(dir: &Path) {
+    if let Ok(d) = std::fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+}
+
+/// Where a run's checkpoints live.
+pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
+    run_dir.join("checkpoints")
+}
+/// The checkpoint folder `path` designates: a run directory, its `checkpoints/`, or one
+/// `ckpt-*` folder.
+pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
+    if path.join(STATE_FILE).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    for root in [checkpoints_dir(path), path.to_path_buf()] {
+        let latest = root.join(LATEST_FILE);
+        if latest.is_file() {
+            let name = std::fs::read_to_string(&latest).map_err(|e| err(&latest, e.to_string()))?;
+            let name = name.trim();
+            if name.is_empty() || name.contains('/') || name.len() > 64 {
+                return Err(err(
+                    &latest,
+                    format!("does not name a checkpoint: {name:?}"),
+                ));
+            }
+            return Ok(root.join(name));
+        }
+    }
+    Err(err(
+        path,
+        "no checkpoint here (expected a run directory, its checkpoints/ folder or a ckpt-* folder)",
+    ))
+}
+
+/// Reads `name` in `dir`, checked against the size and CRC-32 recorded for it.
+pub fn read_checked(
+    dir: &Path,
+    name: &str,
+    record: &FileRecord,
+) -> Result<Vec<u8>, CheckpointError> {
+    let path = dir.join(name);
+    let bytes = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
+    if bytes.len() as u64 != record.bytes {
+        return Err(err(
+            &path,
+            format!(
+                "{} bytes, state.json records {} (truncated or replaced)",
+                bytes.len(),
+                record.bytes
+            ),
+        ));
+    }
+    if crc32fast::hash(&bytes) != record.crc32 {
+        return Err(err(&path, "checksum does not match state.json (corrupted)"));
+    }
+    Ok(bytes)
+}
+
+/// The policy weights (`policy.safetensors`) of the checkpoint in `dir` whose state is
+/// `state`, checked against the size and CRC-32 it records: what evaluation loads.
+pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, CheckpointError> {
+    let record = state
+        .files
+        .get(POLICY_FILE)
+        .ok_or_else(|| err(&dir.join(STATE_FILE), format!("lists no {POLICY_FILE}")))?;
+    read_checked(dir, POLICY_FILE, record)
+}
+
+/// Reads `state.json` of a checkpoint folder.
+pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
+    let path = dir.join(STATE_FILE);
+    let len = std::fs::metadata(&path)
+        .map_err(|e| err(&path, e.to_string()))?
+        .len();
+    if len > MAX_STATE_BYTES {
+        return Err(err(
+            &path,
+            format!("{len} bytes is more than {MAX_STATE_BYTES}"),
+        ));
+    }
+    let text = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
+    let state: CheckpointState =
+        serde_json::from_slice(&text).map_err(|e| err(&path, format!("unreadable: {e}")))?;
+    if state.format != CHECKPOINT_FORMAT {
+        return Err(err(
+            &path,
+            format!(
+                "format {}, this build reads {CHECKPOINT_FORMAT}",
+                state.format
+            ),
+        ));
+    }
+    Ok(state)
+}
