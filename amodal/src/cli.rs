@@ -11,10 +11,10 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
+use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::cli::EXIT_BAD_INPUT;
 
 use opg_play::target_mask::MaskSource;
 
@@ -25,21 +25,15 @@ use crate::train::TrainOptions;
 use opg_policy::amodal::NetShape;
 
 /// `opg-amodal`: the amodal segmentation module's data, training and evaluation.
-#[derive(Debug, Parser)]
-#[command(
-    name = "opg-amodal",
-    version,
-    about = "OPG amodal segmentation: generate datasets, train the completion network, evaluate it"
-)]
-pub struct Cli {
-    #[command(flatten)]
-    config: ConfigArgs,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
+pub type Cli = opg_common::cli::Tool<Command>;
 
+/// What `--help` says the binary does.
+pub const ABOUT: &str =
+    "OPG amodal segmentation: generate datasets, train the completion network, evaluate it";
+
+/// The subcommands.
 #[derive(Debug, Subcommand)]
-enum Command {
+pub enum Command {
     /// Random clutter scenes with every candidate target's visible and exact amodal mask.
     Generate(GenerateArgs),
     /// Train the completion network on a dataset; keeps the checkpoint with the best held-out loss.
@@ -55,7 +49,7 @@ enum Command {
 }
 
 #[derive(Debug, clap::Args)]
-struct BenchArgs {
+pub struct BenchArgs {
     /// Objects per scene.
     #[arg(long, default_value_t = 30)]
     objects: usize,
@@ -68,7 +62,7 @@ struct BenchArgs {
 }
 
 #[derive(Debug, clap::Args)]
-struct RenderArgs {
+pub struct RenderArgs {
     #[command(flatten)]
     scene: opg_sim::cli::SceneArgs,
     /// Output directory.
@@ -77,7 +71,7 @@ struct RenderArgs {
 }
 
 #[derive(Debug, clap::Args)]
-struct TrainArgs {
+pub struct TrainArgs {
     /// Dataset directory (from `generate`).
     #[arg(long)]
     data: PathBuf,
@@ -114,7 +108,7 @@ struct TrainArgs {
 }
 
 #[derive(Debug, clap::Args)]
-struct EvalArgs {
+pub struct EvalArgs {
     /// Dataset directory (from `generate`; a set the checkpoint did not train on).
     #[arg(long)]
     data: PathBuf,
@@ -130,7 +124,7 @@ struct EvalArgs {
 }
 
 #[derive(Debug, clap::Args)]
-struct GenerateArgs {
+pub struct GenerateArgs {
     /// Scenes to generate.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=1_000_000))]
     scenes: u32,

@@ -47,6 +47,33 @@ impl ConfigArgs {
     }
 }
 
+/// A binary's command line: the configuration flags and a subcommand `C`. [`Tool::parse_for`]
+/// names the binary and what it does in `--help`.
+#[derive(Debug, clap::Parser)]
+pub struct Tool<C: clap::Subcommand> {
+    /// `--config FILE`, `--print-config`.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Option<C>,
+}
+
+impl<C: clap::Subcommand> Tool<C> {
+    /// Parses this process's arguments as binary `name`, described by `about`; bad flags exit
+    /// 2 with clap's message, `--help` and `--version` exit 0.
+    pub fn parse_for(name: &'static str, about: &'static str) -> Self {
+        use clap::{CommandFactory, FromArgMatches};
+        let matches = Self::command()
+            .name(name)
+            .bin_name(name)
+            .about(about)
+            .version(env!("CARGO_PKG_VERSION"))
+            .get_matches();
+        Self::from_arg_matches(&matches).unwrap_or_else(|e| e.exit())
+    }
+}
+
 /// Sets up `tracing` output on stderr, filtered by `RUST_LOG` (default `info`).
 pub fn init_tracing() {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()

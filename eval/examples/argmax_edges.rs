@@ -5,12 +5,10 @@
 //! `cargo run --release -p opg-actor --example argmax_edges -- POLICY [TRIALS]`
 //! (`OPG_CONFIG=F` for another configuration).
 use opg_common::action::Primitive;
-use opg_common::config::Config;
 use opg_eval::curve::protocol as curve_protocol;
 use opg_play::evaluate::{trial_scene, Protocol};
 use opg_policy::input::states_tensor;
 use opg_policy::net::best_action;
-use opg_policy::Policy;
 use opg_sim::Perception;
 use tch::Device;
 
@@ -44,13 +42,9 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let path = args.get(1).expect("usage: argmax_edges POLICY [TRIALS]");
     let trials: u32 = args.get(2).map_or(Ok(20), |s| s.parse())?;
-    let config = match std::env::var("OPG_CONFIG") {
-        Ok(file) => Config::from_file(std::path::Path::new(&file))?,
-        Err(_) => Config::default(),
-    };
+    let config = opg_eval::diagnostics::config()?;
     let side = config.sim.heightmap_side();
-    let policy = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
-    policy.load_file(std::path::Path::new(path))?;
+    let policy = opg_eval::diagnostics::policy(&config, path)?;
     let protocol = Protocol {
         trials,
         ..curve_protocol(&config)

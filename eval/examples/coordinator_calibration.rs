@@ -4,14 +4,12 @@
 //! `cargo run --release -p opg-actor --example coordinator_calibration -- POLICY T_G [TRIALS]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
 use opg_common::action::Primitive;
-use opg_common::config::Config;
 use opg_common::coordinator::coordinator_features;
 use opg_eval::curve::protocol as curve_protocol;
 use opg_play::decide::best_qs;
 use opg_play::evaluate::{trial_scene, Protocol};
 use opg_policy::input::states_tensor;
 use opg_policy::net::best_action;
-use opg_policy::Policy;
 use opg_sim::Perception;
 use tch::Device;
 
@@ -21,13 +19,9 @@ fn main() -> anyhow::Result<()> {
     let path = args.get(1).expect(usage);
     let t_g: f32 = args.get(2).expect(usage).parse()?;
     let trials: u32 = args.get(3).map_or(Ok(20), |s| s.parse())?;
-    let config = match std::env::var("OPG_CONFIG") {
-        Ok(file) => Config::from_file(std::path::Path::new(&file))?,
-        Err(_) => Config::default(),
-    };
+    let config = opg_eval::diagnostics::config()?;
     let side = config.sim.heightmap_side();
-    let policy = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
-    policy.load_file(std::path::Path::new(path))?;
+    let policy = opg_eval::diagnostics::policy(&config, path)?;
     let protocol = Protocol {
         trials,
         ..curve_protocol(&config)

@@ -10,7 +10,6 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Context;
-use opg_common::config::Config;
 use opg_eval::curve::protocol as curve_protocol;
 use opg_play::evaluate::{self, Protocol};
 use opg_play::target_mask::MaskSource;
@@ -21,10 +20,7 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let usage = "usage: curve_from_checkpoints RUN_DIR [TRIALS [I/N]]";
     let run_dir = Path::new(args.get(1).expect(usage));
-    let config = match std::env::var("OPG_CONFIG") {
-        Ok(file) => Config::from_file(Path::new(&file))?,
-        Err(_) => Config::default(),
-    };
+    let config = opg_eval::diagnostics::config()?;
     let protocol = Protocol {
         trials: args.get(2).map_or(Ok(config.eval.trials), |s| s.parse())?,
         ..curve_protocol(&config)

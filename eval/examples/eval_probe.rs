@@ -4,12 +4,10 @@
 //! [random|most-occluded]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default (its
 //! `method.amodal` included).
-use opg_common::config::Config;
 use opg_common::schedule::Stage;
 use opg_eval::curve::protocol as curve_protocol;
 use opg_play::evaluate::{self, Protocol, TrialTarget};
 use opg_play::target_mask::MaskSource;
-use opg_policy::Policy;
 use tch::Device;
 
 fn main() -> anyhow::Result<()> {
@@ -24,12 +22,8 @@ fn main() -> anyhow::Result<()> {
         Some("most-occluded") => TrialTarget::MostOccluded,
         Some(other) => anyhow::bail!("unknown target {other:?}; {usage}"),
     };
-    let config = match std::env::var("OPG_CONFIG") {
-        Ok(file) => Config::from_file(std::path::Path::new(&file))?,
-        Err(_) => Config::default(),
-    };
-    let policy = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
-    policy.load_file(std::path::Path::new(path))?;
+    let config = opg_eval::diagnostics::config()?;
+    let policy = opg_eval::diagnostics::policy(&config, path)?;
     let protocol = Protocol {
         trials,
         target,

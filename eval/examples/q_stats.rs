@@ -5,7 +5,6 @@ use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_policy::input::states_tensor;
 use opg_policy::net::best_action;
-use opg_policy::Policy;
 use opg_sim::{Palette, Perception, Simulator};
 use tch::{Device, Kind};
 
@@ -15,8 +14,7 @@ fn main() -> anyhow::Result<()> {
     let scenes: u64 = args.get(2).map_or(Ok(8), |s| s.parse())?;
     let config = Config::default();
     let side = config.sim.heightmap_side();
-    let policy = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
-    policy.load_file(std::path::Path::new(path))?;
+    let policy = opg_eval::diagnostics::policy(&config, path)?;
     let perception = Perception::new(&config.sim);
     for seed in 0..scenes {
         let sim = Simulator::random(&config.sim, 15, Palette::Vpg, 1000 + seed)?;

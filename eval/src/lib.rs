@@ -20,6 +20,7 @@
 
 pub mod cli;
 pub mod curve;
+pub mod diagnostics;
 pub mod method;
 pub mod report;
 pub mod runner;

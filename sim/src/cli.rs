@@ -13,12 +13,12 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use clap::{ArgGroup, Args, Parser, Subcommand};
+use clap::{ArgGroup, Args, Subcommand};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
-use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::cli::EXIT_BAD_INPUT;
 use opg_common::Config;
 
 use crate::images;
@@ -30,21 +30,14 @@ use crate::{
 };
 
 /// `opg-sim`: the OPG clutter simulator from the command line.
-#[derive(Debug, Parser)]
-#[command(
-    name = "opg-sim",
-    version,
-    about = "OPG clutter simulator: render scenes, run primitives, benchmark"
-)]
-pub struct Cli {
-    #[command(flatten)]
-    config: ConfigArgs,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
+pub type Cli = opg_common::cli::Tool<Command>;
 
+/// What `--help` says the binary does.
+pub const ABOUT: &str = "OPG clutter simulator: render scenes, run primitives, benchmark";
+
+/// The subcommands.
 #[derive(Debug, Subcommand)]
-enum Command {
+pub enum Command {
     /// Build a scene and write its camera images, heightmaps, masks and scene.json.
     Render(RenderArgs),
     /// Build a scene, execute one primitive, and write the same files after it plus outcome.json.
@@ -77,7 +70,7 @@ pub struct SceneArgs {
 }
 
 #[derive(Debug, Clone, Copy)]
-enum TargetArg {
+pub enum TargetArg {
     Random,
     MostOccluded,
     Index(usize),
@@ -110,7 +103,7 @@ fn parse_pixel(s: &str) -> Result<(usize, usize), String> {
 }
 
 #[derive(Debug, Args)]
-struct RenderArgs {
+pub struct RenderArgs {
     #[command(flatten)]
     scene: SceneArgs,
     /// Output directory (created if missing).
@@ -119,7 +112,7 @@ struct RenderArgs {
 }
 
 #[derive(Debug, Args)]
-struct StepArgs {
+pub struct StepArgs {
     #[command(flatten)]
     scene: SceneArgs,
     /// The primitive.
@@ -138,7 +131,7 @@ struct StepArgs {
 }
 
 #[derive(Debug, Args)]
-struct BenchArgs {
+pub struct BenchArgs {
     /// Objects per scene.
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u16).range(1..=1024))]
     objects: u16,

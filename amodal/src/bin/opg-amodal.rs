@@ -1,9 +1,7 @@
 //! `opg-amodal`: thin binary over [`opg_amodal::cli`].
 
-use clap::Parser;
-
 fn main() {
     opg_common::cli::init_tracing();
-    let cli = opg_amodal::cli::Cli::parse();
+    let cli = opg_amodal::cli::Cli::parse_for("opg-amodal", opg_amodal::cli::ABOUT);
     std::process::exit(opg_amodal::cli::main_with_args(cli));
 }

@@ -3,22 +3,14 @@
 use std::io::Write;
 use std::path::PathBuf;
 
-use clap::{Parser, Subcommand};
-use opg_common::cli::{init_tracing, ConfigArgs};
+use clap::Subcommand;
+use opg_common::cli::init_tracing;
 use opg_ipc::shutdown::shutdown_on_signals;
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "opg-learner",
-    version,
-    about = "OPG learner: trains the push/grasp DQNs and the coordinator"
-)]
-struct Cli {
-    #[command(flatten)]
-    config: ConfigArgs,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
+type Cli = opg_common::cli::Tool<Command>;
+
+/// What `--help` says the binary does.
+const ABOUT: &str = "OPG learner: trains the push/grasp DQNs and the coordinator";
 
 #[derive(Debug, Subcommand)]
 enum Command {
@@ -50,7 +42,7 @@ enum Command {
 }
 
 fn main() {
-    let cli = Cli::parse();
+    let cli = Cli::parse_for("opg-learner", ABOUT);
     init_tracing();
     // `--print-config` needs no subcommand: it prints and exits here.
     let config = cli.config.load_or_exit("opg-learner");

@@ -3,22 +3,14 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Parser, Subcommand};
-use opg_common::cli::{init_tracing, ConfigArgs};
+use clap::Subcommand;
+use opg_common::cli::init_tracing;
 use opg_ipc::shutdown::shutdown_on_signals;
 
-#[derive(Debug, Parser)]
-#[command(
-    name = "opg-replay",
-    version,
-    about = "OPG replay service: stores transitions, serves prioritised batches"
-)]
-struct Cli {
-    #[command(flatten)]
-    config: ConfigArgs,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
+type Cli = opg_common::cli::Tool<Command>;
+
+/// What `--help` says the binary does.
+const ABOUT: &str = "OPG replay service: stores transitions, serves prioritised batches";
 
 #[derive(Debug, Subcommand)]
 enum Command {
@@ -64,7 +56,7 @@ enum Command {
 }
 
 fn main() {
-    let cli = Cli::parse();
+    let cli = Cli::parse_for("opg-replay", ABOUT);
     init_tracing();
     let config = cli.config.load_or_exit("opg-replay");
     let result = match cli.command.unwrap_or(Command::Serve {

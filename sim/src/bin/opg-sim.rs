@@ -1,9 +1,7 @@
 //! `opg-sim`: thin binary over [`opg_sim::cli`].
 
-use clap::Parser;
-
 fn main() {
     opg_common::cli::init_tracing();
-    let cli = opg_sim::cli::Cli::parse();
+    let cli = opg_sim::cli::Cli::parse_for("opg-sim", opg_sim::cli::ABOUT);
     std::process::exit(opg_sim::cli::main_with_args(cli));
 }
