@@ -2,7 +2,7 @@
 //! learning curve's random-15 scenes, the distance (cells) from the grasp argmax to the nearest
 //! cell outside the mask, beside the mean over all mask cells; a policy whose maxima hug the
 //! mask's edge grasps the rim of the target.
-//! `cargo run --release -p opg-actor --example argmax_edges -- POLICY [TRIALS]`
+//! `cargo run --release -p opg-eval --example argmax_edges -- POLICY [TRIALS]`
 //! (`OPG_CONFIG=F` for another configuration).
 use opg_common::action::Primitive;
 use opg_eval::curve::protocol as curve_protocol;

@@ -1,7 +1,7 @@
 //! Diagnostic: is the coordinator right? On each of the learning curve's trial scenes, the
 //! first state's coordinator probability and features beside what the argmax grasp actually
 //! does when executed there, then the grasp success rate by probability band.
-//! `cargo run --release -p opg-actor --example coordinator_calibration -- POLICY T_G [TRIALS]`;
+//! `cargo run --release -p opg-eval --example coordinator_calibration -- POLICY T_G [TRIALS]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
 use opg_common::action::Primitive;
 use opg_common::coordinator::coordinator_features;

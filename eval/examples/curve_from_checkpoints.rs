@@ -3,7 +3,7 @@
 //! iteration, coordinator readiness from its counters, its T_g), printed as `curve.csv` rows.
 //! Re-evaluates a finished run under another evaluation setting (for example
 //! `eval.test_time_learning_rate`) without training again.
-//! `cargo run --release -p opg-actor --example curve_from_checkpoints -- RUN_DIR [TRIALS
+//! `cargo run --release -p opg-eval --example curve_from_checkpoints -- RUN_DIR [TRIALS
 //! [I/N]]` (with I/N: only every N-th checkpoint from the I-th, to share them over processes);
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
 use std::path::Path;

@@ -1,6 +1,6 @@
 //! Diagnostic: the learning curve's random-15 protocol on a policy file, with the decision
 //! context given on the command line, printing each trial's grasps and pushes.
-//! `cargo run --release -p opg-actor --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]
+//! `cargo run --release -p opg-eval --example eval_probe -- POLICY T_G READY(0|1) [TRIALS]
 //! [random|most-occluded]`;
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default (its
 //! `method.amodal` included).

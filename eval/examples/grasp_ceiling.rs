@@ -3,7 +3,7 @@
 //! the target's visible heightmap mask, at each of 8 rotations (the other 8 are the same grasp
 //! turned 180°), each on a fresh copy of the scene. Prints per trial the rotations that
 //! retrieved the target, and the totals.
-//! `cargo run --release -p opg-actor --example grasp_ceiling -- [TRIALS]`
+//! `cargo run --release -p opg-eval --example grasp_ceiling -- [TRIALS]`
 use opg_common::config::Config;
 use opg_eval::curve::protocol as curve_protocol;
 use opg_play::evaluate::{trial_scene, Protocol};

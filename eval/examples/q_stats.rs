@@ -1,6 +1,6 @@
 //! Diagnostic: Q-map statistics of a policy file on fixed random scenes — where the grasp
 //! head's maximum lies (inside the target's amodal mask or not), and how far the maxima sit
-//! above the typical value. `cargo run --release -p opg-actor --example q_stats -- POLICY [SCENES]`
+//! above the typical value. `cargo run --release -p opg-eval --example q_stats -- POLICY [SCENES]`
 use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_policy::input::states_tensor;
