@@ -14,7 +14,7 @@ use anyhow::Context;
 use clap::Subcommand;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use opg_common::cli::EXIT_BAD_INPUT;
+use opg_common::cli::{exit_code, EXIT_BAD_INPUT};
 
 use opg_play::target_mask::MaskSource;
 
@@ -170,36 +170,19 @@ pub fn main_with_args(cli: Cli) -> i32 {
         Command::Render(args) => render(&config, &args),
         Command::Bench(args) => bench(&config, &args),
     };
-    match result {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("opg-amodal: {e:#}");
-            let bad_input = e.chain().any(|c| {
-                matches!(
-                    c.downcast_ref::<AmodalError>(),
-                    Some(AmodalError::Settings { .. } | AmodalError::Format { .. })
-                ) || matches!(
-                    // An unreadable or mismatched `method.amodal_checkpoint`.
-                    c.downcast_ref::<opg_policy::PolicyError>(),
-                    Some(
-                        opg_policy::PolicyError::Params { .. } | opg_policy::PolicyError::Io { .. }
-                    )
-                ) || matches!(
-                    c.downcast_ref::<opg_sim::SimError>(),
-                    Some(
-                        opg_sim::SimError::Case { .. }
-                            | opg_sim::SimError::Io { .. }
-                            | opg_sim::SimError::NoSuchObject { .. }
-                    )
-                )
-            });
-            if bad_input {
-                EXIT_BAD_INPUT
-            } else {
-                1
-            }
-        }
-    }
+    exit_code("opg-amodal", result, |e| {
+        e.chain().any(|c| {
+            matches!(
+                c.downcast_ref::<AmodalError>(),
+                Some(AmodalError::Settings { .. } | AmodalError::Format { .. })
+            ) || c
+                // An unreadable or mismatched `method.amodal_checkpoint`.
+                .downcast_ref::<opg_policy::PolicyError>()
+                .is_some_and(opg_policy::PolicyError::is_bad_input)
+                || c.downcast_ref::<opg_sim::SimError>()
+                    .is_some_and(opg_sim::SimError::is_bad_input)
+        })
+    })
 }
 
 fn generate(config: &opg_common::Config, args: GenerateArgs) -> anyhow::Result<()> {

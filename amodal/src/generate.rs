@@ -227,6 +227,18 @@ pub fn generate(
     Ok(manifest)
 }
 
+/// Tests' dataset: generated with `options` into a fresh temporary folder (kept while the
+/// returned guard lives).
+#[cfg(test)]
+pub(crate) fn dataset_for_tests(
+    options: &GenerateOptions,
+) -> (tempfile::TempDir, std::path::PathBuf) {
+    let tmp = tempfile::tempdir().expect("temporary folder");
+    let dir = tmp.path().join("data");
+    generate(&opg_common::Config::default().sim, options, &dir, |_| {}).expect("generate");
+    (tmp, dir)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -324,36 +336,32 @@ mod tests {
         );
     }
 
-    #[test]
-    fn a_damaged_scene_file_or_manifest_is_named_when_read() {
-        let tmp = tempfile::tempdir().unwrap();
-        let dir = tmp.path().join("d");
-        let options = GenerateOptions {
-            scenes: 1,
-            ..small(3)
-        };
-        generate_with_threads(1, &options, &dir);
-        let scene = dir.join(scene_file_name(0));
-        let mut bytes = fs::read(&scene).unwrap();
-        let mid = bytes.len() / 2;
-        bytes[mid] ^= 0x40;
-        fs::write(&scene, &bytes).unwrap();
-        let e = Dataset::open(&dir)
+    /// Writes `bytes` over scene 0 of the dataset in `dir`; the error loading it then gives.
+    fn load_error_with_scene_bytes(dir: &Path, bytes: &[u8]) -> String {
+        fs::write(dir.join(scene_file_name(0)), bytes).unwrap();
+        Dataset::open(dir)
             .unwrap()
             .load_scene(0)
             .unwrap_err()
-            .to_string();
+            .to_string()
+    }
+
+    #[test]
+    fn a_damaged_scene_file_or_manifest_is_named_when_read() {
+        let (_tmp, dir) = dataset_for_tests(&GenerateOptions {
+            scenes: 1,
+            ..small(3)
+        });
+        let mut bytes = fs::read(dir.join(scene_file_name(0))).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0x40;
+        let e = load_error_with_scene_bytes(&dir, &bytes);
         assert!(
             e.contains("scene-000000.bin.zst") && e.contains("CRC-32"),
             "{e}"
         );
         bytes.truncate(10);
-        fs::write(&scene, &bytes).unwrap();
-        let e = Dataset::open(&dir)
-            .unwrap()
-            .load_scene(0)
-            .unwrap_err()
-            .to_string();
+        let e = load_error_with_scene_bytes(&dir, &bytes);
         assert!(e.contains("10 bytes, the manifest says"), "{e}");
 
         let manifest = dir.join(MANIFEST);

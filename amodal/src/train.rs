@@ -288,20 +288,16 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::generate::{generate, GenerateOptions};
-    use opg_common::Config;
+    use crate::generate::{dataset_for_tests, GenerateOptions};
 
     #[test]
     fn a_tiny_training_run_lowers_the_loss_and_eval_scores_the_baseline_at_zero() {
-        let tmp = tempfile::tempdir().unwrap();
-        let data = tmp.path().join("data");
-        let options = GenerateOptions {
+        let (tmp, data) = dataset_for_tests(&GenerateOptions {
             scenes: 4,
             seed: 5,
             objects: [6, 8],
             max_occlusion: 0.9,
-        };
-        generate(&Config::default().sim, &options, &data, |_| {}).unwrap();
+        });
         let dataset = Dataset::open(&data).unwrap();
         let (train_ids, held) = split(&dataset, 0.5);
         assert!(train_ids.iter().all(|id| id.scene % 2 == 0));

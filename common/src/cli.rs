@@ -8,6 +8,27 @@ use crate::error::ConfigError;
 /// Exit code for bad input (config, flags, case files): the conventions' "2".
 pub const EXIT_BAD_INPUT: i32 = 2;
 
+/// A binary's exit code for the outcome of its run: 0, or — after printing `binary: error`
+/// with its causes — [`EXIT_BAD_INPUT`] where `is_bad_input` says the user's input is at fault,
+/// 1 otherwise.
+pub fn exit_code(
+    binary: &str,
+    result: anyhow::Result<()>,
+    is_bad_input: impl Fn(&anyhow::Error) -> bool,
+) -> i32 {
+    match result {
+        Ok(()) => 0,
+        Err(e) => {
+            eprintln!("{binary}: {e:#}");
+            if is_bad_input(&e) {
+                EXIT_BAD_INPUT
+            } else {
+                1
+            }
+        }
+    }
+}
+
 /// The configuration flags, flattened into each binary's clap parser.
 #[derive(Debug, Clone, Default, clap::Args)]
 pub struct ConfigArgs {

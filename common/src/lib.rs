@@ -27,6 +27,7 @@ pub mod config;
 pub mod coordinator;
 pub mod departures;
 pub mod error;
+pub mod files;
 pub mod memory;
 pub mod rewards;
 pub mod schedule;

@@ -5,12 +5,8 @@
 //! `cargo run --release -p opg-eval --example argmax_edges -- POLICY [TRIALS]`
 //! (`OPG_CONFIG=F` for another configuration).
 use opg_common::action::Primitive;
-use opg_eval::curve::protocol as curve_protocol;
-use opg_play::evaluate::{trial_scene, Protocol};
-use opg_policy::input::states_tensor;
+use opg_eval::diagnostics::{FirstState, FirstStates};
 use opg_policy::net::best_action;
-use opg_sim::Perception;
-use tch::Device;
 
 /// Chebyshev distance of every cell to the nearest cell outside the mask (0 outside).
 fn edge_distance(mask: &[bool], side: usize) -> Vec<usize> {
@@ -42,22 +38,17 @@ fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let path = args.get(1).expect("usage: argmax_edges POLICY [TRIALS]");
     let trials: u32 = args.get(2).map_or(Ok(20), |s| s.parse())?;
-    let config = opg_eval::diagnostics::config()?;
-    let side = config.sim.heightmap_side();
-    let policy = opg_eval::diagnostics::policy(&config, path)?;
-    let protocol = Protocol {
-        trials,
-        ..curve_protocol(&config)
-    };
-    let perception = Perception::new(&config.sim);
+    let scenes = FirstStates::open(path, trials)?;
+    let side = scenes.config.sim.heightmap_side();
     let (mut at_argmax, mut mean_cell) = (0.0, 0.0);
     for i in 0..trials {
-        let (sim, pick) = trial_scene(&config, &perception, &protocol, i)?;
-        let obs = perception.observe(&sim);
-        let masks = perception.masks(&sim, &obs, pick.index)?;
-        let state = obs.wire_heightmaps(Some(&masks));
-        let x = states_tensor(&[&state], config.network.depth_scale_m, Device::Cpu);
-        let q = policy.dqn().decision_maps(&x, true);
+        let FirstState {
+            target,
+            masks,
+            input,
+            ..
+        } = scenes.state(i)?;
+        let q = scenes.policy.dqn().decision_maps(&input, true);
         let best = best_action(&q, Primitive::Grasp);
         let (k, value) = (best.action.rotation, best.q);
         let mask = &masks.amodal_heightmap.bits;
@@ -72,7 +63,7 @@ fn main() -> anyhow::Result<()> {
         mean_cell += mean;
         println!(
             "trial {i:2}: occlusion {:.2} argmax rotation {k:2} Q {value:.3} edge distance {here:2} (mask mean {mean:.1}, max {})",
-            pick.occlusion_ratio,
+            target.occlusion_ratio,
             inside.iter().max().unwrap_or(&0)
         );
     }

@@ -5,12 +5,9 @@
 //! `OPG_CONFIG=F` evaluates under that configuration instead of the embedded default.
 use opg_common::action::Primitive;
 use opg_common::coordinator::coordinator_features;
-use opg_eval::curve::protocol as curve_protocol;
+use opg_eval::diagnostics::{FirstState, FirstStates};
 use opg_play::decide::best_qs;
-use opg_play::evaluate::{trial_scene, Protocol};
-use opg_policy::input::states_tensor;
 use opg_policy::net::best_action;
-use opg_sim::Perception;
 use tch::Device;
 
 fn main() -> anyhow::Result<()> {
@@ -19,25 +16,24 @@ fn main() -> anyhow::Result<()> {
     let path = args.get(1).expect(usage);
     let t_g: f32 = args.get(2).expect(usage).parse()?;
     let trials: u32 = args.get(3).map_or(Ok(20), |s| s.parse())?;
-    let config = opg_eval::diagnostics::config()?;
-    let side = config.sim.heightmap_side();
-    let policy = opg_eval::diagnostics::policy(&config, path)?;
-    let protocol = Protocol {
-        trials,
-        ..curve_protocol(&config)
-    };
-    let perception = Perception::new(&config.sim);
-    let m = &config.method;
+    let scenes = FirstStates::open(path, trials)?;
+    let (side, m, policy) = (
+        scenes.config.sim.heightmap_side(),
+        &scenes.config.method,
+        &scenes.policy,
+    );
     let bands = [0.0, 0.2, 0.4, 0.5, 0.6, 0.8, 1.01];
     let mut tally = vec![(0u32, 0u32, 0u32); bands.len() - 1]; // (grasps, successes, above T_g)
     println!("trial occlusion a_b a_n q_p q_g p_coordinator grasp_retrieves");
     for i in 0..trials {
-        let (mut sim, pick) = trial_scene(&config, &perception, &protocol, i)?;
-        let obs = perception.observe(&sim);
-        let masks = perception.masks(&sim, &obs, pick.index)?;
-        let state = obs.wire_heightmaps(Some(&masks));
-        let x = states_tensor(&[&state], config.network.depth_scale_m, Device::Cpu);
-        let q = policy.dqn().decision_maps(&x, m.grasp_inside_mask);
+        let FirstState {
+            mut sim,
+            target,
+            obs,
+            masks,
+            input,
+        } = scenes.state(i)?;
+        let q = policy.dqn().decision_maps(&input, m.grasp_inside_mask);
         let (best_push, best_grasp) = best_qs(&q);
         let f = coordinator_features(
             &masks.amodal_heightmap.bits,
@@ -53,7 +49,7 @@ fn main() -> anyhow::Result<()> {
         let p = policy.coordinator().grasp_probability(&f, Device::Cpu);
         let grasp = best_action(&q, Primitive::Grasp);
         let outcome = sim.execute(grasp.action, &obs.heightmap)?;
-        let retrieved = outcome.grasped == Some(pick.index);
+        let retrieved = outcome.grasped == Some(target.index);
         println!(
             "{i:3} {:.2} {:.2} {:.2} {:.3} {:.3} {p:.3} {retrieved}",
             masks.occlusion_ratio, f.boundary_occupancy, f.boundary_to_mask, best_push, best_grasp

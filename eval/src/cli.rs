@@ -14,9 +14,10 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
-use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::cli::{exit_code, ConfigArgs};
 use opg_common::config::AmodalMode;
 use opg_common::Config;
+use opg_policy::PolicyError;
 use opg_sim::SimError;
 
 use crate::method::{load_checkpoint, CheckpointInfo, Method, MethodError, Worker};
@@ -111,17 +112,7 @@ pub fn main_with_args(cli: Cli) -> i32 {
         Some(Command::Compare { dirs }) => compare(&dirs),
         None => run(&cli.config, cli.run),
     };
-    match result {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("opg-eval: {e:#}");
-            if is_bad_input(&e) {
-                EXIT_BAD_INPUT
-            } else {
-                1
-            }
-        }
-    }
+    exit_code("opg-eval", result, is_bad_input)
 }
 
 fn is_bad_input(e: &anyhow::Error) -> bool {
@@ -129,14 +120,10 @@ fn is_bad_input(e: &anyhow::Error) -> bool {
         c.is::<BadInput>()
             || c.is::<MethodError>()
             || c.is::<opg_common::error::ConfigError>()
-            || matches!(
-                c.downcast_ref::<SimError>(),
-                Some(SimError::Case { .. } | SimError::Io { .. })
-            )
-            || matches!(
-                c.downcast_ref::<opg_policy::PolicyError>(),
-                Some(opg_policy::PolicyError::Params { .. } | opg_policy::PolicyError::Io { .. })
-            )
+            || c.downcast_ref::<SimError>()
+                .is_some_and(SimError::is_bad_input)
+            || c.downcast_ref::<PolicyError>()
+                .is_some_and(PolicyError::is_bad_input)
     })
 }
 

@@ -202,28 +202,13 @@ pub fn read_results(dir: &Path) -> anyhow::Result<Results> {
 
 /// The paper's Table I (OPG-Policy, simulation, random test), as printed: success (%) on
 /// 15 / 30 / 30-hard objects and their average, then attempts likewise, per method.
+#[rustfmt::skip] // a table, one method a row
 pub const PAPER_TABLE_I: [(&str, [f64; 4], [f64; 4]); 5] = [
-    ("GTI", [88.0, 73.0, 33.0, 64.66], [2.02, 3.03, 4.26, 3.10]),
-    (
-        "GTI-amodal",
-        [71.0, 53.0, 27.0, 50.33],
-        [2.40, 3.13, 4.51, 3.34],
-    ),
-    (
-        "GE-Grasp",
-        [97.0, 81.0, 57.0, 78.33],
-        [1.66, 2.59, 3.98, 2.74],
-    ),
-    (
-        "OPG-Policy-no-coordinator",
-        [96.0, 77.0, 58.0, 77.00],
-        [1.85, 2.47, 3.71, 2.67],
-    ),
-    (
-        "OPG-Policy",
-        [96.0, 84.0, 68.0, 82.66],
-        [1.79, 2.38, 3.69, 2.61],
-    ),
+    ("GTI",                       [88.0, 73.0, 33.0, 64.66], [2.02, 3.03, 4.26, 3.10]),
+    ("GTI-amodal",                [71.0, 53.0, 27.0, 50.33], [2.40, 3.13, 4.51, 3.34]),
+    ("GE-Grasp",                  [97.0, 81.0, 57.0, 78.33], [1.66, 2.59, 3.98, 2.74]),
+    ("OPG-Policy-no-coordinator", [96.0, 77.0, 58.0, 77.00], [1.85, 2.47, 3.71, 2.67]),
+    ("OPG-Policy",                [96.0, 84.0, 68.0, 82.66], [1.79, 2.38, 3.69, 2.61]),
 ];
 /// The paper's challenging cases, OPG-Policy: mean success (%) and attempts.
 pub const PAPER_CHALLENGING: (f64, f64) = (99.0, 4.19);

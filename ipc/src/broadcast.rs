@@ -14,7 +14,9 @@ use iceoryx2::prelude::*;
 
 use crate::learner_protocol::{ActionReport, ControlRecord, WeightsMessage};
 use crate::replay_protocol::ProtocolError;
-use crate::services::{self as ipc, publish, Bytes, Ipc, IpcError, ServiceNames, StreamQos};
+use crate::services::{
+    self as ipc, publish, Ipc, IpcError, Notifier, Publisher, ServiceNames, StreamQos, Subscriber,
+};
 use opg_common::config::Config;
 
 /// Why a broadcast or a report could not be sent or read.
@@ -29,9 +31,6 @@ pub enum BroadcastError {
     Protocol(#[from] ProtocolError),
 }
 
-type Publisher = iceoryx2::port::publisher::Publisher<Ipc, Bytes, ()>;
-type Subscriber = iceoryx2::port::subscriber::Subscriber<Ipc, Bytes, ()>;
-
 fn ipc_err(what: &str) -> impl Fn(&dyn std::fmt::Debug) -> IpcError + '_ {
     move |e| IpcError {
         what: what.to_string(),
@@ -44,6 +43,13 @@ macro_rules! ipc_try {
         $e.map_err(|e| ipc_err($what)(&e))?
     };
 }
+
+crate::debug_by_name!(
+    Broadcaster,
+    PolicyListener,
+    ActionReporter,
+    ActionReportReceiver
+);
 
 /// Subscribers the weights and control streams allow: every actor plus evaluators and tools.
 fn subscribers(config: &Config) -> usize {
@@ -78,12 +84,6 @@ pub struct Broadcaster {
     _node: Node<Ipc>,
     weights: Publisher,
     control: Publisher,
-}
-
-impl std::fmt::Debug for Broadcaster {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Broadcaster").finish_non_exhaustive()
-    }
 }
 
 impl Broadcaster {
@@ -163,30 +163,14 @@ pub struct PolicyListener {
     control: Subscriber,
 }
 
-impl std::fmt::Debug for PolicyListener {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("PolicyListener").finish_non_exhaustive()
-    }
-}
-
 impl PolicyListener {
     /// Subscribes to the weights and control services; `name` names the node.
     pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
         let names = ServiceNames::new(&config.ipc.namespace);
         let node = ipc::node(&config.ipc, name)?;
         let qos = latest_value_qos(config);
-        let weights = ipc_try!(
-            ipc::open_stream(&node, &names.weights, qos)?
-                .subscriber_builder()
-                .create(),
-            "weights subscriber"
-        );
-        let control = ipc_try!(
-            ipc::open_stream(&node, &names.control, qos)?
-                .subscriber_builder()
-                .create(),
-            "control subscriber"
-        );
+        let weights = ipc::subscriber(&node, &names.weights, qos)?;
+        let control = ipc::subscriber(&node, &names.control, qos)?;
         Ok(PolicyListener {
             _node: node,
             weights,
@@ -224,13 +208,7 @@ impl PolicyListener {
 pub struct ActionReporter {
     _node: Node<Ipc>,
     publisher: Publisher,
-    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
-}
-
-impl std::fmt::Debug for ActionReporter {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ActionReporter").finish_non_exhaustive()
-    }
+    notifier: Notifier,
 }
 
 impl ActionReporter {
@@ -245,12 +223,7 @@ impl ActionReporter {
                 .create(),
             "action-report publisher"
         );
-        let notifier = ipc_try!(
-            ipc::open_event(&node, &names.actions_ready)?
-                .notifier_builder()
-                .create(),
-            "action-report notifier"
-        );
+        let notifier = ipc::notifier(&node, &names.actions_ready)?;
         Ok(ActionReporter {
             _node: node,
             publisher,
@@ -273,24 +246,12 @@ pub struct ActionReportReceiver {
     subscriber: Subscriber,
 }
 
-impl std::fmt::Debug for ActionReportReceiver {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ActionReportReceiver")
-            .finish_non_exhaustive()
-    }
-}
-
 impl ActionReportReceiver {
     /// Subscribes to the action reports.
     pub fn connect(config: &Config) -> Result<Self, BroadcastError> {
         let names = ServiceNames::new(&config.ipc.namespace);
         let node = ipc::node(&config.ipc, "opg-learner-actions")?;
-        let subscriber = ipc_try!(
-            ipc::open_stream(&node, &names.actions, action_qos(config))?
-                .subscriber_builder()
-                .create(),
-            "action-report subscriber"
-        );
+        let subscriber = ipc::subscriber(&node, &names.actions, action_qos(config))?;
         Ok(ActionReportReceiver {
             _node: node,
             subscriber,

@@ -19,6 +19,39 @@
 //! - [`metrics`]: the `/metrics` endpoint.
 //! - [`shutdown`]: SIGINT, SIGTERM or a vanished supervisor → one flag.
 
+/// `Debug` for types that hold iceoryx2 ports: the type's name only (the ports' state is large
+/// and says nothing a reader of a log needs).
+#[macro_export]
+macro_rules! debug_by_name {
+    ($($t:ty),+ $(,)?) => {
+        $(impl std::fmt::Debug for $t {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.debug_struct(stringify!($t)).finish_non_exhaustive()
+            }
+        })+
+    };
+}
+
+/// Runs `task` to completion on a single-threaded tokio runtime on a thread of its own named
+/// `name`: the async corners of OPG (signals, the metrics endpoint) stay off the sync loops.
+pub(crate) fn spawn_on_own_runtime<F>(
+    name: &str,
+    task: impl FnOnce() -> F + Send + 'static,
+) -> std::io::Result<std::thread::JoinHandle<()>>
+where
+    F: std::future::Future<Output = ()>,
+{
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(move || {
+            tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .expect("tokio runtime")
+                .block_on(task())
+        })
+}
+
 pub mod broadcast;
 pub mod learner_protocol;
 pub mod metrics;

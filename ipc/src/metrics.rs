@@ -24,26 +24,18 @@ pub fn serve(addr: &str, registry: Registry) -> std::io::Result<MetricsEndpoint>
     let std_listener = std::net::TcpListener::bind(addr)?;
     std_listener.set_nonblocking(true)?;
     let bound = std_listener.local_addr()?;
-    let thread = std::thread::Builder::new()
-        .name("metrics-http".into())
-        .spawn(move || {
-            let runtime = tokio::runtime::Builder::new_current_thread()
-                .enable_io()
-                .build()
-                .expect("tokio runtime");
-            runtime.block_on(async move {
-                let listener = tokio::net::TcpListener::from_std(std_listener).expect("listener");
-                loop {
-                    let Ok((stream, _)) = listener.accept().await else {
-                        continue;
-                    };
-                    let registry = registry.clone();
-                    tokio::spawn(async move {
-                        let _ = respond(stream, &registry).await;
-                    });
-                }
+    let thread = crate::spawn_on_own_runtime("metrics-http", move || async move {
+        let listener = tokio::net::TcpListener::from_std(std_listener).expect("listener");
+        loop {
+            let Ok((stream, _)) = listener.accept().await else {
+                continue;
+            };
+            let registry = registry.clone();
+            tokio::spawn(async move {
+                let _ = respond(stream, &registry).await;
             });
-        })?;
+        }
+    })?;
     Ok(MetricsEndpoint {
         addr: bound,
         _thread: thread,

@@ -153,11 +153,41 @@ pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<Event, IpcError> {
         .map_err(ctx!(format!("opening {name}")))
 }
 
+/// A reader of a byte stream.
+pub type Subscriber = iceoryx2::port::subscriber::Subscriber<Ipc, Bytes, ()>;
+/// A writer of a byte stream.
+pub type Publisher = iceoryx2::port::publisher::Publisher<Ipc, Bytes, ()>;
+/// The waiting side of an event service.
+pub type Listener = iceoryx2::port::listener::Listener<Ipc>;
+/// The waking side of an event service.
+pub type Notifier = iceoryx2::port::notifier::Notifier<Ipc>;
+
+/// Subscribes to stream `name`, opened with `qos` (the port keeps the service open).
+pub fn subscriber(node: &Node<Ipc>, name: &str, qos: StreamQos) -> Result<Subscriber, IpcError> {
+    open_stream(node, name, qos)?
+        .subscriber_builder()
+        .create()
+        .map_err(ctx!(format!("subscribing to {name}")))
+}
+
+/// Listens to event service `name`.
+pub fn listener(node: &Node<Ipc>, name: &str) -> Result<Listener, IpcError> {
+    open_event(node, name)?
+        .listener_builder()
+        .create()
+        .map_err(ctx!(format!("listening to {name}")))
+}
+
+/// A notifier of event service `name`.
+pub fn notifier(node: &Node<Ipc>, name: &str) -> Result<Notifier, IpcError> {
+    open_event(node, name)?
+        .notifier_builder()
+        .create()
+        .map_err(ctx!(format!("notifying {name}")))
+}
+
 /// Publishes bytes on a stream; returns how many subscribers received them.
-pub fn publish(
-    publisher: &iceoryx2::port::publisher::Publisher<Ipc, Bytes, ()>,
-    bytes: &[u8],
-) -> Result<usize, IpcError> {
+pub fn publish(publisher: &Publisher, bytes: &[u8]) -> Result<usize, IpcError> {
     let sample = publisher
         .loan_slice_uninit(bytes.len())
         .map_err(ctx!("loaning a sample"))?;

@@ -15,38 +15,29 @@ pub fn shutdown_on_signals() -> std::sync::Arc<std::sync::atomic::AtomicBool> {
     let set = flag.clone();
     let watch_parent = std::env::var_os(EXIT_WITH_PARENT_ENV).is_some();
     let parent = std::os::unix::process::parent_id();
-    std::thread::Builder::new()
-        .name("signals".into())
-        .spawn(move || {
-            let runtime = tokio::runtime::Builder::new_current_thread()
-                .enable_all()
-                .build()
-                .expect("tokio runtime");
-            runtime.block_on(async move {
-                let mut term =
-                    tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-                        .expect("SIGTERM handler");
-                let orphaned = async {
-                    if !watch_parent {
-                        return std::future::pending().await;
-                    }
-                    let mut tick = tokio::time::interval(std::time::Duration::from_millis(500));
-                    loop {
-                        tick.tick().await;
-                        if std::os::unix::process::parent_id() != parent {
-                            tracing::warn!("the supervising process is gone; stopping");
-                            return;
-                        }
-                    }
-                };
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
-                    _ = orphaned => {}
+    crate::spawn_on_own_runtime("signals", move || async move {
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .expect("SIGTERM handler");
+        let orphaned = async {
+            if !watch_parent {
+                return std::future::pending().await;
+            }
+            let mut tick = tokio::time::interval(std::time::Duration::from_millis(500));
+            loop {
+                tick.tick().await;
+                if std::os::unix::process::parent_id() != parent {
+                    tracing::warn!("the supervising process is gone; stopping");
+                    return;
                 }
-                set.store(true, Ordering::Relaxed);
-            });
-        })
-        .expect("signal thread");
+            }
+        };
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+            _ = orphaned => {}
+        }
+        set.store(true, Ordering::Relaxed);
+    })
+    .expect("signal thread");
     flag
 }

@@ -202,27 +202,32 @@ mod tests {
         t.double_value(&[0])
     }
 
+    /// Settings of `kind` at `learning_rate` and `weight_decay`, with momentum (Adam's β1) 0.9.
+    fn settings(kind: OptimizerKind, learning_rate: f64, weight_decay: f64) -> OptimizerSettings {
+        OptimizerSettings {
+            kind,
+            learning_rate,
+            momentum: 0.9,
+            weight_decay,
+        }
+    }
+
+    /// One step of `opt` on the loss `slope`·w of the one parameter `p`.
+    fn step_on(opt: &mut Optimizer, p: &Tensor, slope: f64) {
+        opt.zero_grad();
+        (p * slope).sum(Kind::Float).backward();
+        opt.step();
+    }
+
     #[test]
     fn sgd_follows_pytorch_with_the_configured_learning_rate() {
         let (vs, p) = one_param(2.0);
-        let mut opt = Optimizer::new(
-            &vs,
-            OptimizerSettings {
-                kind: OptimizerKind::Sgd,
-                learning_rate: 0.1,
-                momentum: 0.9,
-                weight_decay: 0.01,
-            },
-        );
+        let mut opt = Optimizer::new(&vs, settings(OptimizerKind::Sgd, 0.1, 0.01));
         // loss = 3·w → ∇ = 3; with decay g = 3 + 0.01·2 = 3.02; first step b = g.
-        opt.zero_grad();
-        (&p * 3.0).sum(Kind::Float).backward();
-        opt.step();
+        step_on(&mut opt, &p, 3.0);
         assert!((value(&p) - (2.0 - 0.1 * 3.02)).abs() < 1e-6);
         // Second step: g = 3 + 0.01·1.698 = 3.01698; b = 0.9·3.02 + 3.01698.
-        opt.zero_grad();
-        (&p * 3.0).sum(Kind::Float).backward();
-        opt.step();
+        step_on(&mut opt, &p, 3.0);
         let b = 0.9 * 3.02 + (3.0 + 0.01 * 1.698);
         assert!(
             (value(&p) - (1.698 - 0.1 * b)).abs() < 1e-5,
@@ -234,18 +239,8 @@ mod tests {
     #[test]
     fn adam_first_step_moves_by_the_learning_rate() {
         let (vs, p) = one_param(1.0);
-        let mut opt = Optimizer::new(
-            &vs,
-            OptimizerSettings {
-                kind: OptimizerKind::Adam,
-                learning_rate: 0.05,
-                momentum: 0.9,
-                weight_decay: 0.0,
-            },
-        );
-        opt.zero_grad();
-        (&p * -4.0).sum(Kind::Float).backward();
-        opt.step();
+        let mut opt = Optimizer::new(&vs, settings(OptimizerKind::Adam, 0.05, 0.0));
+        step_on(&mut opt, &p, -4.0);
         // Bias-corrected m̂ / √v̂ = g / |g| = −1: the step is exactly lr.
         assert!((value(&p) - 1.05).abs() < 1e-6);
     }
@@ -253,20 +248,13 @@ mod tests {
     #[test]
     fn state_round_trips_and_a_foreign_state_is_named() {
         let (vs, p) = one_param(1.0);
-        let settings = OptimizerSettings {
-            kind: OptimizerKind::Sgd,
-            learning_rate: 0.1,
-            momentum: 0.9,
-            weight_decay: 0.0,
-        };
-        let mut opt = Optimizer::new(&vs, settings);
-        opt.zero_grad();
-        (&p * 2.0).sum(Kind::Float).backward();
-        opt.step();
+        let sgd = settings(OptimizerKind::Sgd, 0.1, 0.0);
+        let mut opt = Optimizer::new(&vs, sgd);
+        step_on(&mut opt, &p, 2.0);
         let (state, steps) = opt.state();
         let map: HashMap<String, Tensor> = state.into_iter().collect();
         let (vs2, _) = one_param(1.0);
-        let mut again = Optimizer::new(&vs2, settings);
+        let mut again = Optimizer::new(&vs2, sgd);
         again.restore(&map, steps, "opt").unwrap();
         assert_eq!(again.steps(), 1);
         assert_eq!(value(&again.first["w"]), 2.0);

@@ -2,6 +2,8 @@
 //! targets, terminal masking, the configured learning rate, overfitting a fixed batch, and
 //! checkpoints that resume exactly.
 
+use std::path::Path;
+
 use opg_common::action::Primitive;
 use opg_common::config::{Config, OptimizerKind};
 use opg_common::transition::OutcomeFacts;
@@ -232,6 +234,14 @@ fn resume_continues_counters_t_g_and_training_exactly() {
     assert_eq!(p3.apply(&report(2, 0.1)), 0);
 }
 
+/// Loads `checkpoint` into a fresh trainer for `config`; the error it must give.
+fn load_error(checkpoint: &Path, config: &Config) -> String {
+    let mut t = trainer(config, 9);
+    checkpoint::load(checkpoint, &mut t, &config.method)
+        .unwrap_err()
+        .to_string()
+}
+
 #[test]
 fn broken_or_mismatched_checkpoints_are_named() {
     let dir = tempfile::tempdir().unwrap();
@@ -243,10 +253,7 @@ fn broken_or_mismatched_checkpoints_are_named() {
     // Another network.
     let mut other = config.clone();
     other.network.head_channels = 32;
-    let mut t2 = trainer(&other, 9);
-    let e = checkpoint::load(&saved, &mut t2, &config.method)
-        .unwrap_err()
-        .to_string();
+    let e = load_error(&saved, &other);
     assert!(
         e.contains("head_channels: 64") && e.contains("head_channels: 32"),
         "{e}"
@@ -255,10 +262,7 @@ fn broken_or_mismatched_checkpoints_are_named() {
     // Another optimiser.
     let mut sgd = config.clone();
     sgd.learner.optimizer = OptimizerKind::Sgd;
-    let mut t3 = trainer(&sgd, 9);
-    let e = checkpoint::load(&saved, &mut t3, &config.method)
-        .unwrap_err()
-        .to_string();
+    let e = load_error(&saved, &sgd);
     assert!(
         e.contains("optimizer Adam in the checkpoint, Sgd configured"),
         "{e}"
@@ -271,20 +275,14 @@ fn broken_or_mismatched_checkpoints_are_named() {
     let t5 = trainer(&plain, 9);
     let no_target =
         checkpoint::save(other_dir.path(), &t5, &progress, Counters::default(), 0, 3).unwrap();
-    let mut t6 = trainer(&config, 9);
-    let e = checkpoint::load(&no_target, &mut t6, &config.method)
-        .unwrap_err()
-        .to_string();
+    let e = load_error(&no_target, &config);
     assert!(e.contains("lists no target.safetensors"), "{e}");
 
     // A truncated weights file.
     let policy = saved.join("policy.safetensors");
     let bytes = std::fs::read(&policy).unwrap();
     std::fs::write(&policy, &bytes[..bytes.len() - 100]).unwrap();
-    let mut t4 = trainer(&config, 9);
-    let e = checkpoint::load(&saved, &mut t4, &config.method)
-        .unwrap_err()
-        .to_string();
+    let e = load_error(&saved, &config);
     assert!(
         e.contains("policy.safetensors") && e.contains("truncated"),
         "{e}"

@@ -249,73 +249,69 @@ mod tests {
         rotations: 16,
     };
 
-    #[test]
-    fn an_unready_coordinator_is_not_asked_and_a_ready_one_decides() {
+    /// A head's best action planted in the Q maps: its (rotation, row, col) and its Q.
+    type Planted = ((u8, u16, u16), f32);
+
+    /// An untrained policy on [`SMALL`], Q maps zero but for the best `grasp` and the best
+    /// `push`, and coordinator features with those best Qs, the scene's occlusion, a_b and a_n
+    /// (`scene`) and `grasp_failures`.
+    fn fixture(
+        grasp: Planted,
+        push: Planted,
+        scene: [f32; 3],
+        grasp_failures: u32,
+    ) -> (Policy, Tensor, CoordinatorFeatures) {
         let policy = Policy::new(&NetworkConfig::default(), SMALL, Device::Cpu);
         let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
-        let _ = q.get(3).get(1).get(10).get(20).fill_(1.0); // best grasp
-        let _ = q.get(5).get(0).get(30).get(40).fill_(0.5); // best push
-        let f = CoordinatorFeatures {
-            best_push_q: 0.5,
-            best_grasp_q: 1.0,
-            occlusion: 0.3,
-            boundary_occupancy: 0.2,
-            boundary_to_mask: 0.1,
-            grasp_failures: 0,
+        for (head, ((rotation, row, col), value)) in [(1, grasp), (0, push)] {
+            let (rotation, row, col) = (i64::from(rotation), i64::from(row), i64::from(col));
+            let _ = q
+                .get(rotation)
+                .get(head)
+                .get(row)
+                .get(col)
+                .fill_(f64::from(value));
+        }
+        let [occlusion, boundary_occupancy, boundary_to_mask] = scene;
+        let features = CoordinatorFeatures {
+            best_push_q: push.1,
+            best_grasp_q: grasp.1,
+            occlusion,
+            boundary_occupancy,
+            boundary_to_mask,
+            grasp_failures,
         };
+        (policy, q, features)
+    }
+
+    /// Where a choice acts: its primitive, rotation, row and column.
+    fn placed(c: &Choice) -> (Primitive, u8, u16, u16) {
+        let a = c.action;
+        (a.primitive, a.rotation, a.row, a.col)
+    }
+
+    #[test]
+    fn an_unready_coordinator_is_not_asked_and_a_ready_one_decides() {
+        let (policy, q, f) = fixture(((3, 10, 20), 1.0), ((5, 30, 40), 0.5), [0.3, 0.2, 0.1], 0);
         // The paper's rule: a ready coordinator alone decides.
         let method = MethodConfig {
             action_type: ActionTypeRule::Coordinator,
             ..MethodConfig::default()
         };
-        let context = |stage, coordinator_ready, epsilon, t_g| {
-            DecisionContext::new(&method, stage, coordinator_ready, epsilon, t_g)
+        // A decision on the target in sight, the coin always showing `coin`.
+        let decide = |stage, coordinator_ready, epsilon, t_g, coin: f32| {
+            let context = DecisionContext::new(&method, stage, coordinator_ready, epsilon, t_g);
+            choose(&policy, &q, &f, true, context, || coin)
         };
-        let c = choose(
-            &policy,
-            &q,
-            &f,
-            true,
-            context(Stage::Coordinator, false, 0.0, 0.9),
-            || 1.0,
-        );
+        let c = decide(Stage::Coordinator, false, 0.0, 0.9, 1.0);
         assert_eq!(
-            (
-                c.action.primitive,
-                c.action.rotation,
-                c.action.row,
-                c.action.col,
-                c.q,
-                c.explored
-            ),
-            (Primitive::Grasp, 3, 10, 20, 1.0, false)
+            (placed(&c), c.q, c.explored),
+            ((Primitive::Grasp, 3, 10, 20), 1.0, false)
         );
         // The same maps with T_g above the best grasp Q: push, at the push head's argmax.
-        let c = choose(
-            &policy,
-            &q,
-            &f,
-            true,
-            context(Stage::Coordinator, false, 0.0, 1.0),
-            || 1.0,
-        );
-        assert_eq!(
-            (
-                c.action.primitive,
-                c.action.rotation,
-                c.action.row,
-                c.action.col
-            ),
-            (Primitive::Push, 5, 30, 40)
-        );
-        let asked = choose(
-            &policy,
-            &q,
-            &f,
-            true,
-            context(Stage::Coordinator, true, 0.0, 0.9),
-            || 1.0,
-        );
+        let c = decide(Stage::Coordinator, false, 0.0, 1.0, 1.0);
+        assert_eq!(placed(&c), (Primitive::Push, 5, 30, 40));
+        let asked = decide(Stage::Coordinator, true, 0.0, 0.9, 1.0);
         let expected = if policy.coordinator().grasp_probability(&f, Device::Cpu) > 0.5 {
             Primitive::Grasp
         } else {
@@ -323,14 +319,7 @@ mod tests {
         };
         assert_eq!(asked.action.primitive, expected);
         // ε = 1 with a coin below ½ forces a push even though grasping looks better.
-        let explored = choose(
-            &policy,
-            &q,
-            &f,
-            true,
-            context(Stage::EpsilonGreedy, false, 1.0, 0.0),
-            || 0.25,
-        );
+        let explored = decide(Stage::EpsilonGreedy, false, 1.0, 0.0, 0.25);
         assert_eq!(
             (explored.action.primitive, explored.action.rotation),
             (Primitive::Push, 5)
@@ -339,18 +328,7 @@ mod tests {
 
     #[test]
     fn each_action_type_rule_combines_the_coordinator_and_t_g_as_documented() {
-        let policy = Policy::new(&NetworkConfig::default(), SMALL, Device::Cpu);
-        let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
-        let _ = q.get(2).get(1).get(7).get(8).fill_(0.6); // best grasp
-        let _ = q.get(4).get(0).get(9).get(3).fill_(0.4); // best push
-        let f = CoordinatorFeatures {
-            best_push_q: 0.4,
-            best_grasp_q: 0.6,
-            occlusion: 0.5,
-            boundary_occupancy: 0.4,
-            boundary_to_mask: 0.2,
-            grasp_failures: 1,
-        };
+        let (policy, q, f) = fixture(((2, 7, 8), 0.6), ((4, 9, 3), 0.4), [0.5, 0.4, 0.2], 1);
         let p = policy.coordinator().grasp_probability(&f, Device::Cpu) as f32;
         // Thresholds just either side of this (untrained) coordinator's probability make it
         // say grasp or push; T_g either side of the best grasp Q does the same for the rule.
@@ -424,18 +402,8 @@ mod tests {
 
     #[test]
     fn an_empty_perceived_mask_pushes_at_the_push_argmax_under_every_rule_and_stage() {
-        let policy = Policy::new(&NetworkConfig::default(), SMALL, Device::Cpu);
-        let q = Tensor::zeros([16, 2, 64, 64], (Kind::Float, Device::Cpu));
-        let _ = q.get(3).get(1).get(10).get(20).fill_(2.0); // best grasp, far above T_g
-        let _ = q.get(5).get(0).get(30).get(40).fill_(0.1); // best push
-        let f = CoordinatorFeatures {
-            best_push_q: 0.1,
-            best_grasp_q: 2.0,
-            occlusion: 1.0,
-            boundary_occupancy: 0.0,
-            boundary_to_mask: 0.0,
-            grasp_failures: 0,
-        };
+        // The best grasp far above T_g.
+        let (policy, q, f) = fixture(((3, 10, 20), 2.0), ((5, 30, 40), 0.1), [1.0, 0.0, 0.0], 0);
         let rules = [
             ActionTypeRule::Coordinator,
             ActionTypeRule::TG,
@@ -466,12 +434,7 @@ mod tests {
                     0.9
                 });
                 assert_eq!(
-                    (
-                        hidden.action.primitive,
-                        hidden.action.rotation,
-                        hidden.action.row,
-                        hidden.action.col
-                    ),
+                    placed(&hidden),
                     (Primitive::Push, 5, 30, 40),
                     "{case}: hidden"
                 );

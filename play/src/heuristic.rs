@@ -732,27 +732,16 @@ mod tests {
             max_consecutive_failures: 5,
         };
         let masks = MaskSource::Oracle;
-        let scene = |text: &str| settled_case_scene(&config, text);
-        let alone = scene("red 4.obj -0.5 0.0 0.0255 0 0 0\n");
-        let r = play(
-            &config,
-            &perception,
-            alone,
-            limits,
-            &mut Heuristic::new(&masks),
-        )
-        .unwrap();
+        // A trial of a fresh heuristic on the settled case `text`.
+        let play_case = |text: &str| {
+            let scene = settled_case_scene(&config, text);
+            let mut heuristic = Heuristic::new(&masks);
+            play(&config, &perception, scene, limits, &mut heuristic).unwrap()
+        };
+        let r = play_case("red 4.obj -0.5 0.0 0.0255 0 0 0\n");
         assert_eq!((r.end, r.attempts()), (TrialEnd::Retrieved, 1), "{r:?}");
         // A flat block lying on the cube (occlusion 0.86): the first action is a push.
-        let covered = scene("red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n");
-        let r = play(
-            &config,
-            &perception,
-            covered,
-            limits,
-            &mut Heuristic::new(&masks),
-        )
-        .unwrap();
+        let r = play_case("red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n");
         assert_eq!(r.actions[0].primitive, Primitive::Push, "{r:?}");
     }
 

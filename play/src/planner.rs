@@ -360,6 +360,20 @@ impl<'h> Geometry<'h> {
         (minor.sin(), minor.cos())
     }
 
+    /// The rows and columns the target mask spans: (first row, last row, first column, last
+    /// column); call it on a non-empty mask.
+    fn mask_bounds(&self) -> (usize, usize, usize, usize) {
+        let side = self.side;
+        let rows = self.mask.iter().map(|&k| k / side);
+        let cols = self.mask.iter().map(|&k| k % side);
+        (
+            rows.clone().min().unwrap_or(0),
+            rows.max().unwrap_or(0),
+            cols.clone().min().unwrap_or(0),
+            cols.max().unwrap_or(0),
+        )
+    }
+
     /// Grasp candidates (action, score), best first.
     fn grasp_candidates(&self, target: usize, stride: usize, ring: usize) -> Vec<(Action, f32)> {
         if self.mask.is_empty() {
@@ -369,13 +383,7 @@ impl<'h> Geometry<'h> {
         let (cr, cc) = centroid(&self.mask, side);
         let minor = self.minor_axis();
         // Cells on the stride grid within `ring` cells (Chebyshev) of the mask.
-        let (mut r_lo, mut r_hi, mut c_lo, mut c_hi) = (side, 0, side, 0);
-        for &k in &self.mask {
-            r_lo = r_lo.min(k / side);
-            r_hi = r_hi.max(k / side);
-            c_lo = c_lo.min(k % side);
-            c_hi = c_hi.max(k % side);
-        }
+        let (r_lo, r_hi, c_lo, c_hi) = self.mask_bounds();
         let near_mask = |r: usize, c: usize| {
             let (r0, r1) = (r.saturating_sub(ring), (r + ring).min(side - 1));
             let (c0, c1) = (c.saturating_sub(ring), (c + ring).min(side - 1));
@@ -457,12 +465,8 @@ impl<'h> Geometry<'h> {
         let t = target as u16;
         // Neighbours: (id, cells of the mask it covers, cells near the mask).
         let mut near: std::collections::BTreeMap<u16, (usize, usize)> = Default::default();
-        let (mut r_lo, mut r_hi, mut c_lo, mut c_hi) = (side, 0, side, 0);
+        let (r_lo, r_hi, c_lo, c_hi) = self.mask_bounds();
         for &k in &self.mask {
-            r_lo = r_lo.min(k / side);
-            r_hi = r_hi.max(k / side);
-            c_lo = c_lo.min(k % side);
-            c_hi = c_hi.max(k % side);
             let id = self.ids[k];
             if id != t && id != NO_OBJECT {
                 near.entry(id).or_default().0 += 1;
@@ -559,29 +563,30 @@ impl<'h> Geometry<'h> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::evaluate::{play, settled_case_scene as scene, TrialEnd, TrialLimits};
+    use crate::evaluate::{play, settled_case_scene, TrialEnd, TrialLimits, TrialRecord};
 
     const LIMITS: TrialLimits = TrialLimits {
         max_actions: 5,
         max_consecutive_failures: 5,
     };
 
-    #[test]
-    fn an_isolated_cube_is_grasped_at_once() {
+    /// Plays the settled case `text` under the default config with a planner that logs its
+    /// costs; the trial and the cost of each decision.
+    fn plan_case(text: &str) -> (TrialRecord, Vec<DecisionCost>) {
         let config = Config::default();
         let perception = Perception::new(&config.sim);
         let log = CostLog::default();
         let mut planner = Planner::new(&config, None, Some(log.clone()));
-        let r = play(
-            &config,
-            &perception,
-            scene(&config, "red 4.obj -0.5 0.0 0.0255 0 0 0\n"),
-            LIMITS,
-            &mut planner,
-        )
-        .unwrap();
+        let scene = settled_case_scene(&config, text);
+        let r = play(&config, &perception, scene, LIMITS, &mut planner).unwrap();
+        let costs = log.lock().unwrap().clone();
+        (r, costs)
+    }
+
+    #[test]
+    fn an_isolated_cube_is_grasped_at_once() {
+        let (r, costs) = plan_case("red 4.obj -0.5 0.0 0.0255 0 0 0\n");
         assert_eq!((r.end, r.attempts()), (TrialEnd::Retrieved, 1), "{r:?}");
-        let costs = log.lock().unwrap();
         assert_eq!(costs.len(), 1);
         assert!(costs[0].found && costs[0].per_depth[1] == 0, "{costs:?}");
     }
@@ -589,18 +594,10 @@ mod tests {
     #[test]
     fn a_cube_under_a_plank_is_uncovered_then_grasped_by_plan() {
         // A flat block lying across the cube: no grasp of the cube is possible until it moves.
-        let config = Config::default();
-        let perception = Perception::new(&config.sim);
-        let log = CostLog::default();
-        let mut planner = Planner::new(&config, None, Some(log.clone()));
-        let covered = scene(
-            &config,
-            "red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n",
-        );
-        let r = play(&config, &perception, covered, LIMITS, &mut planner).unwrap();
+        let (r, costs) =
+            plan_case("red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n");
         assert_eq!(r.end, TrialEnd::Retrieved, "{r:?}");
         assert_eq!(r.actions[0].primitive, Primitive::Push, "{r:?}");
-        let costs = log.lock().unwrap();
         assert!(
             costs[0].found,
             "the first decision found push + grasp: {costs:?}"

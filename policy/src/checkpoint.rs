@@ -19,6 +19,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use opg_common::config::OptimizerKind;
+use opg_common::files::read_bounded;
 use serde::{Deserialize, Serialize};
 
 use crate::policy::Architecture;
@@ -191,16 +192,7 @@ pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, Check
 /// Reads `state.json` of a checkpoint folder.
 pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join(STATE_FILE);
-    let len = std::fs::metadata(&path)
-        .map_err(|e| err(&path, e.to_string()))?
-        .len();
-    if len > MAX_STATE_BYTES {
-        return Err(err(
-            &path,
-            format!("{len} bytes is more than {MAX_STATE_BYTES}"),
-        ));
-    }
-    let text = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
+    let text = read_bounded(&path, MAX_STATE_BYTES).map_err(|e| err(&path, e.to_string()))?;
     let state: CheckpointState =
         serde_json::from_slice(&text).map_err(|e| err(&path, format!("unreadable: {e}")))?;
     if state.format != CHECKPOINT_FORMAT {

@@ -40,6 +40,14 @@ impl PolicyError {
     }
 }
 
+impl PolicyError {
+    /// Whether the error is the user's input (a parameter file that does not read or does not
+    /// fit the network): the binaries exit 2 for it.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(self, PolicyError::Params { .. } | PolicyError::Io { .. })
+    }
+}
+
 /// Attaches context to a libtorch result.
 pub(crate) trait TorchContext<T> {
     fn ctx(self, context: impl FnOnce() -> String) -> Result<T, PolicyError>;

@@ -6,6 +6,7 @@
 
 use std::collections::{BTreeMap, HashMap};
 
+use opg_common::files::{read_bounded, BoundedReadError};
 use safetensors::tensor::{Dtype, SafeTensors, View};
 use tch::{Kind, Tensor};
 
@@ -122,21 +123,24 @@ pub fn from_safetensors(bytes: &[u8], origin: &str) -> Result<ParamsFile, Policy
     Ok(ParamsFile { metadata, tensors })
 }
 
+/// The bytes of a parameter file (at most [`MAX_PARAMS_BYTES`]) and the name errors give it.
+pub fn read_params_bytes(path: &std::path::Path) -> Result<(Vec<u8>, String), PolicyError> {
+    let origin = path.display().to_string();
+    match read_bounded(path, MAX_PARAMS_BYTES) {
+        Ok(bytes) => Ok((bytes, origin)),
+        Err(BoundedReadError::Io(source)) => Err(PolicyError::Io {
+            path: origin,
+            source,
+        }),
+        Err(e @ BoundedReadError::TooLarge { .. }) => {
+            Err(PolicyError::params(&origin, e.to_string()))
+        }
+    }
+}
+
 /// Reads and parses a safetensors file, bounded in size.
 pub fn read_safetensors_file(path: &std::path::Path) -> Result<ParamsFile, PolicyError> {
-    let origin = path.display().to_string();
-    let io = |source| PolicyError::Io {
-        path: origin.clone(),
-        source,
-    };
-    let len = std::fs::metadata(path).map_err(io)?.len();
-    if len > MAX_PARAMS_BYTES {
-        return Err(PolicyError::params(
-            &origin,
-            format!("{len} bytes is more than {MAX_PARAMS_BYTES}"),
-        ));
-    }
-    let bytes = std::fs::read(path).map_err(io)?;
+    let (bytes, origin) = read_params_bytes(path)?;
     from_safetensors(&bytes, &origin)
 }
 
@@ -193,24 +197,11 @@ pub fn copy_strict(
     }
     for (name, d) in dst {
         let s = &src[name];
-        if s.size() != d.size() {
+        let (file, network) = ((s.size(), s.kind()), (d.size(), d.kind()));
+        if file != network {
             return Err(PolicyError::params(
                 origin,
-                format!(
-                    "tensor `{name}`: file shape {:?}, network shape {:?}",
-                    s.size(),
-                    d.size()
-                ),
-            ));
-        }
-        if s.kind() != d.kind() {
-            return Err(PolicyError::params(
-                origin,
-                format!(
-                    "tensor `{name}`: file dtype {:?}, network dtype {:?}",
-                    s.kind(),
-                    d.kind()
-                ),
+                format!("tensor `{name}`: file (shape, dtype) {file:?}, network {network:?}"),
             ));
         }
     }

@@ -228,61 +228,24 @@ impl Policy {
         })
     }
 
-    /// Loads parameters strictly from a file.
+    /// Loads parameters strictly from a file (bounded in size).
     pub fn load_file(&self, path: &Path) -> Result<(), PolicyError> {
-        let origin = path.display().to_string();
-        let bytes = std::fs::read(path).map_err(|source| PolicyError::Io {
-            path: origin.clone(),
-            source,
-        })?;
+        let (bytes, origin) = params::read_params_bytes(path)?;
         self.load_safetensors(&bytes, &origin)
     }
 }
 
-/// The first field two architectures differ in, as "field value" for each side.
+/// The first field two architectures differ in, as "field = value" for each side.
 fn describe_difference(a: &Architecture, b: &Architecture) -> (String, String) {
-    let fields = [
-        ("trunk", format!("{:?}", a.trunk), format!("{:?}", b.trunk)),
-        (
-            "light_channels",
-            format!("{:?}", a.light_channels),
-            format!("{:?}", b.light_channels),
-        ),
-        (
-            "head_channels",
-            a.head_channels.to_string(),
-            b.head_channels.to_string(),
-        ),
-        (
-            "coordinator_hidden",
-            a.coordinator_hidden.to_string(),
-            b.coordinator_hidden.to_string(),
-        ),
-        (
-            "rotations",
-            a.rotations.to_string(),
-            b.rotations.to_string(),
-        ),
-        ("side", a.side.to_string(), b.side.to_string()),
-        (
-            "depth_scale_m",
-            a.depth_scale_m.to_string(),
-            b.depth_scale_m.to_string(),
-        ),
-        (
-            "mask_to_heads",
-            a.mask_to_heads.to_string(),
-            b.mask_to_heads.to_string(),
-        ),
-        (
-            "light_decoder",
-            a.light_decoder.to_string(),
-            b.light_decoder.to_string(),
-        ),
-    ];
-    fields
-        .iter()
-        .find(|(_, x, y)| x != y)
-        .map(|(n, x, y)| (format!("{n} = {x}"), format!("{n} = {y}")))
-        .unwrap_or_default()
+    macro_rules! first_difference {
+        ($($field:ident)+) => {
+            $(if a.$field != b.$field {
+                let name = stringify!($field);
+                return (format!("{name} = {:?}", a.$field), format!("{name} = {:?}", b.$field));
+            })+
+        };
+    }
+    first_difference!(trunk light_channels head_channels coordinator_hidden rotations side
+        depth_scale_m mask_to_heads light_decoder);
+    Default::default()
 }

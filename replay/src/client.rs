@@ -16,7 +16,9 @@ use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_common::transition::Transition;
 use opg_ipc::replay_protocol::{Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest};
-use opg_ipc::services::{self as ipc, IpcError, ServiceNames};
+use opg_ipc::services::{
+    self as ipc, IpcError, Listener, Notifier, Publisher, ServiceNames, Subscriber,
+};
 use opg_ipc::wire::encode_transition_sent_at;
 
 use crate::service::{batches_qos, bounded_publisher, learner_qos, publish, transitions_qos};
@@ -54,22 +56,16 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+opg_ipc::debug_by_name!(ReplayAdder, ReplaySampler);
+
 /// The actor's handle on replay.
 pub struct ReplayAdder {
     _node: Node<ipc::Ipc>,
-    publisher: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
-    notifier: iceoryx2::port::notifier::Notifier<ipc::Ipc>,
+    publisher: Publisher,
+    notifier: Notifier,
     delivery_timeout: Duration,
     sent: u64,
     stop: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
-}
-
-impl std::fmt::Debug for ReplayAdder {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ReplayAdder")
-            .field("sent", &self.sent)
-            .finish()
-    }
 }
 
 impl ReplayAdder {
@@ -83,8 +79,7 @@ impl ReplayAdder {
         let node = ipc::node(&config.ipc, name)?;
         let stream = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
         let publisher = bounded_publisher(&stream, 64 << 10, SEND_BLOCK, "transitions publisher")?;
-        let event = ipc::open_event(&node, &names.transitions_ready)?;
-        let notifier = ipc_try!(event.notifier_builder().create(), "transitions notifier");
+        let notifier = ipc::notifier(&node, &names.transitions_ready)?;
         Ok(ReplayAdder {
             _node: node,
             publisher,
@@ -155,21 +150,13 @@ pub enum SampleResult {
 /// The learner's handle on replay.
 pub struct ReplaySampler {
     _node: Node<ipc::Ipc>,
-    requests: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
-    priorities: iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>,
-    learner_notifier: iceoryx2::port::notifier::Notifier<ipc::Ipc>,
-    batches: iceoryx2::port::subscriber::Subscriber<ipc::Ipc, ipc::Bytes, ()>,
-    batch_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    requests: Publisher,
+    priorities: Publisher,
+    learner_notifier: Notifier,
+    batches: Subscriber,
+    batch_listener: Listener,
     sampler_id: u32,
     next_request: u64,
-}
-
-impl std::fmt::Debug for ReplaySampler {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("ReplaySampler")
-            .field("sampler_id", &self.sampler_id)
-            .finish()
-    }
 }
 
 impl ReplaySampler {
@@ -195,19 +182,10 @@ impl ReplaySampler {
                 .create(),
             "priorities publisher"
         );
-        let learner_event = ipc::open_event(&node, &names.learner_ready)?;
-        let learner_notifier = ipc_try!(
-            learner_event.notifier_builder().create(),
-            "learner notifier"
-        );
-        let batch_stream = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
-        let batches = ipc_try!(
-            batch_stream.subscriber_builder().create(),
-            "batches subscriber"
-        );
+        let learner_notifier = ipc::notifier(&node, &names.learner_ready)?;
+        let batches = ipc::subscriber(&node, &names.batches, batches_qos(config))?;
         ipc_try!(batches.update_connections(), "connecting to replay");
-        let batch_event = ipc::open_event(&node, &names.batches_ready)?;
-        let batch_listener = ipc_try!(batch_event.listener_builder().create(), "batches listener");
+        let batch_listener = ipc::listener(&node, &names.batches_ready)?;
         Ok(ReplaySampler {
             _node: node,
             requests,

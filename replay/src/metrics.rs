@@ -51,6 +51,14 @@ fn latency_buckets() -> Vec<f64> {
 }
 
 impl ReplayMetrics {
+    /// Counts one hold of the rate limiter on `side` ("insert" or "sample") the first time a
+    /// wait begins: `waiting` is set, and a wait already counted is not counted again.
+    pub fn count_wait(&self, side: &str, waiting: &mut bool) {
+        if !*waiting {
+            self.rate_limiter_waits.with_label_values(&[side]).inc();
+            *waiting = true;
+        }
+    }
     /// Creates and registers every metric.
     pub fn new() -> Self {
         let registry = Registry::new();

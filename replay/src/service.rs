@@ -20,7 +20,9 @@ use rand_chacha::ChaCha8Rng;
 use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_ipc::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
-use opg_ipc::services::{self as ipc, IpcError, ServiceNames, StreamQos};
+use opg_ipc::services::{
+    self as ipc, IpcError, Listener, Notifier, Publisher, ServiceNames, StreamQos, Subscriber,
+};
 use opg_ipc::wire::{decode_meta, RejectReason};
 
 use crate::metrics::ReplayMetrics;
@@ -276,18 +278,16 @@ pub fn run(
     })
 }
 
-/// Every iceoryx2 port the service uses, with the services and the node they belong to
-/// (fields drop in order: ports first, the node last).
+/// Every iceoryx2 port the service uses (each keeps its service open) and the node they belong
+/// to (fields drop in order: ports first, the node last).
 struct Ports {
     transitions_sub: Subscriber,
-    transitions_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    transitions_listener: Listener,
     requests_sub: Subscriber,
     priorities_sub: Subscriber,
-    learner_listener: iceoryx2::port::listener::Listener<ipc::Ipc>,
+    learner_listener: Listener,
     batch_pub: Publisher,
     batch_notifier: Notifier,
-    _events: (ipc::Event, ipc::Event, ipc::Event),
-    _services: (ipc::Stream, ipc::Stream, ipc::Stream, ipc::Stream),
     _node: Node<ipc::Ipc>,
 }
 
@@ -296,40 +296,16 @@ impl Ports {
     /// exist, so their back-pressure holds from the first sample.
     fn open(config: &Config, names: &ServiceNames) -> Result<Self, ServiceError> {
         let node = ipc::node(&config.ipc, "opg-replay")?;
-        let transitions = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
-        let transitions_sub = ipc_try!(
-            transitions.subscriber_builder().create(),
-            "transitions subscriber"
-        );
-        let transitions_ready = ipc::open_event(&node, &names.transitions_ready)?;
-        let transitions_listener = ipc_try!(
-            transitions_ready.listener_builder().create(),
-            "transitions listener"
-        );
-        let requests = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
-        let requests_sub = ipc_try!(
-            requests.subscriber_builder().create(),
-            "requests subscriber"
-        );
-        let priorities = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
-        let priorities_sub = ipc_try!(
-            priorities.subscriber_builder().create(),
-            "priorities subscriber"
-        );
-        let learner_ready = ipc::open_event(&node, &names.learner_ready)?;
-        let learner_listener = ipc_try!(
-            learner_ready.listener_builder().create(),
-            "learner listener"
-        );
+        let transitions_sub = ipc::subscriber(&node, &names.transitions, transitions_qos(config))?;
+        let transitions_listener = ipc::listener(&node, &names.transitions_ready)?;
+        let requests_sub = ipc::subscriber(&node, &names.sample_requests, learner_qos(config))?;
+        let priorities_sub = ipc::subscriber(&node, &names.priorities, learner_qos(config))?;
+        let learner_listener = ipc::listener(&node, &names.learner_ready)?;
         let batches = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
         // A learner that stopped reading must not stall the actors' replay.
         let batch_pub =
             bounded_publisher(&batches, 1 << 20, BATCH_SEND_TIMEOUT, "batches publisher")?;
-        let batches_ready = ipc::open_event(&node, &names.batches_ready)?;
-        let batch_notifier = ipc_try!(
-            batches_ready.notifier_builder().create(),
-            "batches notifier"
-        );
+        let batch_notifier = ipc::notifier(&node, &names.batches_ready)?;
         // Attach to writers that already exist, so their back-pressure holds from the first sample.
         ipc_try!(
             transitions_sub.update_connections(),
@@ -342,8 +318,6 @@ impl Ports {
         );
         Ok(Ports {
             _node: node,
-            _services: (transitions, requests, priorities, batches),
-            _events: (transitions_ready, learner_ready, batches_ready),
             transitions_sub,
             transitions_listener,
             requests_sub,
@@ -381,10 +355,6 @@ fn restore(
         }
     }
 }
-
-type Subscriber = iceoryx2::port::subscriber::Subscriber<ipc::Ipc, ipc::Bytes, ()>;
-type Publisher = iceoryx2::port::publisher::Publisher<ipc::Ipc, ipc::Bytes, ()>;
-type Notifier = iceoryx2::port::notifier::Notifier<ipc::Ipc>;
 
 /// The service's state between rounds: the store, the rate limiter, the queued requests.
 struct Replay {
@@ -458,13 +428,7 @@ impl Replay {
     ) -> Result<(), ServiceError> {
         for _ in 0..DRAIN_PER_ROUND {
             if r.block_inserts && self.limiter.can_insert() != Admission::Go {
-                if !self.insert_waiting {
-                    self.metrics
-                        .rate_limiter_waits
-                        .with_label_values(&["insert"])
-                        .inc();
-                    self.insert_waiting = true;
-                }
+                self.metrics.count_wait("insert", &mut self.insert_waiting);
                 break;
             }
             self.insert_waiting = false;
@@ -523,13 +487,7 @@ impl Replay {
                 Admission::WaitForMinSize if now >= p.deadline => Some(BatchStatus::NotEnoughData),
                 Admission::WaitForRatio if now >= p.deadline => Some(BatchStatus::RateLimited),
                 _ => {
-                    if !p.waited {
-                        self.metrics
-                            .rate_limiter_waits
-                            .with_label_values(&["sample"])
-                            .inc();
-                        p.waited = true;
-                    }
+                    self.metrics.count_wait("sample", &mut p.waited);
                     still_pending.push_back(p);
                     continue;
                 }

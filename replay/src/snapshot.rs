@@ -16,10 +16,11 @@
 //! ```
 
 use std::fs::{self, File};
-use std::io::{BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use opg_common::files::{read_bounded, BoundedReadError};
 use opg_common::transition::TransitionMeta;
 use opg_ipc::wire::decode_meta;
 
@@ -208,16 +209,11 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
         path: path.display().to_string(),
         reason,
     };
-    let len = fs::metadata(path).map_err(io_err(path))?.len();
-    if len > max_bytes {
-        return Err(corrupt(format!(
-            "{len} bytes is more than the {max_bytes}-byte limit"
-        )));
-    }
-    let mut bytes = Vec::with_capacity(len as usize);
-    File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .map_err(io_err(path))?;
+    let bytes = match read_bounded(path, max_bytes) {
+        Ok(bytes) => bytes,
+        Err(BoundedReadError::Io(e)) => return Err(io_err(path)(e)),
+        Err(e @ BoundedReadError::TooLarge { .. }) => return Err(corrupt(e.to_string())),
+    };
     if bytes.len() < HEADER_LEN + 4 {
         return Err(corrupt(format!(
             "{} bytes is shorter than a snapshot header",

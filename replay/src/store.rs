@@ -346,15 +346,21 @@ mod tests {
         (t.meta, encode_transition(&t).unwrap().into())
     }
 
+    /// Inserts the item of fixture `seed` and primitive `kind`; its key.
+    fn insert(s: &mut ReplayStore, seed: u64, kind: Primitive) -> u64 {
+        let (m, b) = item(seed, kind);
+        s.insert(m, b)
+    }
+
+    /// Inserts one push per fixture seed in `seeds`; their keys, in order.
+    fn insert_pushes(s: &mut ReplayStore, seeds: std::ops::Range<u64>) -> Vec<u64> {
+        seeds.map(|i| insert(s, i, Primitive::Push)).collect()
+    }
+
     #[test]
     fn fifo_eviction_by_items_and_by_bytes() {
         let mut s = ReplayStore::new(&config(3, 1 << 30));
-        let keys: Vec<u64> = (0..5)
-            .map(|i| {
-                let (m, b) = item(i, Primitive::Push);
-                s.insert(m, b)
-            })
-            .collect();
+        let keys = insert_pushes(&mut s, 0..5);
         assert_eq!(s.len(), 3);
         assert_eq!(
             s.iter().map(|i| i.key).collect::<Vec<_>>(),
@@ -369,8 +375,7 @@ mod tests {
         let size = item(0, Primitive::Grasp).1.len() as u64;
         let mut s = ReplayStore::new(&config(100, 2 * size + size / 2));
         for _ in 0..4 {
-            let (m, b) = item(0, Primitive::Grasp);
-            s.insert(m, b);
+            insert(&mut s, 0, Primitive::Grasp);
         }
         assert_eq!(s.len(), 2, "byte capacity holds two items");
         assert_eq!(s.bytes(), 2 * size);
@@ -381,12 +386,7 @@ mod tests {
     #[test]
     fn prioritised_sampling_frequencies_are_proportional() {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
-        let keys: Vec<u64> = (0..4)
-            .map(|i| {
-                let (m, b) = item(i, Primitive::Push);
-                s.insert(m, b)
-            })
-            .collect();
+        let keys = insert_pushes(&mut s, 0..4);
         // Priorities 1, 2, 3, 4 (ε is 1e-3, α = 1).
         s.update_priorities(
             &keys
@@ -416,14 +416,8 @@ mod tests {
     #[test]
     fn importance_weights_follow_probabilities() {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
-        let a = {
-            let (m, b) = item(0, Primitive::Push);
-            s.insert(m, b)
-        };
-        let b = {
-            let (m, b) = item(1, Primitive::Push);
-            s.insert(m, b)
-        };
+        let a = insert(&mut s, 0, Primitive::Push);
+        let b = insert(&mut s, 1, Primitive::Push);
         s.update_priorities(&[(a, 1.0 - 1e-3), (b, 3.0 - 1e-3)]);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         let batch = s.sample(64, Some(Primitive::Push), &mut rng);
@@ -439,15 +433,9 @@ mod tests {
     #[test]
     fn new_items_enter_at_the_current_maximum_priority() {
         let mut s = ReplayStore::new(&config(8, 1 << 30));
-        let a = {
-            let (m, b) = item(0, Primitive::Grasp);
-            s.insert(m, b)
-        };
+        let a = insert(&mut s, 0, Primitive::Grasp);
         s.update_priorities(&[(a, 5.0)]);
-        let b = {
-            let (m, b) = item(1, Primitive::Grasp);
-            s.insert(m, b)
-        };
+        let b = insert(&mut s, 1, Primitive::Grasp);
         assert!((s.get(b).unwrap().priority - 5.001).abs() < 1e-9);
     }
 
@@ -460,8 +448,7 @@ mod tests {
             } else {
                 Primitive::Push
             };
-            let (m, b) = item(i, kind);
-            s.insert(m, b);
+            insert(&mut s, i, kind);
         }
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         for kind in [Primitive::Push, Primitive::Grasp] {
@@ -477,12 +464,7 @@ mod tests {
     #[test]
     fn stale_and_invalid_priority_updates_are_ignored() {
         let mut s = ReplayStore::new(&config(2, 1 << 30));
-        let keys: Vec<u64> = (0..3)
-            .map(|i| {
-                let (m, b) = item(i, Primitive::Push);
-                s.insert(m, b)
-            })
-            .collect();
+        let keys = insert_pushes(&mut s, 0..3);
         s.update_priorities(&[(keys[0], 9.0), (keys[1], f64::NAN), (99, 1.0)]);
         assert_eq!(s.counters().stale_updates, 3);
         assert_eq!(s.counters().priority_updates, 0);
@@ -493,12 +475,7 @@ mod tests {
         let mut cfg = config(8, 1 << 30);
         cfg.sampler = SamplerKind::Uniform;
         let mut s = ReplayStore::new(&cfg);
-        let keys: Vec<u64> = (0..4)
-            .map(|i| {
-                let (m, b) = item(i, Primitive::Push);
-                s.insert(m, b)
-            })
-            .collect();
+        let keys = insert_pushes(&mut s, 0..4);
         s.update_priorities(&[(keys[3], 100.0)]);
         let mut rng = ChaCha8Rng::seed_from_u64(4);
         let mut hits = [0usize; 4];
@@ -516,10 +493,7 @@ mod tests {
     #[test]
     fn eviction_clears_sampling_mass() {
         let mut s = ReplayStore::new(&config(2, 1 << 30));
-        for i in 0..10 {
-            let (m, b) = item(i, Primitive::Push);
-            s.insert(m, b);
-        }
+        insert_pushes(&mut s, 0..10);
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         for it in s.sample(100, None, &mut rng) {
             assert!(it.key >= 8, "sampled evicted key {}", it.key);

@@ -11,6 +11,7 @@
 use std::path::Path;
 
 use opg_common::config::WorkspaceConfig;
+use opg_common::files::{read_bounded, BoundedReadError};
 
 use crate::error::SimError;
 use crate::mesh::{MeshId, MeshLibrary};
@@ -47,23 +48,23 @@ const MAX_CASE_BYTES: u64 = 1 << 20;
 /// Reads and parses a case file.
 pub fn load_case(path: &Path, workspace: &WorkspaceConfig) -> Result<CaseFile, SimError> {
     let shown = path.display().to_string();
-    let io = |source| SimError::Io {
+    let whole_file = |message: String| SimError::Case {
         path: shown.clone(),
-        source,
+        line: 0,
+        field: "file".into(),
+        message,
     };
-    let len = std::fs::metadata(path).map_err(io)?.len();
-    if len > MAX_CASE_BYTES {
-        return Err(SimError::Case {
-            path: shown,
-            line: 0,
-            field: "file".into(),
-            message: format!("{len} bytes is larger than the {MAX_CASE_BYTES}-byte limit"),
-        });
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| SimError::Io {
-        path: path.display().to_string(),
-        source: e,
-    })?;
+    let bytes = match read_bounded(path, MAX_CASE_BYTES) {
+        Ok(bytes) => bytes,
+        Err(BoundedReadError::Io(source)) => {
+            return Err(SimError::Io {
+                path: shown,
+                source,
+            })
+        }
+        Err(e @ BoundedReadError::TooLarge { .. }) => return Err(whole_file(e.to_string())),
+    };
+    let text = String::from_utf8(bytes).map_err(|e| whole_file(format!("not UTF-8 text: {e}")))?;
     parse_case(&shown, &text, workspace)
 }
 

@@ -18,7 +18,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{json, Value};
 
-use opg_common::cli::EXIT_BAD_INPUT;
+use opg_common::cli::{exit_code, EXIT_BAD_INPUT};
 use opg_common::Config;
 
 use crate::images;
@@ -150,32 +150,11 @@ pub fn main_with_args(cli: Cli) -> i32 {
         eprintln!("opg-sim: a subcommand is required: render, step or bench (see --help)");
         return EXIT_BAD_INPUT;
     };
-    match run(command, &config) {
-        Ok(()) => 0,
-        Err(e) => {
-            eprintln!("opg-sim: {e:#}");
-            if is_bad_input(&e) {
-                EXIT_BAD_INPUT
-            } else {
-                1
-            }
-        }
-    }
-}
-
-/// Bad input (a case file, a pixel, an object index) exits 2; anything else 1.
-fn is_bad_input(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| {
-        matches!(
-            c.downcast_ref::<SimError>(),
-            Some(
-                SimError::Case { .. }
-                    | SimError::Io { .. }
-                    | SimError::PixelOutOfRange { .. }
-                    | SimError::RotationOutOfRange { .. }
-                    | SimError::NoSuchObject { .. }
-            )
-        )
+    exit_code("opg-sim", run(command, &config), |e| {
+        e.chain().any(|c| {
+            c.downcast_ref::<SimError>()
+                .is_some_and(SimError::is_bad_input)
+        })
     })
 }
 

@@ -68,3 +68,18 @@ pub enum SimError {
     #[error("amodal module: {0}")]
     Amodal(String),
 }
+
+impl SimError {
+    /// Whether the error is the user's input (a case file, a pixel, a rotation, an object
+    /// index): the binaries exit 2 for it.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            SimError::Case { .. }
+                | SimError::Io { .. }
+                | SimError::PixelOutOfRange { .. }
+                | SimError::RotationOutOfRange { .. }
+                | SimError::NoSuchObject { .. }
+        )
+    }
+}

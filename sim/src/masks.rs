@@ -26,6 +26,16 @@ pub struct Mask {
 }
 
 impl Mask {
+    /// The pixels of a `width` × `height` id image (row-major) that hold `id`.
+    pub fn of_id(width: usize, height: usize, ids: &[u16], id: u16) -> Self {
+        debug_assert_eq!(ids.len(), width * height);
+        Mask {
+            width,
+            height,
+            bits: ids.iter().map(|&i| i == id).collect(),
+        }
+    }
+
     /// Number of set pixels.
     pub fn count(&self) -> usize {
         self.bits.iter().filter(|&&b| b).count()
@@ -90,22 +100,10 @@ pub fn object_masks(
     let id = index as u16;
     let alone = camera.render_alone(sim, index);
     let (w, h) = (frame.width, frame.height);
-    let visible_camera = Mask {
-        width: w,
-        height: h,
-        bits: frame.ids.iter().map(|&i| i == id).collect(),
-    };
-    let amodal_camera = Mask {
-        width: w,
-        height: h,
-        bits: alone.ids.iter().map(|&i| i == id).collect(),
-    };
+    let visible_camera = Mask::of_id(w, h, &frame.ids, id);
+    let amodal_camera = Mask::of_id(w, h, &alone.ids, id);
     let n = projector.size();
-    let visible_heightmap = Mask {
-        width: n,
-        height: n,
-        bits: heightmap.ids.iter().map(|&i| i == id).collect(),
-    };
+    let visible_heightmap = Mask::of_id(n, n, &heightmap.ids, id);
     let amodal_heightmap = Mask {
         width: n,
         height: n,

@@ -217,8 +217,16 @@ fn run_primitives(
     (done, landed, violations)
 }
 
-fn assert_physical(primitive: Primitive, scenes: &str, result: (usize, usize, Vec<String>)) {
-    let (done, landed, violations) = result;
+/// Plays `count` primitives as [`run_primitives`] does, on the scenes named `scenes`; asserts
+/// that none broke physics and that more than one descent in ten landed on an object.
+fn assert_physical(
+    primitive: Primitive,
+    count: usize,
+    scenes: &str,
+    scene: &dyn Fn(u64) -> Simulator,
+    seed: u64,
+) {
+    let (done, landed, violations) = run_primitives(primitive, count, scene, seed);
     assert!(
         violations.is_empty(),
         "{} of {done} {primitive:?} primitives on {scenes} scenes ({landed} landed on an object) broke \
@@ -236,38 +244,22 @@ fn assert_physical(primitive: Primitive, scenes: &str, result: (usize, usize, Ve
 fn grasps_on_random_30_scenes_behave_physically() {
     let cfg = config();
     let scene = |k: u64| Simulator::random(&cfg, 30, Palette::Vpg, 9000 + k).unwrap();
-    assert_physical(
-        Primitive::Grasp,
-        "random-30",
-        run_primitives(Primitive::Grasp, 300, &scene, 1),
-    );
+    assert_physical(Primitive::Grasp, 300, "random-30", &scene, 1);
 }
 
 #[test]
 fn pushes_on_random_30_scenes_behave_physically() {
     let cfg = config();
     let scene = |k: u64| Simulator::random(&cfg, 30, Palette::Vpg, 9100 + k).unwrap();
-    assert_physical(
-        Primitive::Push,
-        "random-30",
-        run_primitives(Primitive::Push, 300, &scene, 2),
-    );
+    assert_physical(Primitive::Push, 300, "random-30", &scene, 2);
 }
 
 #[test]
 fn grasps_and_pushes_on_challenging_scenes_behave_physically() {
     let cfg = config();
     let scene = |k: u64| challenging_scene(&cfg, (k % 8) as usize, k);
-    assert_physical(
-        Primitive::Grasp,
-        "challenging",
-        run_primitives(Primitive::Grasp, 200, &scene, 3),
-    );
-    assert_physical(
-        Primitive::Push,
-        "challenging",
-        run_primitives(Primitive::Push, 200, &scene, 4),
-    );
+    assert_physical(Primitive::Grasp, 200, "challenging", &scene, 3);
+    assert_physical(Primitive::Push, 200, "challenging", &scene, 4);
 }
 
 /// Issue #16's reproduction: the fingers land on coordination-07's target (a 2.5 cm slab) and

@@ -65,17 +65,22 @@ fn act(
         .unwrap()
 }
 
+/// Settles `specs` and executes one primitive at a world point: the scene after it and the
+/// outcome.
+fn act_on_settled(
+    specs: &[ObjectSpec],
+    primitive: Primitive,
+    xy: [f32; 2],
+    rotation: usize,
+) -> (Simulator, opg_sim::Outcome) {
+    let (mut sim, perception, obs) = settled_scene(specs);
+    let out = act(&mut sim, &perception, &obs, primitive, xy, rotation);
+    (sim, out)
+}
+
 #[test]
 fn grasp_centred_on_an_isolated_cube_across_it_succeeds() {
-    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [-0.5, 0.0],
-        0,
-    );
+    let (sim, out) = act_on_settled(&[cube_at_centre()], Primitive::Grasp, [-0.5, 0.0], 0);
     assert_eq!(out.grasped, Some(0), "{out:?}");
     assert_eq!(sim.in_scene().count(), 0);
 }
@@ -94,15 +99,7 @@ fn rotation_along(v: Vec3) -> usize {
 
 #[test]
 fn grasp_on_empty_table_fails() {
-    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [-0.65, 0.15],
-        0,
-    );
+    let (sim, out) = act_on_settled(&[cube_at_centre()], Primitive::Grasp, [-0.65, 0.15], 0);
     assert_eq!(out.grasped, None);
     assert_eq!(sim.in_scene().count(), 1);
     assert!(out.moved.is_empty(), "{:?}", out.moved);
@@ -120,29 +117,14 @@ fn arch_grasp_fails_along_its_length_and_succeeds_across_it() {
     let across = (along + 4) % 16;
     let centre = sim.pose(0).unwrap().position;
 
-    let (mut sim, perception, obs) = settled_scene(&[arch_standing()]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [centre.x, centre.y],
-        along,
-    );
+    let at_centre = [centre.x, centre.y];
+    let (_, out) = act_on_settled(&[arch_standing()], Primitive::Grasp, at_centre, along);
     assert_eq!(
         out.grasped, None,
         "closing along the 10 cm side must fail: {out:?}"
     );
 
-    let (mut sim, perception, obs) = settled_scene(&[arch_standing()]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [centre.x, centre.y],
-        across,
-    );
+    let (_, out) = act_on_settled(&[arch_standing()], Primitive::Grasp, at_centre, across);
     assert_eq!(
         out.grasped,
         Some(0),
@@ -225,15 +207,7 @@ fn the_simulator_turns_by_the_configured_rotation_count() {
 
 #[test]
 fn push_through_empty_space_moves_nothing() {
-    let (mut sim, perception, obs) = settled_scene(&[cube_at_centre()]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Push,
-        [-0.65, 0.15],
-        0,
-    );
+    let (_, out) = act_on_settled(&[cube_at_centre()], Primitive::Push, [-0.65, 0.15], 0);
     assert!(out.moved.is_empty(), "{:?}", out.moved);
     assert!(
         out.tip_height < 0.01,
@@ -456,16 +430,8 @@ fn same_seed_and_actions_give_bit_identical_poses() {
 fn objects_pushed_out_of_the_workspace_leave_the_scene() {
     // A cube 2 cm inside the +x edge, pushed towards +x: the push end is clipped to the edge,
     // which still carries the cube's centre past it.
-    let (mut sim, perception, obs) =
-        settled_scene(&[spec("4.obj", [-0.30, 0.0, 0.0251], Quat::IDENTITY)]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Push,
-        [-0.36, 0.0],
-        0,
-    );
+    let cube_at_the_edge = spec("4.obj", [-0.30, 0.0, 0.0251], Quat::IDENTITY);
+    let (sim, out) = act_on_settled(&[cube_at_the_edge], Primitive::Push, [-0.36, 0.0], 0);
     assert_eq!(out.left_workspace, vec![0], "{out:?}");
     assert_eq!(sim.in_scene().count(), 0);
     assert!(sim.pose(0).is_err());
@@ -537,33 +503,16 @@ fn every_block_lying_alone_can_be_grasped_across_its_narrow_side() {
 #[test]
 fn grasp_whose_finger_lands_on_a_neighbour_fails() {
     // A second cube 6 cm along the closing axis sits where the +x finger comes down
-    // (fingers open to ±4.65 cm from the centre).
-    let (mut sim, perception, obs) = settled_scene(&[
-        cube_at_centre(),
-        spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY),
-    ]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [-0.5, 0.0],
-        0,
-    );
-    assert!(out.blocked_on_descent, "{out:?}");
-    assert_eq!(out.grasped, None, "{out:?}");
-    // Across the other axis the fingers clear the neighbour and the grasp works.
-    let (mut sim, perception, obs) = settled_scene(&[
-        cube_at_centre(),
-        spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY),
-    ]);
-    let out = act(
-        &mut sim,
-        &perception,
-        &obs,
-        Primitive::Grasp,
-        [-0.5, 0.0],
-        4,
-    );
-    assert_eq!(out.grasped, Some(0), "{out:?}");
+    // (fingers open to ±4.65 cm from the centre); across the other axis (rotation 4) the
+    // fingers clear the neighbour and the grasp works.
+    for (rotation, blocked, grasped) in [(0, true, None), (4, false, Some(0))] {
+        let neighbour = spec("4.obj", [-0.44, 0.0, 0.0251], Quat::IDENTITY);
+        let scene = [cube_at_centre(), neighbour];
+        let (_, out) = act_on_settled(&scene, Primitive::Grasp, [-0.5, 0.0], rotation);
+        assert_eq!(
+            out.blocked_on_descent, blocked,
+            "rotation {rotation}: {out:?}"
+        );
+        assert_eq!(out.grasped, grasped, "rotation {rotation}: {out:?}");
+    }
 }

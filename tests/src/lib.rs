@@ -6,8 +6,10 @@
 //!
 //! # Layout
 //! - [`binary`]: locating a built binary.
+//! - [`spawn_logged`], [`kill_if_running`]: a binary run as a child process of the test.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 
 /// Path of a workspace binary built in the same profile as the running test.
 pub fn binary(name: &str) -> PathBuf {
@@ -31,4 +33,21 @@ pub fn binary(name: &str) -> PathBuf {
 pub fn data_dir() -> PathBuf {
     let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
     PathBuf::from(manifest).join("../data")
+}
+
+/// Spawns `command` with its stdout piped to the test and its stderr written to the file `log`.
+pub fn spawn_logged(command: &mut Command, log: &Path) -> Child {
+    command
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(log).expect("log file"))
+        .spawn()
+        .expect("binary runs")
+}
+
+/// Kills `child` (SIGKILL) and reaps it, unless it has already exited: for a test's `Drop`.
+pub fn kill_if_running(child: &mut Child) {
+    if let Ok(None) = child.try_wait() {
+        let _ = child.kill();
+        let _ = child.wait();
+    }
 }

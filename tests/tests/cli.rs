@@ -1,7 +1,7 @@
 //! The binaries as a user runs them: opg-sim render/step on every shipped case, bad input
 //! exiting 2 with a message naming what is wrong, and the config flags of every binary.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 use opg_integration_tests::{binary, data_dir};
@@ -18,9 +18,46 @@ fn stderr(out: &Output) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// Runs a binary that must succeed; its output.
+fn run_ok(bin: &str, args: &[&str]) -> Output {
+    let o = run(bin, args);
+    assert!(o.status.success(), "{bin} {args:?}: {}", stderr(&o));
+    o
+}
+
+/// The words of `line` (split at white space), each `{}` replaced by the next of `values`
+/// (paths, kept whole whatever they hold); values left over are not used.
+fn argv<'a>(line: &'a str, values: &[&'a str]) -> Vec<&'a str> {
+    let mut values = values.iter();
+    line.split_whitespace()
+        .map(|word| match word {
+            "{}" => *values.next().expect("a value for every {}"),
+            _ => word,
+        })
+        .collect()
+}
+
+/// Runs a binary that must refuse its input with exit 2; what it wrote to stderr.
+fn refused(bin: &str, args: &[&str]) -> String {
+    let o = run(bin, args);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{bin} {args:?}: {err}");
+    err
+}
+
+/// Writes `text` to the file `name` in `dir`; its path.
+fn write_file(dir: &Path, name: &str, text: impl AsRef<[u8]>) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
 fn read_json(path: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
+
+/// A case of one red cube standing alone at x = -0.5, y = 0.
+const ONE_CUBE: &str = "red 4.obj -0.5 0.0 0.0255 0 0 0\n";
 
 const RENDER_FILES: [&str; 8] = [
     "rgb.png",
@@ -37,21 +74,8 @@ const RENDER_FILES: [&str; 8] = [
 fn render_random_30_most_occluded_writes_every_file() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("render");
-    let o = run(
-        "opg-sim",
-        &[
-            "render",
-            "--objects",
-            "30",
-            "--seed",
-            "11",
-            "--target",
-            "most-occluded",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    let line = "render --objects 30 --seed 11 --target most-occluded --out {}";
+    run_ok("opg-sim", &argv(line, &[out.to_str().unwrap()]));
     for f in RENDER_FILES {
         assert!(out.join(f).metadata().unwrap().len() > 0, "{f} missing");
     }
@@ -88,17 +112,8 @@ fn render_works_on_every_shipped_case() {
         for entry in std::fs::read_dir(data_dir().join(sub)).unwrap() {
             let path = entry.unwrap().path();
             let out = dir.path().join(path.file_stem().unwrap());
-            let o = run(
-                "opg-sim",
-                &[
-                    "render",
-                    "--case",
-                    path.to_str().unwrap(),
-                    "--out",
-                    out.to_str().unwrap(),
-                ],
-            );
-            assert!(o.status.success(), "{}: {}", path.display(), stderr(&o));
+            let (case, out_s) = (path.to_str().unwrap(), out.to_str().unwrap());
+            run_ok("opg-sim", &["render", "--case", case, "--out", out_s]);
             let scene = read_json(&out.join("scene.json"));
             assert!(
                 scene["amodal_pixels"].as_u64().unwrap()
@@ -118,27 +133,12 @@ fn render_works_on_every_shipped_case() {
 #[test]
 fn step_grasps_an_isolated_cube_and_reports_the_outcome() {
     let dir = tempfile::tempdir().unwrap();
-    let case = dir.path().join("one-cube.txt");
-    std::fs::write(&case, "red 4.obj -0.5 0.0 0.0255 0 0 0\n").unwrap();
+    let case = write_file(dir.path(), "one-cube.txt", ONE_CUBE);
     let out = dir.path().join("step");
+    let (case_s, out_s) = (case.to_str().unwrap(), out.to_str().unwrap());
     // x = -0.5 → column 112; y = 0 → row 112.
-    let o = run(
-        "opg-sim",
-        &[
-            "step",
-            "--case",
-            case.to_str().unwrap(),
-            "--action",
-            "grasp",
-            "--pixel",
-            "112,112",
-            "--rotation",
-            "0",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    let line = "step --case {} --action grasp --pixel 112,112 --rotation 0 --out {}";
+    run_ok("opg-sim", &argv(line, &[case_s, out_s]));
     let outcome = read_json(&out.join("outcome.json"));
     assert_eq!(outcome["grasped"], 0);
     assert_eq!(outcome["target_grasped"], true);
@@ -153,34 +153,20 @@ fn step_grasps_an_isolated_cube_and_reports_the_outcome() {
 #[test]
 fn malformed_case_file_exits_2_naming_file_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
-    let case = dir.path().join("bad-case.txt");
-    std::fs::write(
-        &case,
-        "block 4.obj -0.5 0.0 0.0255 0 0 0\nred 4.obj -0.5 zero 0.0255 0 0 0\n",
-    )
-    .unwrap();
-    let o = run(
-        "opg-sim",
-        &[
-            "render",
-            "--case",
-            case.to_str().unwrap(),
-            "--out",
-            dir.path().join("o").to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    let msg = stderr(&o);
+    let text = "block 4.obj -0.5 0.0 0.0255 0 0 0\nred 4.obj -0.5 zero 0.0255 0 0 0\n";
+    let case = write_file(dir.path(), "bad-case.txt", text);
+    let out = dir.path().join("o");
+    let (case, out) = (case.to_str().unwrap(), out.to_str().unwrap());
+    let err = refused("opg-sim", &["render", "--case", case, "--out", out]);
     assert!(
-        msg.contains("bad-case.txt:2") && msg.contains("`y`"),
-        "{msg}"
+        err.contains("bad-case.txt:2") && err.contains("`y`"),
+        "{err}"
     );
 
-    let missing = run(
+    refused(
         "opg-sim",
         &["render", "--case", "/nonexistent/case.txt", "--out", "x"],
     );
-    assert_eq!(missing.status.code(), Some(2), "{}", stderr(&missing));
 }
 
 #[test]
@@ -196,38 +182,20 @@ fn malformed_flags_exit_2() {
         "", // no subcommand
     ] {
         let args: Vec<&str> = args.split_whitespace().collect();
-        let o = run("opg-sim", &args);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        refused("opg-sim", &args);
     }
     // A pixel outside the heightmap is caught after parsing, still as bad input.
     let dir = tempfile::tempdir().unwrap();
-    let o = run(
-        "opg-sim",
-        &[
-            "step",
-            "--objects",
-            "3",
-            "--action",
-            "push",
-            "--pixel",
-            "224,5",
-            "--rotation",
-            "0",
-            "--out",
-            dir.path().to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("(224, 5)"), "{}", stderr(&o));
+    let line = "step --objects 3 --action push --pixel 224,5 --rotation 0 --out {}";
+    let err = refused("opg-sim", &argv(line, &[dir.path().to_str().unwrap()]));
+    assert!(err.contains("(224, 5)"), "{err}");
 }
 
 #[test]
 fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
-    let bad = dir.path().join("bad.toml");
-    std::fs::write(&bad, "[sim.camera]\nfx = -3.0\n").unwrap();
-    let unknown = dir.path().join("unknown.toml");
-    std::fs::write(&unknown, "[sim]\nfriction = 1.0\n").unwrap();
+    let bad = write_file(dir.path(), "bad.toml", "[sim.camera]\nfx = -3.0\n");
+    let unknown = write_file(dir.path(), "unknown.toml", "[sim]\nfriction = 1.0\n");
     for bin in [
         "opg-sim",
         "opg-learner",
@@ -236,38 +204,29 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
         "opg-amodal",
         "opg-eval",
     ] {
-        let o = run(bin, &["--print-config"]);
-        assert!(o.status.success(), "{bin}: {}", stderr(&o));
+        let o = run_ok(bin, &["--print-config"]);
         let printed = String::from_utf8(o.stdout).unwrap();
         assert!(
             printed.contains("[sim.camera]") && printed.contains("fx = 618.62"),
             "{bin}: {printed}"
         );
 
-        let o = run(bin, &["--config", bad.to_str().unwrap(), "--print-config"]);
-        assert_eq!(o.status.code(), Some(2), "{bin}");
-        assert!(
-            stderr(&o).contains("sim.camera.fx"),
-            "{bin}: {}",
-            stderr(&o)
-        );
+        let err = refused(bin, &["--config", bad.to_str().unwrap(), "--print-config"]);
+        assert!(err.contains("sim.camera.fx"), "{bin}: {err}");
 
-        let o = run(
+        let err = refused(
             bin,
             &["--config", unknown.to_str().unwrap(), "--print-config"],
         );
-        assert_eq!(o.status.code(), Some(2), "{bin}");
-        assert!(stderr(&o).contains("friction"), "{bin}: {}", stderr(&o));
+        assert!(err.contains("friction"), "{bin}: {err}");
     }
     // A printed config is a valid config.
     let printed = run("opg-sim", &["--print-config"]).stdout;
-    let file = dir.path().join("printed.toml");
-    std::fs::write(&file, printed).unwrap();
-    let o = run(
+    let file = write_file(dir.path(), "printed.toml", printed);
+    run_ok(
         "opg-sim",
         &["--config", file.to_str().unwrap(), "--print-config"],
     );
-    assert!(o.status.success(), "{}", stderr(&o));
 }
 
 #[test]
@@ -286,87 +245,46 @@ fn learner_links_libtorch_without_a_library_path() {
 fn learner_names_a_missing_or_broken_checkpoint_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
     let run_dir = dir.path().join("run");
-    let o = run(
-        "opg-learner",
-        &[
-            "train",
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-            "--resume",
-            dir.path().join("none").to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
-    assert!(stderr(&o).contains("no checkpoint here"), "{}", stderr(&o));
+    let run_s = run_dir.to_str().unwrap();
+    let resume = |from: &Path| {
+        let from = from.to_str().unwrap();
+        refused(
+            "opg-learner",
+            &["train", "--run-dir", run_s, "--resume", from],
+        )
+    };
+    let err = resume(&dir.path().join("none"));
+    assert!(err.contains("no checkpoint here"), "{err}");
     assert!(!run_dir.exists(), "nothing is created for a bad resume");
     // A checkpoint folder whose state.json is not JSON.
     let ckpt = dir.path().join("ckpt-0000000001");
     std::fs::create_dir_all(&ckpt).unwrap();
     std::fs::write(ckpt.join("state.json"), "{ not json").unwrap();
-    let o = run(
-        "opg-learner",
-        &[
-            "train",
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-            "--resume",
-            ckpt.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = resume(&ckpt);
     assert!(
-        stderr(&o).contains("state.json") && stderr(&o).contains("unreadable"),
-        "{}",
-        stderr(&o)
+        err.contains("state.json") && err.contains("unreadable"),
+        "{err}"
     );
 }
 
 #[test]
 fn launch_refuses_bad_input_with_exit_2_and_touches_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let o = run("opg-launch", &["--actors", "0"]);
-    assert_eq!(o.status.code(), Some(2));
-    let bad = dir.path().join("bad.toml");
-    std::fs::write(&bad, "[learner]\nbatch_size = 0\n").unwrap();
+    refused("opg-launch", &["--actors", "0"]);
+    let bad = write_file(dir.path(), "bad.toml", "[learner]\nbatch_size = 0\n");
     let run_dir = dir.path().join("run");
-    let o = run(
-        "opg-launch",
-        &[
-            "--config",
-            bad.to_str().unwrap(),
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("learner.batch_size"), "{}", stderr(&o));
-    let o = run(
-        "opg-launch",
-        &["--run-dir", run_dir.to_str().unwrap(), "--resume"],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("no learner checkpoint"),
-        "{}",
-        stderr(&o)
-    );
-    let learned = dir.path().join("learned.toml");
-    std::fs::write(
-        &learned,
-        "[method]\namodal = \"learned\"\namodal_checkpoint = \"no-such.safetensors\"\n",
-    )
-    .unwrap();
-    let o = run(
-        "opg-launch",
-        &[
-            "--config",
-            learned.to_str().unwrap(),
-            "--run-dir",
-            run_dir.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    let err = stderr(&o);
+    let run_s = run_dir.to_str().unwrap();
+    let with_config = |config: &Path| {
+        let config = config.to_str().unwrap();
+        refused("opg-launch", &["--config", config, "--run-dir", run_s])
+    };
+    let err = with_config(&bad);
+    assert!(err.contains("learner.batch_size"), "{err}");
+    let err = refused("opg-launch", &["--run-dir", run_s, "--resume"]);
+    assert!(err.contains("no learner checkpoint"), "{err}");
+    let text = "[method]\namodal = \"learned\"\namodal_checkpoint = \"no-such.safetensors\"\n";
+    let learned = write_file(dir.path(), "learned.toml", text);
+    let err = with_config(&learned);
     assert!(
         err.contains("method.amodal_checkpoint") && err.contains("no-such.safetensors"),
         "{err}"
@@ -379,78 +297,29 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
     let dir = tempfile::tempdir().unwrap();
     let data = dir.path().join("data");
     let data_s = data.to_str().unwrap();
-    let o = run(
-        "opg-amodal",
-        &[
-            "generate",
-            "--scenes",
-            "3",
-            "--objects",
-            "5-6",
-            "--seed",
-            "2",
-            "--out",
-            data_s,
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    let line = "generate --scenes 3 --objects 5-6 --seed 2 --out {}";
+    run_ok("opg-amodal", &argv(line, &[data_s]));
     let manifest = read_json(&data.join("manifest.json"));
     assert_eq!(manifest["scenes"].as_array().unwrap().len(), 3);
     // A second generation into the same directory would overwrite it: refused.
-    let o = run(
+    let err = refused(
         "opg-amodal",
         &["generate", "--scenes", "1", "--out", data_s],
     );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(
-        stderr(&o).contains("already holds a dataset"),
-        "{}",
-        stderr(&o)
-    );
+    assert!(err.contains("already holds a dataset"), "{err}");
 
     let ckpt = dir.path().join("model").join("amodal.safetensors");
     std::fs::create_dir_all(ckpt.parent().unwrap()).unwrap();
     let ckpt_s = ckpt.to_str().unwrap();
-    let o = run(
-        "opg-amodal",
-        &[
-            "train",
-            "--data",
-            data_s,
-            "--out",
-            ckpt_s,
-            "--epochs",
-            "2",
-            "--input-side",
-            "16",
-            "--window-px",
-            "64",
-            "--channels",
-            "4",
-            "--held-out-fraction",
-            "0.34",
-            "--device",
-            "cpu",
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    let line = "train --data {} --out {} --epochs 2 --input-side 16 --window-px 64 --channels 4 \
+                --held-out-fraction 0.34 --device cpu";
+    let o = run_ok("opg-amodal", &argv(line, &[data_s, ckpt_s]));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("best epoch"), "{stdout}");
     // Each epoch is reported even though stdout is not a terminal (the bar is hidden).
     assert!(stdout.contains("epoch  2: train loss"), "{stdout}");
-    let o = run(
-        "opg-amodal",
-        &[
-            "eval",
-            "--data",
-            data_s,
-            "--checkpoint",
-            ckpt_s,
-            "--device",
-            "cpu",
-        ],
-    );
-    assert!(o.status.success(), "{}", stderr(&o));
+    let line = "eval --data {} --checkpoint {} --device cpu";
+    run_ok("opg-amodal", &argv(line, &[data_s, ckpt_s]));
     let report = read_json(&ckpt.parent().unwrap().join("eval.json"));
     assert_eq!(report["visible_baseline"]["overall"]["invisible_iou"], 0.0);
     assert!(report["samples"].as_u64().unwrap() > 0);
@@ -464,23 +333,13 @@ fn amodal_generate_train_eval_run_end_to_end_and_refuse_bad_input() {
 fn renders_what_a_policy_perceives(dir: &Path, ckpt_s: &str, data_s: &str) {
     // The policy side: opg-amodal renders what a policy under `method.amodal` perceives.
     let render = |mode: &str, checkpoint: &str, out: &Path| {
-        let config = dir.join(format!("{mode}.toml"));
         let text = format!("[method]\namodal = \"{mode}\"\namodal_checkpoint = {checkpoint:?}\n");
-        std::fs::write(&config, text).unwrap();
-        let args = [
-            "--config",
-            config.to_str().unwrap(),
-            "render",
-            "--objects",
-            "12",
-            "--seed",
-            "3",
-            "--target",
-            "most-occluded",
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        run("opg-amodal", &args)
+        let config = write_file(dir, &format!("{mode}.toml"), text);
+        let line = "--config {} render --objects 12 --seed 3 --target most-occluded --out {}";
+        run(
+            "opg-amodal",
+            &argv(line, &[config.to_str().unwrap(), out.to_str().unwrap()]),
+        )
     };
     let learned = dir.join("learned");
     let o = render("learned", ckpt_s, &learned);
@@ -513,44 +372,16 @@ fn renders_what_a_policy_perceives(dir: &Path, ckpt_s: &str, data_s: &str) {
 
 /// Bad flags and inputs of every subcommand exit 2 naming what is wrong.
 fn refuses_bad_input(data_s: &str) {
-    for (args, named) in [
-        (
-            vec![
-                "generate",
-                "--scenes",
-                "1",
-                "--objects",
-                "9-3",
-                "--out",
-                "x",
-            ],
-            "objects",
-        ),
-        (
-            vec!["train", "--data", "no-such-dir", "--out", "y"],
-            "manifest.json",
-        ),
-        (
-            vec![
-                "train",
-                "--data",
-                data_s,
-                "--out",
-                "y",
-                "--input-side",
-                "20",
-            ],
-            "input_side",
-        ),
-        (
-            vec!["eval", "--data", data_s, "--checkpoint", data_s],
-            "data",
-        ),
-        (vec![], "subcommand"),
+    for (line, named) in [
+        ("generate --scenes 1 --objects 9-3 --out x", "objects"),
+        ("train --data no-such-dir --out y", "manifest.json"),
+        ("train --data {} --out y --input-side 20", "input_side"),
+        ("eval --data {} --checkpoint {}", "data"),
+        ("", "subcommand"),
     ] {
-        let o = run("opg-amodal", &args);
-        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
-        assert!(stderr(&o).contains(named), "{args:?}: {}", stderr(&o));
+        let args = argv(line, &[data_s, data_s]);
+        let err = refused("opg-amodal", &args);
+        assert!(err.contains(named), "{args:?}: {err}");
     }
 }
 
@@ -558,26 +389,16 @@ fn refuses_bad_input(data_s: &str) {
 fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
     let dir = tempfile::tempdir().unwrap();
     let eval = |out: &Path, extra: &[&str]| {
-        let mut args = vec![
-            "--policy",
-            "heuristic",
-            "--suite",
-            "random-15",
-            "--trials",
-            "3",
-            "--seed",
-            "4",
-            "--out",
-            out.to_str().unwrap(),
-        ];
+        let line = "--policy heuristic --suite random-15 --trials 3 --seed 4 --out {}";
+        let mut args = argv(line, &[out.to_str().unwrap()]);
         args.extend_from_slice(extra);
         run("opg-eval", &args)
     };
     let (one, two) = (dir.path().join("w1"), dir.path().join("w2"));
-    let o = eval(&one, &["--workers", "1"]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    let o = eval(&two, &["--workers", "2"]);
-    assert!(o.status.success(), "{}", stderr(&o));
+    for (out, workers) in [(&one, "1"), (&two, "2")] {
+        let o = eval(out, &["--workers", workers]);
+        assert!(o.status.success(), "{}", stderr(&o));
+    }
     let a = std::fs::read(one.join("results.json")).unwrap();
     assert_eq!(
         a,
@@ -596,11 +417,10 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
     let report = std::fs::read_to_string(one.join("report.md")).unwrap();
     assert!(report.contains("paper: OPG-Policy"), "{report}");
 
-    let o = run(
+    let o = run_ok(
         "opg-eval",
         &["compare", one.to_str().unwrap(), two.to_str().unwrap()],
     );
-    assert!(o.status.success(), "{}", stderr(&o));
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("| random-15 | all |"), "{table}");
 
@@ -609,81 +429,39 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
     let o = eval(&one, &[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("already holds"), "{}", stderr(&o));
-    let o = run(
+    let err = refused(
         "opg-eval",
         &["--policy", "opg", "--suite", "random-15", "--out", "x"],
     );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--checkpoint"), "{}", stderr(&o));
+    assert!(err.contains("--checkpoint"), "{err}");
     let cases = dir.path().join("cases");
     std::fs::create_dir_all(&cases).unwrap();
-    std::fs::write(
-        cases.join("a-good.txt"),
-        "red 4.obj -0.5 0.0 0.0255 0 0 0\n",
-    )
-    .unwrap();
-    std::fs::write(
-        cases.join("b-bad.txt"),
-        "red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 4.obj -0.6 zero 0.0255 0 0 0\n",
-    )
-    .unwrap();
+    write_file(&cases, "a-good.txt", ONE_CUBE);
+    let bad = format!("{ONE_CUBE}block 4.obj -0.6 zero 0.0255 0 0 0\n");
+    write_file(&cases, "b-bad.txt", bad);
     let suite = format!("cases:{}", cases.display());
     let out = dir.path().join("never");
-    let o = run(
-        "opg-eval",
-        &[
-            "--policy",
-            "heuristic",
-            "--suite",
-            &suite,
-            "--out",
-            out.to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    let err = stderr(&o);
+    let line = "--policy heuristic --suite {} --out {}";
+    let err = refused("opg-eval", &argv(line, &[&suite, out.to_str().unwrap()]));
     assert!(err.contains("b-bad.txt:2"), "{err}");
     assert!(!out.exists(), "a refused run writes nothing");
-    let o = run(
-        "opg-eval",
-        &[
-            "--policy",
-            "heuristic",
-            "--suite",
-            "random-16",
-            "--out",
-            "x",
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("random-16"), "{}", stderr(&o));
-    let o = run("opg-eval", &["--suite", "random-15", "--out", "x"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(stderr(&o).contains("--policy"), "{}", stderr(&o));
+    let line = "--policy heuristic --suite random-16 --out x";
+    let err = refused("opg-eval", &argv(line, &[]));
+    assert!(err.contains("random-16"), "{err}");
+    let err = refused("opg-eval", &["--suite", "random-15", "--out", "x"]);
+    assert!(err.contains("--policy"), "{err}");
 }
 
 #[test]
 fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried() {
     let dir = tempfile::tempdir().unwrap();
     let planner = |out: &Path, workers: &str| {
-        let args = [
-            "--policy",
-            "planner",
-            "--suite",
-            "random-15",
-            "--trials",
-            "20",
-            "--workers",
-            workers,
-            "--out",
-            out.to_str().unwrap(),
-        ];
-        run("opg-eval", &args)
+        let line = "--policy planner --suite random-15 --trials 20 --workers {} --out {}";
+        run_ok("opg-eval", &argv(line, &[workers, out.to_str().unwrap()]))
     };
     let (one, two) = (dir.path().join("w1"), dir.path().join("w2"));
     for (out, workers) in [(&one, "1"), (&two, "2")] {
-        let o = planner(out, workers);
-        assert!(o.status.success(), "{}", stderr(&o));
+        planner(out, workers);
     }
     assert_eq!(
         std::fs::read(one.join("results.json")).unwrap(),
@@ -713,20 +491,9 @@ fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried
     // The heuristic's failures on random-30-hard, retried by the planner with a larger budget:
     // only those trials run, each classed.
     let heuristic = dir.path().join("heuristic");
-    let args = [
-        "--policy",
-        "heuristic",
-        "--suite",
-        "random-30-hard",
-        "--trials",
-        "6",
-        "--seed",
-        "3",
-        "--out",
-        heuristic.to_str().unwrap(),
-    ];
-    let o = run("opg-eval", &args);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let heuristic_s = heuristic.to_str().unwrap();
+    let line = "--policy heuristic --suite random-30-hard --trials 6 --seed 3 --out {}";
+    run_ok("opg-eval", &argv(line, &[heuristic_s]));
     let failed: Vec<u64> = read_json(&heuristic.join("results.json"))["suites"][0]["records"]
         .as_array()
         .unwrap()
@@ -735,23 +502,12 @@ fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried
         .map(|r| r["index"].as_u64().unwrap())
         .collect();
     assert!(!failed.is_empty(), "seed 3 has heuristic failures to retry");
-    let big = dir.path().join("big.toml");
-    std::fs::write(&big, "[planner]\nbudget_scale = 2.0\ndepth = 3\n").unwrap();
+    let text = "[planner]\nbudget_scale = 2.0\ndepth = 3\n";
+    let big = write_file(dir.path(), "big.toml", text);
     let retried = dir.path().join("retried");
-    let args = [
-        "--config",
-        big.to_str().unwrap(),
-        "--policy",
-        "planner",
-        "--suite",
-        "random-30-hard",
-        "--retry-failed",
-        heuristic.to_str().unwrap(),
-        "--out",
-        retried.to_str().unwrap(),
-    ];
-    let o = run("opg-eval", &args);
-    assert!(o.status.success(), "{}", stderr(&o));
+    let (big_s, retried_s) = (big.to_str().unwrap(), retried.to_str().unwrap());
+    let line = "--config {} --policy planner --suite random-30-hard --retry-failed {} --out {}";
+    run_ok("opg-eval", &argv(line, &[big_s, heuristic_s, retried_s]));
     let again: Vec<u64> = read_json(&retried.join("results.json"))["suites"][0]["records"]
         .as_array()
         .unwrap()
@@ -760,23 +516,9 @@ fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried
         .collect();
     assert_eq!(again, failed, "exactly the failed trials were retried");
     assert_eq!(read_json(&retried.join("results.json"))["seed"], 3);
-    let o = run(
-        "opg-eval",
-        &[
-            "--policy",
-            "planner",
-            "--suite",
-            "random-15",
-            "--retry-failed",
-            heuristic.to_str().unwrap(),
-            "--out",
-            dir.path().join("x").to_str().unwrap(),
-        ],
-    );
-    assert_eq!(o.status.code(), Some(2), "a suite the earlier run lacks");
-    assert!(
-        stderr(&o).contains("holds no suite random-15"),
-        "{}",
-        stderr(&o)
-    );
+    // A suite the earlier run lacks.
+    let x = dir.path().join("x");
+    let line = "--policy planner --suite random-15 --retry-failed {} --out {}";
+    let err = refused("opg-eval", &argv(line, &[heuristic_s, x.to_str().unwrap()]));
+    assert!(err.contains("holds no suite random-15"), "{err}");
 }

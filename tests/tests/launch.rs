@@ -2,12 +2,13 @@
 //! an actor killed with SIGKILL is restarted while training goes on, SIGINT stops everything
 //! with a final checkpoint, and `--resume` continues from its iteration.
 
+use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use opg_integration_tests::binary;
+use opg_integration_tests::{binary, kill_if_running, spawn_logged};
 use opg_ipc::metrics::http_get;
 use serde_json::Value;
 
@@ -35,17 +36,33 @@ struct Launch {
 impl Launch {
     fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> Launch {
         let log = run_dir.with_extension(format!("launch{}.log", extra.len()));
-        let child = Command::new(binary("opg-launch"))
-            .arg("--config")
-            .arg(config)
-            .arg("--run-dir")
-            .arg(run_dir)
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap();
+        let child = spawn_logged(
+            Command::new(binary("opg-launch"))
+                .arg("--config")
+                .arg(config)
+                .arg("--run-dir")
+                .arg(run_dir)
+                .args(extra),
+            &log,
+        );
         Launch { child, log }
+    }
+
+    /// Starts a launch and waits up to 120 s until `count` processes (`what`) have written their
+    /// endpoints; the launch and those endpoints' addresses by process name.
+    fn start_until_up(
+        config: &Path,
+        run_dir: &Path,
+        extra: &[&str],
+        what: &str,
+        count: usize,
+    ) -> (Launch, HashMap<String, String>) {
+        let launch = Launch::start(config, run_dir, extra);
+        wait_for(what, &launch, Duration::from_secs(120), || {
+            endpoints(run_dir).len() == count
+        });
+        let addresses = endpoints(run_dir).into_iter().collect();
+        (launch, addresses)
     }
 
     fn log(&self) -> String {
@@ -91,10 +108,7 @@ impl Launch {
 
 impl Drop for Launch {
     fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        kill_if_running(&mut self.child);
     }
 }
 
@@ -158,28 +172,20 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     let config = smoke_config(dir.path(), "smoke");
     let run_dir = dir.path().join("run");
-    let launch = Launch::start(&config, &run_dir, &["--actors", "2"]);
-
-    wait_for(
-        "five processes up (replay, learner, two actors, evaluator)",
-        &launch,
-        Duration::from_secs(120),
-        || endpoints(&run_dir).len() == 5,
-    );
-    let eps = endpoints(&run_dir);
-    let addr = |name: &str| eps.iter().find(|(n, _)| n == name).unwrap().1.clone();
-    let (learner, replay, actor1) = (addr("learner"), addr("replay"), addr("actor-1"));
+    let processes = "five processes up (replay, learner, two actors, evaluator)";
+    let (launch, eps) = Launch::start_until_up(&config, &run_dir, &["--actors", "2"], processes, 5);
+    let (learner, replay, actor1) = (&eps["learner"], &eps["replay"], &eps["actor-1"]);
     wait_for(
         "transitions in replay, learner updates, a newer weight version at an actor",
         &launch,
         Duration::from_secs(120),
         || {
-            metric(&replay, "opg_replay_items") >= 8.0
-                && metric(&learner, "opg_learner_updates_total") >= 5.0
-                && metric(&actor1, "opg_actor_weights_version") >= 2.0
+            metric(replay, "opg_replay_items") >= 8.0
+                && metric(learner, "opg_learner_updates_total") >= 5.0
+                && metric(actor1, "opg_actor_weights_version") >= 2.0
         },
     );
-    let before = metric(&learner, "opg_learner_global_iteration");
+    let before = metric(learner, "opg_learner_global_iteration");
     assert!(before > 0.0);
     prometheus_reads_the_run(&run_dir, dir.path(), &launch);
 
@@ -203,7 +209,7 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
         "the iteration to advance after the restart",
         &launch,
         Duration::from_secs(60),
-        || metric(&learner, "opg_learner_global_iteration") > before + 5.0,
+        || metric(learner, "opg_learner_global_iteration") > before + 5.0,
     );
     assert_ne!(pid_of(&pattern), Some(pid), "a new actor 0 process");
 
@@ -267,14 +273,10 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     assert_eq!(&png[1..4], b"PNG");
 
     // A launcher killed outright leaves no orphans: its children notice and stop.
-    let killed = Launch::start(&config, &run_dir, &["--actors", "1", "--resume"]);
+    // The stopped run's endpoints go first, so that only the new run's count.
     let _ = std::fs::remove_file(run_dir.join("prometheus-targets.json"));
-    wait_for(
-        "the resumed run up",
-        &killed,
-        Duration::from_secs(120),
-        || endpoints(&run_dir).len() == 4,
-    );
+    let extra = ["--actors", "1", "--resume"];
+    let (killed, _) = Launch::start_until_up(&config, &run_dir, &extra, "the resumed run up", 4);
     killed.signal("-KILL");
     let children = format!("--config {}", run_dir.join("config.toml").display());
     wait_for(
@@ -369,35 +371,28 @@ fn a_teacher_plays_its_share_of_episodes_and_the_learner_sees_them_flagged() {
     assert!(text.contains("teacher = \"planner\""), "{text}");
     std::fs::write(&config, text).unwrap();
     let run_dir = dir.path().join("run");
-    let launch = Launch::start(&config, &run_dir, &["--actors", "1"]);
-    wait_for(
-        "four processes up (replay, learner, one actor, evaluator)",
-        &launch,
-        Duration::from_secs(120),
-        || endpoints(&run_dir).len() == 4,
-    );
-    let eps = endpoints(&run_dir);
-    let addr = |name: &str| eps.iter().find(|(n, _)| n == name).unwrap().1.clone();
-    let (learner, actor) = (addr("learner"), addr("actor-0"));
+    let processes = "four processes up (replay, learner, one actor, evaluator)";
+    let (launch, eps) = Launch::start_until_up(&config, &run_dir, &["--actors", "1"], processes, 4);
+    let (learner, actor) = (&eps["learner"], &eps["actor-0"]);
     wait_for(
         "the learner training on planner demonstrations and on the policy's own actions",
         &launch,
         Duration::from_secs(180),
         || {
-            metric(&learner, "opg_learner_demonstrations_total") >= 4.0
-                && metric(&learner, "opg_learner_updates_total") * 4.0
-                    > metric(&learner, "opg_learner_demonstrations_total") + 4.0
+            metric(learner, "opg_learner_demonstrations_total") >= 4.0
+                && metric(learner, "opg_learner_updates_total") * 4.0
+                    > metric(learner, "opg_learner_demonstrations_total") + 4.0
         },
     );
     assert_eq!(
         metric(
-            &learner,
+            learner,
             "opg_learner_demonstrations_total{teacher=\"heuristic\"}"
         ),
         0.0,
         "only the configured teacher"
     );
-    assert!(metric(&actor, "opg_actor_actions_total") >= 4.0);
+    assert!(metric(actor, "opg_actor_actions_total") >= 4.0);
     launch.signal("-INT");
     let (status, summary) = launch.finish(Duration::from_secs(120));
     assert!(status.success(), "{status}: {summary}");

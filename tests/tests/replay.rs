@@ -7,11 +7,12 @@ use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::Receiver;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use opg_common::config::Config;
-use opg_integration_tests::binary;
+use opg_integration_tests::{binary, kill_if_running, spawn_logged};
 use opg_ipc::metrics::http_get;
 use opg_ipc::wire::{self, fixtures};
 use opg_replay::client::{ReplayAdder, ReplaySampler, SampleResult};
@@ -28,11 +29,23 @@ fn isolated_config(dir: &Path, tag: &str, extra: &str) -> (Config, PathBuf) {
     (Config::from_toml_str(&text, "test").unwrap(), path)
 }
 
+/// The lines `child` prints to its (piped) stdout, read on a thread of their own.
+fn stdout_lines(child: &mut Child) -> Receiver<String> {
+    let stdout = child.stdout.take().unwrap();
+    let (tx, lines) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    lines
+}
+
 /// A running `opg-replay serve`, killed (SIGKILL) if the test ends without stopping it.
 struct Replay {
     child: Child,
     ready: Value,
-    lines: std::sync::mpsc::Receiver<String>,
+    lines: Receiver<String>,
 }
 
 impl Replay {
@@ -49,13 +62,7 @@ impl Replay {
             .stderr(Stdio::null())
             .spawn()
             .unwrap();
-        let stdout = child.stdout.take().unwrap();
-        let (tx, lines) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
+        let lines = stdout_lines(&mut child);
         let line = lines
             .recv_timeout(Duration::from_secs(30))
             .expect("replay printed its ready line");
@@ -111,10 +118,7 @@ impl Replay {
 
 impl Drop for Replay {
     fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        kill_if_running(&mut self.child);
     }
 }
 
@@ -125,6 +129,16 @@ impl Drop for ShmCleanup {
     fn drop(&mut self) {
         opg_ipc::services::remove_namespace_files(&self.0);
     }
+}
+
+/// A service on a namespace of its own (`tag`, with `extra` config) and its run folder in `dir`,
+/// an adder connected to it, and the namespace's cleanup, dropped after the service.
+fn serve(dir: &Path, tag: &str, extra: &str) -> (Config, ShmCleanup, Replay, ReplayAdder) {
+    let (config, path) = isolated_config(dir, tag, extra);
+    let shm = ShmCleanup(config.ipc.clone());
+    let replay = Replay::start(&path, &dir.join("run"));
+    let adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
+    (config, shm, replay, adder)
 }
 
 fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
@@ -138,10 +152,7 @@ fn wait_for(what: &str, timeout: Duration, mut done: impl FnMut() -> bool) {
 #[test]
 fn serves_batches_takes_priorities_and_counts_rejects() {
     let dir = tempfile::tempdir().unwrap();
-    let (config, path) = isolated_config(dir.path(), "serve", "");
-    let _shm = ShmCleanup(config.ipc.clone());
-    let replay = Replay::start(&path, &dir.path().join("run"));
-    let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
+    let (config, _shm, replay, mut adder) = serve(dir.path(), "serve", "");
     for i in 0..40 {
         adder
             .add(&fixtures::transition(64, i, i % 10 == 9))
@@ -199,10 +210,8 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
 #[test]
 fn sampling_waits_for_the_minimum_size() {
     let dir = tempfile::tempdir().unwrap();
-    let (config, path) = isolated_config(dir.path(), "minsize", "max_message_bytes = 4096\n");
-    let _shm = ShmCleanup(config.ipc.clone());
-    let replay = Replay::start(&path, &dir.path().join("run"));
-    let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
+    let (config, _shm, replay, mut adder) =
+        serve(dir.path(), "minsize", "max_message_bytes = 4096\n");
     for i in 0..3 {
         adder.add(&fixtures::transition(32, i, false)).unwrap();
     }
@@ -315,9 +324,7 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
     let run = dir.path().join("run");
     std::fs::create_dir_all(&run).unwrap();
     std::fs::write(run.join("replay.snapshot"), b"OPGS this is not a snapshot").unwrap();
-    let (config, path) = isolated_config(dir.path(), "corrupt", "");
-    let _shm = ShmCleanup(config.ipc.clone());
-    let replay = Replay::start(&path, &run);
+    let (_, _shm, replay, mut adder) = serve(dir.path(), "corrupt", "");
     assert_eq!(replay.ready["restored"], 0);
     let set_aside: Vec<_> = std::fs::read_dir(&run)
         .unwrap()
@@ -330,7 +337,6 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
         "the bad file is kept aside for inspection"
     );
     // And it works.
-    let mut adder = ReplayAdder::connect(&config, "test-actor", Duration::from_secs(20)).unwrap();
     adder.add(&fixtures::transition(32, 1, false)).unwrap();
     wait_for("an insert", Duration::from_secs(10), || {
         replay.metric("opg_replay_inserts_total") == 1.0
@@ -342,28 +348,21 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
 /// whatever it logged (for failure messages).
 struct Learner {
     child: Child,
-    lines: std::sync::mpsc::Receiver<String>,
+    lines: Receiver<String>,
     log: PathBuf,
 }
 
 impl Learner {
     fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> (Learner, Value) {
         let log = run_dir.with_extension(format!("log{}", extra.len()));
-        let mut child = Command::new(binary("opg-learner"))
-            .args(["--config", config.to_str().unwrap(), "train", "--run-dir"])
-            .arg(run_dir)
-            .args(extra)
-            .stdout(Stdio::piped())
-            .stderr(std::fs::File::create(&log).unwrap())
-            .spawn()
-            .unwrap();
-        let stdout = child.stdout.take().unwrap();
-        let (tx, lines) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stdout).lines().map_while(Result::ok) {
-                let _ = tx.send(line);
-            }
-        });
+        let mut child = spawn_logged(
+            Command::new(binary("opg-learner"))
+                .args(["--config", config.to_str().unwrap(), "train", "--run-dir"])
+                .arg(run_dir)
+                .args(extra),
+            &log,
+        );
+        let lines = stdout_lines(&mut child);
         let learner = Learner { child, lines, log };
         let ready = learner.next_line("its ready line", Duration::from_secs(60));
         assert_eq!(ready["ready"], true);
@@ -390,10 +389,7 @@ impl Learner {
 
 impl Drop for Learner {
     fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
+        kill_if_running(&mut self.child);
     }
 }
 

@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{valid_device, Validator};
+use super::Validator;
 
 /// The actor processes: episodes and their process settings (ARCHITECTURE §2, §5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -77,9 +77,7 @@ impl ActorConfig {
     /// Checks this section's rules that serde cannot express, each broken one into `v`.
     pub(crate) fn validate(&self, v: &mut Validator) {
         let a = self;
-        if !valid_device(&a.device) {
-            v.fail("actor.device", "must be auto, cpu, cuda or cuda:N");
-        }
+        v.device("actor.device", &a.device);
         if a.threads > 1024 {
             v.fail("actor.threads", "must be in 0..=1024");
         }
@@ -100,11 +98,6 @@ impl ActorConfig {
                 "is above 0 but actor.teacher is \"none\": name the teacher (planner or heuristic)",
             );
         }
-        if a.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
-            v.fail(
-                "actor.metrics_addr",
-                "must be an IP address and port, e.g. 127.0.0.1:9102",
-            );
-        }
+        v.socket_address("actor.metrics_addr", &a.metrics_addr, "127.0.0.1:9102");
     }
 }

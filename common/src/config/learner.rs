@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{valid_device, Validator};
+use super::Validator;
 
 /// The learner's optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -123,29 +123,15 @@ impl LearnerConfig {
     /// Checks this section's rules that serde cannot express, each broken one into `v`.
     pub(crate) fn validate(&self, v: &mut Validator) {
         let l = self;
-        if !valid_device(&l.device) {
-            v.fail("learner.device", "must be auto, cpu, cuda or cuda:N");
-        }
+        v.device("learner.device", &l.device);
         if l.batch_size == 0 || l.batch_size > 4096 {
             v.fail("learner.batch_size", "must be in 1..=4096");
         }
-        for (name, value) in [
-            ("learner.learning_rate", l.learning_rate),
-            (
-                "learner.coordinator_learning_rate",
-                l.coordinator_learning_rate,
-            ),
-            ("learner.huber_delta", l.huber_delta),
-        ] {
-            if !(value.is_finite() && value > 0.0) {
-                v.fail(name, "must be a finite number > 0");
-            }
-        }
+        v.numbers("learner", l)
+            .positive(&["learning_rate", "coordinator_learning_rate", "huber_delta"])
+            .non_negative(&["weight_decay"]);
         if !(l.momentum.is_finite() && (0.0..1.0).contains(&l.momentum)) {
             v.fail("learner.momentum", "must be in [0, 1)");
-        }
-        if !(l.weight_decay.is_finite() && l.weight_decay >= 0.0) {
-            v.fail("learner.weight_decay", "must be a finite number >= 0");
         }
         if l.broadcast_every == 0 {
             v.fail("learner.broadcast_every", "must be at least 1");
@@ -156,12 +142,7 @@ impl LearnerConfig {
         if l.threads > 1024 {
             v.fail("learner.threads", "must be in 0..=1024");
         }
-        if l.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
-            v.fail(
-                "learner.metrics_addr",
-                "must be an IP address and port, e.g. 127.0.0.1:9101",
-            );
-        }
+        v.socket_address("learner.metrics_addr", &l.metrics_addr, "127.0.0.1:9101");
         if l.grasp_outside_negatives > 64 {
             v.fail("learner.grasp_outside_negatives", "must be at most 64");
         }

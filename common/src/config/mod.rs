@@ -227,6 +227,36 @@ impl Validator {
             self.fail(field, "must be a finite number >= 0");
         }
     }
+    /// A libtorch device: `auto`, `cpu`, `cuda` or `cuda:N` (resolved later against what
+    /// libtorch sees).
+    pub(crate) fn device(&mut self, field: &str, value: &str) {
+        let valid = matches!(value, "auto" | "cpu" | "cuda")
+            || value
+                .strip_prefix("cuda:")
+                .is_some_and(|n| !n.is_empty() && n.parse::<u16>().is_ok());
+        if !valid {
+            self.fail(field, "must be auto, cpu, cuda or cuda:N");
+        }
+    }
+    /// An IP address and port to listen on (`example` shows one).
+    pub(crate) fn socket_address(&mut self, field: &str, value: &str, example: &str) {
+        if value.parse::<std::net::SocketAddr>().is_err() {
+            self.fail(
+                field,
+                &format!("must be an IP address and port, e.g. {example}"),
+            );
+        }
+    }
+    /// Number rules on keys of one section, read by name from its serialised form: each key is
+    /// written once, as a file spells it.
+    pub(crate) fn numbers(&mut self, section: &'static str, value: &impl Serialize) -> Numbers<'_> {
+        let table = toml::Table::try_from(value).expect("a config section serialises to a table");
+        Numbers {
+            validator: self,
+            section,
+            table,
+        }
+    }
     fn finish(self, origin: &str) -> Result<(), ConfigError> {
         if self.problems.is_empty() {
             Ok(())
@@ -236,6 +266,38 @@ impl Validator {
                 problems: self.problems,
             })
         }
+    }
+}
+
+/// See [`Validator::numbers`].
+pub(crate) struct Numbers<'v> {
+    validator: &'v mut Validator,
+    section: &'static str,
+    table: toml::Table,
+}
+
+impl Numbers<'_> {
+    /// Each key must be a finite number > 0.
+    pub(crate) fn positive(&mut self, keys: &[&str]) -> &mut Self {
+        self.each(keys, |x| x > 0.0, "must be a finite number > 0")
+    }
+    /// Each key must be a finite number >= 0.
+    pub(crate) fn non_negative(&mut self, keys: &[&str]) -> &mut Self {
+        self.each(keys, |x| x >= 0.0, "must be a finite number >= 0")
+    }
+    fn each(&mut self, keys: &[&str], holds: fn(f64) -> bool, rule: &str) -> &mut Self {
+        for key in keys {
+            let value = match self.table.get(*key) {
+                Some(toml::Value::Float(x)) => *x,
+                Some(toml::Value::Integer(i)) => *i as f64,
+                other => panic!("{}.{key} is not a number key: {other:?}", self.section),
+            };
+            if !(value.is_finite() && holds(value)) {
+                self.validator
+                    .fail(&format!("{}.{key}", self.section), rule);
+            }
+        }
+        self
     }
 }
 
@@ -254,13 +316,6 @@ fn shortest_f32_floats(value: &mut toml::Value) {
         toml::Value::Table(table) => table.iter_mut().for_each(|(_, v)| shortest_f32_floats(v)),
         _ => {}
     }
-}
-
-/// `auto`, `cpu`, `cuda` or `cuda:N` (the learner resolves it against what libtorch sees).
-pub(crate) fn valid_device(s: &str) -> bool {
-    matches!(s, "auto" | "cpu" | "cuda")
-        || s.strip_prefix("cuda:")
-            .is_some_and(|n| !n.is_empty() && n.parse::<u16>().is_ok())
 }
 
 #[cfg(test)]
@@ -301,6 +356,18 @@ mod tests {
             }
             other => panic!("unexpected {other:?}"),
         }
+        // Keys checked by name (Validator::numbers): zero, negative and non-finite values.
+        let text = "[sim.push]\nspeed = 0.0\n[sim.grasp]\nhold_seconds = -0.1\nlift_speed = nan\n";
+        let fields = match Config::from_toml_str(text, "n.toml").unwrap_err() {
+            ConfigError::Invalid { problems, .. } => problems.into_iter().map(|p| p.field),
+            other => panic!("unexpected {other:?}"),
+        };
+        let expected = [
+            "sim.push.speed",
+            "sim.grasp.lift_speed",
+            "sim.grasp.hold_seconds",
+        ];
+        assert_eq!(fields.collect::<Vec<_>>(), expected);
         let err =
             Config::from_toml_str("[sim.workspace]\nx = [0.1, -0.1]\n", "w.toml").unwrap_err();
         assert!(err.to_string().contains("sim.workspace.x"), "{err}");

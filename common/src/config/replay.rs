@@ -119,11 +119,6 @@ impl ReplayConfig {
         if r.max_message_bytes < 4096 || r.max_message_bytes > 64 << 20 {
             v.fail("replay.max_message_bytes", "must be in 4096..=67108864");
         }
-        if r.metrics_addr.parse::<std::net::SocketAddr>().is_err() {
-            v.fail(
-                "replay.metrics_addr",
-                "must be an IP address and port, e.g. 127.0.0.1:9100",
-            );
-        }
+        v.socket_address("replay.metrics_addr", &r.metrics_addr, "127.0.0.1:9100");
     }
 }

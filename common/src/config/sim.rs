@@ -348,29 +348,24 @@ impl SimConfig {
                 "x and y extents must be equal (the heightmap is square)",
             );
         }
-        v.positive("sim.physics.timestep_hz", s.physics.timestep_hz);
-        v.positive("sim.physics.length_unit", s.physics.length_unit);
+        v.numbers("sim.physics", &s.physics)
+            .positive(&["timestep_hz", "length_unit", "contact_natural_frequency"])
+            .positive(&["object_density", "max_speed_after_primitive"])
+            .non_negative(&["object_friction", "table_friction"]);
         if s.physics.solver_iterations == 0 {
             v.fail("sim.physics.solver_iterations", "must be at least 1");
         }
-        v.positive(
-            "sim.physics.contact_natural_frequency",
-            s.physics.contact_natural_frequency,
-        );
-        v.non_negative("sim.physics.object_friction", s.physics.object_friction);
-        v.non_negative("sim.physics.table_friction", s.physics.table_friction);
-        v.positive("sim.physics.object_density", s.physics.object_density);
-        v.positive(
-            "sim.physics.max_speed_after_primitive",
-            s.physics.max_speed_after_primitive,
-        );
-        v.positive("sim.settle.linear_speed", s.settle.linear_speed);
-        v.positive("sim.settle.angular_speed", s.settle.angular_speed);
+        v.numbers("sim.settle", &s.settle).positive(&[
+            "linear_speed",
+            "angular_speed",
+            "max_seconds",
+        ]);
         if s.settle.quiet_steps == 0 {
             v.fail("sim.settle.quiet_steps", "must be at least 1");
         }
-        v.positive("sim.settle.max_seconds", s.settle.max_seconds);
-        v.non_negative("sim.drop.margin", s.drop.margin);
+        v.numbers("sim.drop", &s.drop)
+            .non_negative(&["margin"])
+            .positive(&["height", "max_seconds_per_object"]);
         let half_x = (s.workspace.x[1] - s.workspace.x[0]) / 2.0;
         if s.drop.margin >= half_x {
             v.fail(
@@ -378,11 +373,6 @@ impl SimConfig {
                 "must be smaller than half the workspace width",
             );
         }
-        v.positive("sim.drop.height", s.drop.height);
-        v.positive(
-            "sim.drop.max_seconds_per_object",
-            s.drop.max_seconds_per_object,
-        );
         self.validate_camera_and_primitives(v);
     }
 
@@ -396,14 +386,13 @@ impl SimConfig {
         if c.height == 0 || c.height > 8192 {
             v.fail("sim.camera.height", "must be in 1..=8192");
         }
-        v.positive("sim.camera.fx", c.fx);
-        v.positive("sim.camera.fy", c.fy);
+        v.numbers("sim.camera", c)
+            .positive(&["fx", "fy", "max_depth"]);
         v.finite("sim.camera.cx", &[c.cx]);
         v.finite("sim.camera.cy", &[c.cy]);
         v.finite("sim.camera.eye", &c.eye);
         v.finite("sim.camera.look_at", &c.look_at);
         v.finite("sim.camera.up", &c.up);
-        v.positive("sim.camera.max_depth", c.max_depth);
         let view = sub(c.look_at, c.eye);
         if norm(view) < 1e-6 {
             v.fail("sim.camera.look_at", "must differ from sim.camera.eye");
@@ -421,34 +410,37 @@ impl SimConfig {
                 "must give between 1 and 4096 cells across the workspace",
             );
         }
-        let p = &s.push;
-        v.positive("sim.push.length", p.length);
-        v.positive("sim.push.approach_height", p.approach_height);
-        v.positive("sim.push.tip_width", p.tip_width);
-        v.positive("sim.push.tip_height", p.tip_height);
-        v.non_negative("sim.push.clearance", p.clearance);
-        v.positive("sim.push.speed", p.speed);
+        v.numbers("sim.push", &s.push)
+            .positive(&[
+                "length",
+                "approach_height",
+                "tip_width",
+                "tip_height",
+                "speed",
+            ])
+            .non_negative(&["clearance"]);
         let g = &s.grasp;
-        v.positive("sim.grasp.opening", g.opening);
-        v.positive("sim.grasp.finger_width", g.finger_width);
-        v.positive("sim.grasp.finger_thickness", g.finger_thickness);
-        v.positive("sim.grasp.finger_length", g.finger_length);
-        v.positive("sim.grasp.approach_height", g.approach_height);
-        v.non_negative("sim.grasp.depth_below_surface", g.depth_below_surface);
-        v.non_negative("sim.grasp.min_grasp_height", g.min_grasp_height);
-        v.non_negative("sim.grasp.tip_below_grasp_point", g.tip_below_grasp_point);
+        v.numbers("sim.grasp", g)
+            .positive(&[
+                "opening",
+                "finger_width",
+                "finger_thickness",
+                "finger_length",
+            ])
+            .positive(&["approach_height", "max_force", "close_speed"])
+            .positive(&["lift_height", "lift_speed"])
+            .non_negative(&[
+                "depth_below_surface",
+                "min_grasp_height",
+                "tip_below_grasp_point",
+            ])
+            .non_negative(&["finger_friction", "hold_seconds"]);
         if g.tip_below_grasp_point >= g.finger_length {
             v.fail(
                 "sim.grasp.tip_below_grasp_point",
                 "must be shorter than sim.grasp.finger_length",
             );
         }
-        v.positive("sim.grasp.max_force", g.max_force);
-        v.positive("sim.grasp.close_speed", g.close_speed);
-        v.non_negative("sim.grasp.finger_friction", g.finger_friction);
-        v.positive("sim.grasp.lift_height", g.lift_height);
-        v.positive("sim.grasp.lift_speed", g.lift_speed);
-        v.non_negative("sim.grasp.hold_seconds", g.hold_seconds);
     }
 }
 

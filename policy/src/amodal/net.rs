@@ -305,23 +305,7 @@ impl AmodalNet {
 
     /// Loads a checkpoint file (bounded in size) onto `device`.
     pub fn load_file(path: &std::path::Path, device: Device) -> Result<Self, PolicyError> {
-        let origin = path.display().to_string();
-        let len = std::fs::metadata(path)
-            .map_err(|source| PolicyError::Io {
-                path: origin.clone(),
-                source,
-            })?
-            .len();
-        if len > params::MAX_PARAMS_BYTES {
-            return Err(PolicyError::params(
-                &origin,
-                format!("{len} bytes is more than {}", params::MAX_PARAMS_BYTES),
-            ));
-        }
-        let bytes = std::fs::read(path).map_err(|source| PolicyError::Io {
-            path: origin.clone(),
-            source,
-        })?;
+        let (bytes, origin) = params::read_params_bytes(path)?;
         Self::from_safetensors(&bytes, &origin, device)
     }
 }
