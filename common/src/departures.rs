@@ -147,6 +147,20 @@ pub const DEPARTURES: &[Departure] = &[
         reason: "the mask plane, pooled to the trunk's stride, also joins the heads' input; \
                  through the narrow light trunk the grasp head picked other blocks",
     },
+    Departure {
+        key: "network.normalisation",
+        default: "\"affine\"",
+        paper: "\"batch\"",
+        reason: "a learnt scale and shift per channel and no statistics, so a crop gives the \
+                 whole map's values and gradients and a policy acts as it trained",
+    },
+    Departure {
+        key: "learner.loss_crop",
+        default: "true",
+        paper: "false",
+        reason: "each training row runs the network on a crop around the cells it trains, \
+                 not the whole map: the same loss and gradients for a fraction of the work",
+    },
 ];
 
 /// Which side of a departure a config is checked against.

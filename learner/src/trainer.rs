@@ -18,7 +18,6 @@ use opg_ipc::replay_protocol::Batch;
 use opg_ipc::wire;
 use opg_policy::coordinator::features_tensor;
 use opg_policy::input::states_tensor;
-use opg_policy::net::head_index;
 use opg_policy::Policy;
 use tch::{Device, Kind, Reduction, Tensor};
 
@@ -114,6 +113,8 @@ pub struct Trainer {
     policy: Policy,
     /// A lagging copy of the Q-networks that values s′ (None: the recorded plain max).
     target: Option<Policy>,
+    /// Q on crops around the trained cells (`learner.loss_crop` where it is exact).
+    crop: bool,
     /// Weight of a successful grasp in the coordinator's cross-entropy.
     coordinator_pos_weight: f64,
     dqn_optimizer: Optimizer,
@@ -151,9 +152,18 @@ impl Trainer {
                 weight_decay: 0.0,
             },
         );
+        // `learner.loss_crop` where a crop is exact (ARCHITECTURE §5), else the whole map.
+        let crop = l.loss_crop && policy.dqn().crop_exact();
+        if l.loss_crop && !crop {
+            tracing::warn!(
+                "learner.loss_crop: a crop is exact only for the light trunk with \
+                 network.normalisation = \"affine\"; training on whole maps"
+            );
+        }
         Trainer {
             policy,
             target,
+            crop,
             coordinator_pos_weight: 1.0,
             dqn_optimizer,
             coordinator_optimizer,
@@ -224,12 +234,12 @@ impl Trainer {
                     let states: Vec<&Heightmaps> =
                         live_items.iter().filter_map(|i| live(i)).collect();
                     let x = states_tensor(&states, self.depth_scale_m, device);
-                    let rotations: Vec<i64> = live_items
+                    let cells: Vec<Vec<Action>> = live_items
                         .iter()
-                        .map(|i| i.meta.next_argmax.rotation as i64)
+                        .map(|i| vec![i.meta.next_argmax])
                         .collect();
-                    let maps = tch::no_grad(|| target.dqn().q_maps(&x, &rotations, false));
-                    let picked = q_at(&maps, live_items.iter().map(|i| &i.meta.next_argmax));
+                    let crop = self.learner.loss_crop;
+                    let picked = tch::no_grad(|| target.dqn().q_at_cells(&x, &cells, false, crop));
                     values = Vec::try_from(picked.to_device(Device::Cpu)).expect("values");
                 }
                 let mut values = values.into_iter();
@@ -268,12 +278,7 @@ impl Trainer {
         assert!(!items.is_empty(), "an update needs items");
         let (rewards, targets) = self.targets(items, t_g);
         let rows = self.loss_rows(items, &targets);
-        let (mut loss_sum, mut terms) = (rows.loss_sum.shallow_clone(), rows.actions.len());
-        if let Some((extra, n)) = self.outside_mask_loss(items, &rows) {
-            loss_sum += extra;
-            terms += n;
-        }
-        let loss = loss_sum / terms as f64;
+        let loss = rows.loss_sum / rows.terms as f64;
         self.optimise(&loss);
         self.sync_target();
 
@@ -317,81 +322,98 @@ impl Trainer {
         (rewards, targets)
     }
 
-    /// The Huber loss at the executed actions (and their grasp twins), weighted by importance.
+    /// The weighted Huber loss at the executed actions (and their grasp twins) towards their
+    /// targets, and at each grasp row's cells outside the target's mask towards 0
+    /// (`learner.grasp_outside_negatives`), all read in one pass (`learner.loss_crop`: on crops).
     fn loss_rows(&self, items: &[TrainingItem], targets: &[f32]) -> LossRows {
         let device = self.policy.device();
         let executed: Vec<Action> = items.iter().map(|i| i.meta.action).collect();
         let rotations = self.policy.dqn().shape().rotations as u8;
         let (actions, source) = training_rows(&executed, rotations, self.learner.grasp_twins);
+        let outside = self.outside_mask_actions(items, &actions, &source);
+        // Row r reads its action first, then its outside cells.
+        let cells: Vec<Vec<Action>> = actions
+            .iter()
+            .zip(&outside)
+            .map(|(a, o)| std::iter::once(*a).chain(o.iter().copied()).collect())
+            .collect();
         let states: Vec<&Heightmaps> = source.iter().map(|&b| &items[b].state).collect();
         let x = states_tensor(&states, self.depth_scale_m, device);
-        let rotations: Vec<i64> = actions.iter().map(|a| a.rotation as i64).collect();
-        let q_maps = self.policy.dqn().q_maps(&x, &rotations, true); // [rows, 2, S, S]
-        let q = q_at(&q_maps, actions.iter());
+        let values = self.policy.dqn().q_at_cells(&x, &cells, true, self.crop);
+        let mut first = Vec::with_capacity(cells.len());
+        let mut rest = Vec::new();
+        let mut at = 0i64;
+        for row in &cells {
+            first.push(at);
+            rest.extend(at + 1..at + row.len() as i64);
+            at += row.len() as i64;
+        }
+        let pick =
+            |index: &[i64]| values.index_select(0, &Tensor::from_slice(index).to_device(device));
+        let weights = |w: Vec<f32>| Tensor::from_slice(&w).to_device(device);
+        let delta = self.learner.huber_delta;
+        let q = pick(&first);
         let y = Tensor::from_slice(&source.iter().map(|&b| targets[b]).collect::<Vec<_>>())
             .to_device(device);
-        let w = Tensor::from_slice(&source.iter().map(|&b| items[b].weight).collect::<Vec<_>>())
-            .to_device(device);
-        let per_row = q.huber_loss(&y, Reduction::None, self.learner.huber_delta);
-        let loss_sum = (&per_row * &w).sum(Kind::Float);
+        let w = weights(source.iter().map(|&b| items[b].weight).collect());
+        let mut loss_sum = (q.huber_loss(&y, Reduction::None, delta) * w).sum(Kind::Float);
+        if !rest.is_empty() {
+            let q_out = pick(&rest);
+            let w_out = weights(
+                source
+                    .iter()
+                    .zip(&outside)
+                    .flat_map(|(&b, o)| std::iter::repeat_n(items[b].weight, o.len()))
+                    .collect(),
+            );
+            let zeros = q_out.zeros_like();
+            loss_sum += (q_out.huber_loss(&zeros, Reduction::None, delta) * w_out).sum(Kind::Float);
+        }
         LossRows {
-            actions,
-            source,
-            q_maps,
             q,
             loss_sum,
+            terms: actions.len() + rest.len(),
         }
     }
 
-    /// Grasp cells just outside the target's mask, towards 0 (`learner.grasp_outside_negatives`):
-    /// their summed weighted Huber terms and how many, or `None` without any.
-    fn outside_mask_loss(
+    /// Per training row, the grasps at cells just outside the target's mask near the row's
+    /// grasp, at its rotation (`learner.grasp_outside_negatives`; none for push rows), drawn
+    /// from the item, the update count and the row so that a resumed run draws the same.
+    fn outside_mask_actions(
         &self,
         items: &[TrainingItem],
-        rows: &LossRows,
-    ) -> Option<(Tensor, usize)> {
-        let mut outside = Vec::new();
+        actions: &[Action],
+        source: &[usize],
+    ) -> Vec<Vec<Action>> {
         let step = self.dqn_optimizer.steps();
-        for (row, (a, &b)) in rows.actions.iter().zip(&rows.source).enumerate() {
-            if a.primitive != Primitive::Grasp {
-                continue;
-            }
-            let seed = items[b].key
-                ^ step.wrapping_mul(opg_common::seeds::GOLDEN_GAMMA)
-                ^ (row as u64) << 56;
-            let state = &items[b].state;
-            for (r, c) in outside_mask_cells(
-                &state.amodal,
-                state.side as usize,
-                (a.row, a.col),
-                self.learner.grasp_outside_negatives,
-                seed,
-            ) {
-                outside.push((row, r, c, items[b].weight));
-            }
-        }
-        if outside.is_empty() {
-            return None;
-        }
-        let device = self.policy.device();
-        let side = rows.q_maps.size()[3];
-        let grasp = head_index(Primitive::Grasp);
-        let index: Vec<i64> = outside
+        actions
             .iter()
-            .map(|&(row, r, c, _)| ((row as i64 * 2 + grasp) * side + r as i64) * side + c as i64)
-            .collect();
-        let q_out = rows
-            .q_maps
-            .flatten(0, -1)
-            .index_select(0, &Tensor::from_slice(&index).to_device(device));
-        let w_out =
-            Tensor::from_slice(&outside.iter().map(|o| o.3).collect::<Vec<_>>()).to_device(device);
-        let per_cell = q_out.huber_loss(
-            &q_out.zeros_like(),
-            Reduction::None,
-            self.learner.huber_delta,
-        );
-        Some(((per_cell * w_out).sum(Kind::Float), outside.len()))
+            .zip(source)
+            .enumerate()
+            .map(|(row, (a, &b))| {
+                if a.primitive != Primitive::Grasp {
+                    return Vec::new();
+                }
+                let seed = items[b].key
+                    ^ step.wrapping_mul(opg_common::seeds::GOLDEN_GAMMA)
+                    ^ (row as u64) << 56;
+                let state = &items[b].state;
+                outside_mask_cells(
+                    &state.amodal,
+                    state.side as usize,
+                    (a.row, a.col),
+                    self.learner.grasp_outside_negatives,
+                    seed,
+                )
+                .into_iter()
+                .map(|(r, c)| Action {
+                    row: r,
+                    col: c,
+                    ..*a
+                })
+                .collect()
+            })
+            .collect()
     }
 
     /// One optimiser step of the Q-networks on `loss`.
@@ -450,16 +472,12 @@ impl Trainer {
 
 /// The loss rows of one update: the executed actions and their grasp twins.
 struct LossRows {
-    /// One action per row.
-    actions: Vec<Action>,
-    /// The item each row came from.
-    source: Vec<usize>,
-    /// Every row's maps, `[rows, 2, S, S]`.
-    q_maps: Tensor,
-    /// Q at each row's action, `[rows]`.
+    /// Q at each row's action, `[rows]` (the executed actions first, in item order).
     q: Tensor,
-    /// Σ weight · Huber(Q, y) over the rows.
+    /// Σ weight · Huber over the rows and the outside-mask cells.
     loss_sum: Tensor,
+    /// How many terms `loss_sum` adds up.
+    terms: usize,
 }
 
 /// The grasps the coordinator learns from (argmax grasps, not explored ones): (successes,
@@ -481,20 +499,6 @@ fn coordinator_counts(items: &[TrainingItem]) -> (u64, u64) {
         })
         .count() as u64;
     (positives, examples)
-}
-
-/// Item b's Q at `actions[b]` (head, row, column) in `[B, 2, S, S]` maps: `[B]`, with the
-/// maps' gradient.
-fn q_at<'a>(maps: &Tensor, actions: impl Iterator<Item = &'a Action>) -> Tensor {
-    let side = maps.size()[3];
-    let index: Vec<i64> = actions
-        .enumerate()
-        .map(|(b, a)| {
-            ((b as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side + a.col as i64
-        })
-        .collect();
-    maps.flatten(0, -1)
-        .index_select(0, &Tensor::from_slice(&index).to_device(maps.device()))
 }
 
 /// The rows an update trains: every executed action, then with `twins` each grasp's twin

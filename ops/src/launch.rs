@@ -38,6 +38,11 @@ pub struct LaunchArgs {
     /// Stop after this many global iterations.
     #[arg(long)]
     pub max_iterations: Option<u64>,
+    /// Stop in order (final checkpoint, replay snapshot) once the launch has run this long,
+    /// e.g. `2h`, `45m`, `1h30m`, `90s`; counted from this launch's start (a resumed run's
+    /// earlier time does not count).
+    #[arg(long, value_parser = parse_duration)]
+    pub max_duration: Option<std::time::Duration>,
     /// Restarts allowed per process before the launch gives up.
     #[arg(long, default_value_t = 5)]
     pub max_restarts: u32,
@@ -139,13 +144,14 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         config_file,
         actors: args.actors,
         max_iterations: args.max_iterations,
+        max_duration: args.max_duration,
         limits: Limits {
             max_restarts: args.max_restarts,
             ..Limits::default()
         },
     };
     eprintln!(
-        "opg-launch: run `{}` (seed {}) in {}: 1 replay, 1 learner, {} actor(s){}{}",
+        "opg-launch: run `{}` (seed {}) in {}: 1 replay, 1 learner, {} actor(s){}{}{}",
         config.run.name,
         config.run.seed,
         run_dir.display(),
@@ -153,6 +159,9 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         if args.resume { ", resuming" } else { "" },
         args.max_iterations
             .map(|k| format!(", until iteration {k}"))
+            .unwrap_or_default(),
+        args.max_duration
+            .map(|d| format!(", for at most {}", human_duration(d)))
             .unwrap_or_default(),
     );
     let shutdown = shutdown_on_signals();
@@ -174,4 +183,93 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
     println!("{summary}");
     let gave_up = outcome.reason.contains("exceeded");
     Ok(if gave_up { 1 } else { 0 })
+}
+
+/// A duration as `--max-duration` takes it: whole numbers with units `h`, `m`, `s`, largest
+/// first, e.g. `2h`, `45m`, `1h30m`, `90s`.
+pub fn parse_duration(text: &str) -> Result<std::time::Duration, String> {
+    let bad = || format!("`{text}` is not a duration such as 2h, 45m, 1h30m or 90s");
+    let mut seconds = 0u64;
+    let mut digits = String::new();
+    let mut last_unit = u64::MAX;
+    for ch in text.trim().chars() {
+        if ch.is_ascii_digit() {
+            digits.push(ch);
+            continue;
+        }
+        let unit = match ch {
+            'h' => 3600,
+            'm' => 60,
+            's' => 1,
+            _ => return Err(bad()),
+        };
+        if digits.is_empty() || unit >= last_unit {
+            return Err(bad());
+        }
+        let n: u64 = digits.parse().map_err(|_| bad())?;
+        seconds = n
+            .checked_mul(unit)
+            .and_then(|s| s.checked_add(seconds))
+            .ok_or_else(bad)?;
+        digits.clear();
+        last_unit = unit;
+    }
+    if !digits.is_empty() || last_unit == u64::MAX || seconds == 0 {
+        return Err(bad());
+    }
+    Ok(std::time::Duration::from_secs(seconds))
+}
+
+/// `1h30m`, `45m`, `90s`: a duration as `--max-duration` writes it.
+pub fn human_duration(d: std::time::Duration) -> String {
+    let s = d.as_secs();
+    let (h, m, s) = (s / 3600, (s / 60) % 60, s % 60);
+    let mut out = String::new();
+    for (n, unit) in [(h, "h"), (m, "m"), (s, "s")] {
+        if n > 0 {
+            out.push_str(&format!("{n}{unit}"));
+        }
+    }
+    if out.is_empty() {
+        "0s".into()
+    } else {
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+
+    #[test]
+    fn durations_read_and_print_in_hours_minutes_and_seconds() {
+        for (text, secs) in [
+            ("2h", 7200),
+            ("45m", 2700),
+            ("1h30m", 5400),
+            ("90s", 90),
+            ("1h2m3s", 3723),
+        ] {
+            let d = parse_duration(text).unwrap();
+            assert_eq!(d, Duration::from_secs(secs), "{text}");
+        }
+        assert_eq!(human_duration(Duration::from_secs(5400)), "1h30m");
+        assert_eq!(human_duration(Duration::from_secs(90)), "1m30s");
+        for bad in [
+            "",
+            "2",
+            "h",
+            "2x",
+            "30m1h",
+            "1h1h",
+            "0s",
+            "-5m",
+            "1.5h",
+            "99999999999999999999h",
+        ] {
+            let e = parse_duration(bad).unwrap_err();
+            assert!(e.contains("not a duration"), "{bad}: {e}");
+        }
+    }
 }

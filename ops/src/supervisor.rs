@@ -95,6 +95,8 @@ pub struct Plan {
     pub actors: u32,
     /// Stop at this global iteration.
     pub max_iterations: Option<u64>,
+    /// Stop once the launch has run this long.
+    pub max_duration: Option<Duration>,
     /// Limits.
     pub limits: Limits,
 }
@@ -330,6 +332,7 @@ pub async fn supervise(
     config: &Config,
     shutdown: Arc<AtomicBool>,
 ) -> anyhow::Result<Outcome> {
+    let launched = Instant::now();
     let log_dir = plan.run_dir.join("logs");
     std::fs::create_dir_all(&log_dir)?;
     let mut procs: Vec<Process> = std::iter::once(Role::Replay)
@@ -369,6 +372,14 @@ pub async fn supervise(
         if let Some(k) = plan.max_iterations {
             if watch.progress.iteration >= k as f64 {
                 break format!("reached {k} iterations");
+            }
+        }
+        if let Some(limit) = plan.max_duration {
+            if launched.elapsed() >= limit {
+                break format!(
+                    "reached the {} time limit",
+                    crate::launch::human_duration(limit)
+                );
             }
         }
         watch.print(plan);

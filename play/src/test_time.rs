@@ -128,9 +128,10 @@ mod tests {
     #[test]
     fn a_step_moves_q_towards_the_target_on_the_copy_only() {
         let _turn = SEEDED.lock().unwrap_or_else(|e| e.into_inner());
-        for seed in 0..4 {
+        for (seed, twins) in (0..4).flat_map(|s| [(s, false), (s, true)]) {
             tch::manual_seed(seed);
-            let config = small_config(1e-3);
+            let mut config = small_config(1e-3);
+            config.learner.grasp_twins = twins;
             let side = config.sim.heightmap_side() as i64;
             let base = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
             let state = Tensor::rand([1, 5, side, side], (Kind::Float, Device::Cpu));
@@ -144,20 +145,19 @@ mod tests {
             assert!((reported - before).abs() < 1e-5, "Q before the step");
             let after = q_at(learner.policy(), &state, &a);
             let twin_after = q_at(learner.policy(), &state, &twin);
-            assert!(
-                after > before,
-                "seed {seed}: towards the target: {before} → {after}"
-            );
-            // Both rows were trained: the squared error over the pair fell.
-            let error = |q: f32, t: f32| (target - q).powi(2) + (target - t).powi(2);
-            assert!(
-                error(after, twin_after) < error(before, twin_before),
-                "seed {seed}: the pair's error fell"
-            );
-            assert_ne!(
-                twin_after, twin_before,
-                "seed {seed}: the 180° twin trained too"
-            );
+            let case = format!("seed {seed}, twins {twins}: {before} {twin_before} → {after} {twin_after}, target {target}");
+            if twins {
+                // Both rows were trained: the squared error over the pair fell (one of the
+                // two may move away where their gradients oppose).
+                let error = |q: f32, t: f32| (target - q).powi(2) + (target - t).powi(2);
+                assert!(
+                    error(after, twin_after) < error(before, twin_before),
+                    "{case}"
+                );
+                assert_ne!(twin_after, twin_before, "the 180° twin trained too: {case}");
+            } else {
+                assert!(after > before, "towards the target: {case}");
+            }
             assert_eq!(
                 q_at(&base, &state, &a),
                 before,

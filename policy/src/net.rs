@@ -15,7 +15,7 @@
 //! Channel 0 of the output is the push Q map, channel 1 the grasp Q map.
 
 use opg_common::action::{Action, ActionSpace, BestAction, Primitive};
-use opg_common::config::{NetworkConfig, TrunkKind};
+use opg_common::config::{NetworkConfig, Normalisation, TrunkKind};
 use tch::nn::{self, ModuleT};
 use tch::Tensor;
 
@@ -28,16 +28,65 @@ pub fn head_index(p: Primitive) -> i64 {
     p.head() as i64
 }
 
-/// Convolution, batch norm and (optionally) ReLU.
+/// A normalisation layer ([`Normalisation`]).
+#[derive(Debug)]
+enum Norm {
+    Batch(nn::BatchNorm),
+    /// No statistics: a learnt `[1, C, 1, 1]` scale and shift.
+    Affine {
+        scale: Tensor,
+        shift: Tensor,
+    },
+}
+
+impl Norm {
+    fn new(p: nn::Path, channels: i64, kind: Normalisation) -> Self {
+        match kind {
+            Normalisation::Batch => Norm::Batch(nn::batch_norm2d(
+                &p / "bn",
+                channels,
+                nn::BatchNormConfig {
+                    ws_init: nn::Init::Const(1.0),
+                    ..Default::default()
+                },
+            )),
+            Normalisation::Affine => {
+                let p = &p / "affine";
+                Norm::Affine {
+                    scale: p.var("scale", &[1, channels, 1, 1], nn::Init::Const(1.0)),
+                    shift: p.var("shift", &[1, channels, 1, 1], nn::Init::Const(0.0)),
+                }
+            }
+        }
+    }
+
+    fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
+        match self {
+            Norm::Batch(bn) => bn.forward_t(x, train),
+            Norm::Affine { scale, shift } => x * scale + shift,
+        }
+    }
+}
+
+/// Convolution, normalisation and (optionally) ReLU.
 #[derive(Debug)]
 struct ConvBn {
     conv: nn::Conv2D,
-    bn: nn::BatchNorm,
+    norm: Norm,
     relu: bool,
 }
 
 impl ConvBn {
-    fn new(p: nn::Path, i: i64, o: i64, k: i64, stride: i64, relu: bool) -> Self {
+    /// A k × k convolution from `i` to `o` channels at `stride`, normalised by `norm`, ReLU
+    /// if `relu`.
+    fn new(
+        p: nn::Path,
+        (i, o): (i64, i64),
+        k: i64,
+        stride: i64,
+        relu: bool,
+        norm: Normalisation,
+    ) -> Self {
         ConvBn {
             conv: nn::conv2d(
                 &p / "conv",
@@ -51,20 +100,13 @@ impl ConvBn {
                     ..Default::default()
                 },
             ),
-            bn: nn::batch_norm2d(
-                &p / "bn",
-                o,
-                nn::BatchNormConfig {
-                    ws_init: nn::Init::Const(1.0),
-                    ..Default::default()
-                },
-            ),
+            norm: Norm::new(p, o, norm),
             relu,
         }
     }
 
     fn forward_t(&self, x: &Tensor, train: bool) -> Tensor {
-        let y = self.bn.forward_t(&self.conv.forward_t(x, train), train);
+        let y = self.norm.forward_t(&self.conv.forward_t(x, train), train);
         if self.relu {
             y.relu()
         } else {
@@ -98,10 +140,10 @@ struct Head {
 }
 
 impl Head {
-    fn new(p: nn::Path, input: i64, channels: i64) -> Self {
+    fn new(p: nn::Path, input: i64, channels: i64, norm: Normalisation) -> Self {
         Head {
-            conv1: ConvBn::new(&p / "conv1", input, channels, 3, 1, true),
-            conv2: ConvBn::new(&p / "conv2", channels, channels / 2, 1, 1, true),
+            conv1: ConvBn::new(&p / "conv1", (input, channels), 3, 1, true, norm),
+            conv2: ConvBn::new(&p / "conv2", (channels, channels / 2), 1, 1, true, norm),
             conv3: nn::conv2d(&p / "conv3", channels / 2, 1, 1, Default::default()),
         }
     }
@@ -126,6 +168,87 @@ pub struct NetShape {
     pub stride: i64,
 }
 
+/// Input pixels beyond a coarse cell's own that its value depends on, on either side, in the
+/// light trunk: through conv1–conv4 (3 × 3, stride 2) a stride-16 cell m reads input pixels
+/// [16m − 15, 16m + 15]; the decoder's stride-8 cell k reads [8k − 23, 8k + 15]; the heads' 3 × 3
+/// convolution adds one coarse cell each way: [8k − 31, 8k + 23] at stride 8 and [16m − 31,
+/// 16m + 31] at stride 16. 32 covers both; the crop test would fail with less.
+const LIGHT_FIELD_PX: i64 = 32;
+
+/// A crop's origin and size stay on the grid of the trunk's deepest layer (stride 16), so each
+/// layer samples the crop where it samples the whole map.
+const CROP_GRID_PX: i64 = 16;
+
+/// The part of one row's rotated input `[P, P]` a set of cells depends on.
+#[derive(Debug, Clone)]
+struct CropWindow {
+    /// Each cell's position in the coarse map, (column, row) in coarse cells, continuous.
+    coarse: Vec<(f64, f64)>,
+    /// First and one-past-last input pixel needed, rows then columns, on the crop grid.
+    rows: (i64, i64),
+    cols: (i64, i64),
+}
+
+impl CropWindow {
+    /// The window of `cells` (heightmap cells) at rotation angle `angle`.
+    fn around(cells: &[Action], angle: f64, shape: NetShape) -> Self {
+        let NetShape {
+            side,
+            padded,
+            stride,
+            ..
+        } = shape;
+        // As [`rotation::resample`] back to the world: normalised input = (S / P) R(−θ) out.
+        let (s, c) = (-angle).sin_cos();
+        let k = side as f64 / padded as f64;
+        let coarse_side = (padded / stride) as f64;
+        let coarse: Vec<(f64, f64)> = cells
+            .iter()
+            .map(|a| {
+                let x = (2.0 * a.col as f64 + 1.0) / side as f64 - 1.0;
+                let y = (2.0 * a.row as f64 + 1.0) / side as f64 - 1.0;
+                let (xi, yi) = (k * (c * x - s * y), k * (s * x + c * y));
+                (
+                    ((xi + 1.0) * coarse_side - 1.0) / 2.0,
+                    ((yi + 1.0) * coarse_side - 1.0) / 2.0,
+                )
+            })
+            .collect();
+        // The bilinear taps floor(u) and floor(u) + 1, widened by the receptive field.
+        let span = |values: Vec<f64>| {
+            let lo = values.iter().copied().fold(f64::INFINITY, f64::min).floor() as i64;
+            let hi = values
+                .iter()
+                .copied()
+                .fold(f64::NEG_INFINITY, f64::max)
+                .floor() as i64
+                + 1;
+            let first = (lo * stride - LIGHT_FIELD_PX).div_euclid(CROP_GRID_PX) * CROP_GRID_PX;
+            let end = hi * stride + stride + LIGHT_FIELD_PX;
+            let end = (end + CROP_GRID_PX - 1).div_euclid(CROP_GRID_PX) * CROP_GRID_PX;
+            (first.max(0), end.min(padded))
+        };
+        CropWindow {
+            cols: span(coarse.iter().map(|p| p.0).collect()),
+            rows: span(coarse.iter().map(|p| p.1).collect()),
+            coarse,
+        }
+    }
+
+    /// Input pixels the window spans on its wider side.
+    fn width(&self) -> i64 {
+        (self.rows.1 - self.rows.0).max(self.cols.1 - self.cols.0)
+    }
+
+    /// (top, left) of a `width`-pixel crop holding the window inside the `padded` map.
+    fn origin(&self, width: i64, padded: i64) -> (i64, i64) {
+        (
+            self.rows.0.min(padded - width),
+            self.cols.0.min(padded - width),
+        )
+    }
+}
+
 /// The push and grasp Q-networks on one shared trunk.
 #[derive(Debug)]
 pub struct QNetwork {
@@ -135,6 +258,7 @@ pub struct QNetwork {
     grasp_head: Head,
     /// The mask plane, pooled to the trunk's stride, joins the heads' input.
     mask_to_heads: bool,
+    norm: Normalisation,
     shape: NetShape,
 }
 
@@ -143,27 +267,42 @@ impl QNetwork {
     pub fn new(p: &nn::Path, cfg: &NetworkConfig, space: ActionSpace) -> Self {
         let side = space.side as i64;
         let [c0, c1, c2, c3] = cfg.light_channels.map(|c| c as i64);
+        let norm = cfg.normalisation;
         let (input_layers, trunk, trunk_out, stride) = match cfg.trunk {
             TrunkKind::Light => (
                 [
-                    ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, c0, 3, 2, true),
-                    ConvBn::new(p / "input" / "conv2", c0, c1, 3, 2, true),
+                    ConvBn::new(
+                        p / "input" / "conv1",
+                        (INPUT_CHANNELS, c0),
+                        3,
+                        2,
+                        true,
+                        norm,
+                    ),
+                    ConvBn::new(p / "input" / "conv2", (c0, c1), 3, 2, true, norm),
                 ],
                 Trunk::Light(Box::new(LightTrunk {
-                    stride8: ConvBn::new(p / "trunk" / "conv3", c1, c2, 3, 2, true),
-                    stride16: ConvBn::new(p / "trunk" / "conv4", c2, c3, 3, 2, true),
-                    decoder: cfg
-                        .light_decoder
-                        .then(|| ConvBn::new(p / "trunk" / "decoder", c3 + c2, c2, 1, 1, true)),
+                    stride8: ConvBn::new(p / "trunk" / "conv3", (c1, c2), 3, 2, true, norm),
+                    stride16: ConvBn::new(p / "trunk" / "conv4", (c2, c3), 3, 2, true, norm),
+                    decoder: cfg.light_decoder.then(|| {
+                        ConvBn::new(p / "trunk" / "decoder", (c3 + c2, c2), 1, 1, true, norm)
+                    }),
                 })),
                 if cfg.light_decoder { c2 } else { c3 },
                 if cfg.light_decoder { 8 } else { 16 },
             ),
             TrunkKind::Densenet121 => (
                 [
-                    ConvBn::new(p / "input" / "conv1", INPUT_CHANNELS, 16, 3, 1, true),
+                    ConvBn::new(
+                        p / "input" / "conv1",
+                        (INPUT_CHANNELS, 16),
+                        3,
+                        1,
+                        true,
+                        norm,
+                    ),
                     // No ReLU: conv0's ImageNet weights expect normalised, signed colour.
-                    ConvBn::new(p / "input" / "conv2", 16, 3, 3, 1, false),
+                    ConvBn::new(p / "input" / "conv2", (16, 3), 3, 1, false, norm),
                 ],
                 Trunk::DenseNet(Box::new(DenseNetFeatures::new(&(p / "trunk" / "features")))),
                 densenet::OUT_CHANNELS,
@@ -175,9 +314,10 @@ impl QNetwork {
         QNetwork {
             input_layers,
             trunk,
-            push_head: Head::new(p / "push_head", head_in, h),
-            grasp_head: Head::new(p / "grasp_head", head_in, h),
+            push_head: Head::new(p / "push_head", head_in, h, norm),
+            grasp_head: Head::new(p / "grasp_head", head_in, h, norm),
             mask_to_heads: cfg.mask_to_heads,
+            norm,
             shape: NetShape {
                 side,
                 padded: rotation::padded_side(side, stride),
@@ -251,6 +391,143 @@ impl QNetwork {
         );
         let coarse = self.forward_canonical(&x, train);
         rotation::resample(&coarse, &angles, Direction::BackToWorld, 1.0 / ratio, side)
+    }
+
+    /// Q at chosen cells: for each row `n` of `states` (`[N, 5, S, S]`), the values of the
+    /// actions `cells[n]` (heightmap cell, head, and a rotation all of the row's share),
+    /// concatenated in order: `[Σ |cells[n]|]`.
+    ///
+    /// With `crop`, each row's network runs on the part of its rotated input those cells
+    /// depend on ([`QNetwork::crop_exact`] says when that equals the whole map, values and
+    /// gradients); without, on the whole map ([`QNetwork::q_maps`]).
+    pub fn q_at_cells(
+        &self,
+        states: &Tensor,
+        cells: &[Vec<Action>],
+        train: bool,
+        crop: bool,
+    ) -> Tensor {
+        assert_eq!(
+            states.size()[0] as usize,
+            cells.len(),
+            "one list of cells per state"
+        );
+        let rotations: Vec<i64> = cells
+            .iter()
+            .map(|row| {
+                let k = row.first().expect("every row asks for a cell").rotation;
+                assert!(
+                    row.iter().all(|a| a.rotation == k),
+                    "a row's cells share its rotation"
+                );
+                k as i64
+            })
+            .collect();
+        if crop {
+            assert!(
+                self.crop_exact(),
+                "a cropped Q needs the light trunk and affine normalisation"
+            );
+            return self.q_at_cells_cropped(states, &rotations, cells, train);
+        }
+        let maps = self.q_maps(states, &rotations, train);
+        let side = self.shape.side;
+        let index: Vec<i64> = cells
+            .iter()
+            .enumerate()
+            .flat_map(|(n, row)| {
+                row.iter().map(move |a| {
+                    ((n as i64 * 2 + head_index(a.primitive)) * side + a.row as i64) * side
+                        + a.col as i64
+                })
+            })
+            .collect();
+        maps.flatten(0, -1)
+            .index_select(0, &Tensor::from_slice(&index).to_device(maps.device()))
+    }
+
+    /// Whether a crop gives the whole map's values and gradients: every layer is local (the
+    /// light trunk) and no normalisation reaches across cells (affine, or batch norm outside
+    /// training — not what the learner needs).
+    pub fn crop_exact(&self) -> bool {
+        matches!(self.trunk, Trunk::Light(_))
+            && self.norm == Normalisation::Affine
+            && self.shape.padded % CROP_GRID_PX == 0
+    }
+
+    fn q_at_cells_cropped(
+        &self,
+        states: &Tensor,
+        rotations: &[i64],
+        cells: &[Vec<Action>],
+        train: bool,
+    ) -> Tensor {
+        let NetShape {
+            side,
+            padded,
+            stride,
+            ..
+        } = self.shape;
+        let angles = rotation::angles(rotations, self.shape.rotations);
+        let x = rotation::resample(
+            states,
+            &angles,
+            Direction::IntoPrimitiveFrame,
+            padded as f64 / side as f64,
+            padded,
+        );
+        let windows: Vec<CropWindow> = cells
+            .iter()
+            .zip(&angles)
+            .map(|(row, &angle)| CropWindow::around(row, angle, self.shape))
+            .collect();
+        let width = windows
+            .iter()
+            .map(CropWindow::width)
+            .max()
+            .expect("rows")
+            .min(padded);
+        let crops: Vec<Tensor> = windows
+            .iter()
+            .enumerate()
+            .map(|(n, w)| {
+                let (top, left) = w.origin(width, padded);
+                x.get(n as i64).narrow(1, top, width).narrow(2, left, width)
+            })
+            .collect();
+        let coarse = self.forward_canonical(&Tensor::stack(&crops, 0), train);
+        // One bilinear read per cell, at the same coarse position as the whole map's
+        // resampling back to the world (grid_sample, align_corners = false, zeros outside).
+        let coarse_width = (width / stride) as f64;
+        let most = cells.iter().map(Vec::len).max().expect("rows");
+        let mut grid = Vec::with_capacity(cells.len() * most * 2);
+        for (w, row) in windows.iter().zip(cells) {
+            let (top, left) = w.origin(width, padded);
+            for j in 0..most {
+                let (u, v) = w.coarse[j.min(row.len() - 1)];
+                let u = u - (left / stride) as f64;
+                let v = v - (top / stride) as f64;
+                grid.push(((2.0 * u + 1.0) / coarse_width - 1.0) as f32);
+                grid.push(((2.0 * v + 1.0) / coarse_width - 1.0) as f32);
+            }
+        }
+        let grid = Tensor::from_slice(&grid)
+            .view([cells.len() as i64, 1, most as i64, 2])
+            .to_device(coarse.device())
+            .to_kind(coarse.kind());
+        let values = coarse.grid_sampler(&grid, 0, 0, false); // [N, 2, 1, most]
+        let index: Vec<i64> = cells
+            .iter()
+            .enumerate()
+            .flat_map(|(n, row)| {
+                row.iter().enumerate().map(move |(j, a)| {
+                    (n as i64 * 2 + head_index(a.primitive)) * most as i64 + j as i64
+                })
+            })
+            .collect();
+        values
+            .flatten(0, -1)
+            .index_select(0, &Tensor::from_slice(&index).to_device(values.device()))
     }
 
     /// Inference for one state `[5, S, S]` (or `[1, 5, S, S]`) at every rotation, batched:

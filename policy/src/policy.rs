@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use opg_common::action::ActionSpace;
-use opg_common::config::{NetworkConfig, TrunkKind};
+use opg_common::config::{NetworkConfig, Normalisation, TrunkKind};
 use tch::nn::VarStore;
 use tch::{Device, Tensor};
 
@@ -43,6 +43,14 @@ pub struct Architecture {
     /// The light trunk's stride-8 decoder (files from before the option have none).
     #[serde(default)]
     pub light_decoder: bool,
+    /// The convolutions' normalisation (files from before the option used batch norm).
+    #[serde(default = "batch_norm")]
+    pub normalisation: Normalisation,
+}
+
+/// What a file from before `network.normalisation` was written with.
+fn batch_norm() -> Normalisation {
+    Normalisation::Batch
 }
 
 impl Architecture {
@@ -57,6 +65,7 @@ impl Architecture {
             depth_scale_m: cfg.depth_scale_m,
             mask_to_heads: cfg.mask_to_heads,
             light_decoder: cfg.light_decoder && cfg.trunk == TrunkKind::Light,
+            normalisation: cfg.normalisation,
         }
     }
 }
@@ -246,6 +255,6 @@ fn describe_difference(a: &Architecture, b: &Architecture) -> (String, String) {
         };
     }
     first_difference!(trunk light_channels head_channels coordinator_hidden rotations side
-        depth_scale_m mask_to_heads light_decoder);
+        depth_scale_m mask_to_heads light_decoder normalisation);
     Default::default()
 }

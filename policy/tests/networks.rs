@@ -327,3 +327,102 @@ fn grasps_restricted_to_the_mask_take_their_argmax_inside_it_and_leave_pushes_al
         best_action(&q, Primitive::Grasp)
     );
 }
+
+/// Grads of every Q-network variable after `loss.backward()`, by name; zeroed afterwards.
+fn take_grads(policy: &Policy, loss: Tensor) -> BTreeMap<String, Tensor> {
+    loss.backward();
+    let mut grads = BTreeMap::new();
+    for (name, var) in policy.dqn_vars().variables() {
+        let mut g = var.grad();
+        grads.insert(name, g.copy());
+        let _ = g.zero_();
+    }
+    grads
+}
+
+#[test]
+fn a_cropped_q_equals_the_whole_map_in_value_and_gradient() {
+    use opg_common::action::Action;
+    use opg_common::config::Normalisation;
+    // Cells at the centre, near every edge and corner, and a cluster as the learner asks for
+    // them (an executed grasp and cells within 12 of it), at rotations on and off the quarter
+    // turns; the light trunk with and without its decoder.
+    let rows: [(u8, &[(u16, u16)]); 6] = [
+        (0, &[(112, 112)]),
+        (3, &[(0, 0), (5, 9), (11, 2)]),
+        (5, &[(223, 223), (215, 220)]),
+        (8, &[(0, 223), (100, 50)]),
+        (13, &[(223, 0), (220, 11), (211, 3)]),
+        (7, &[(60, 170), (72, 158), (49, 181), (60, 182)]),
+    ];
+    for decoder in [true, false] {
+        tch::manual_seed(7);
+        let cfg = NetworkConfig {
+            light_decoder: decoder,
+            normalisation: Normalisation::Affine,
+            ..light()
+        };
+        let policy = Policy::new(&cfg, SPACE, Device::Cpu);
+        assert!(policy.dqn().crop_exact());
+        // Scales and shifts away from their initial 1 and 0, so each layer's own matter.
+        tch::no_grad(|| {
+            for (name, mut var) in policy.dqn_vars().variables() {
+                if name.contains("affine") {
+                    var.copy_(&(var.rand_like() + 0.5));
+                }
+            }
+        });
+        let states = Tensor::cat(
+            &(0..rows.len() as i64)
+                .map(|i| random_state(224, 20 + i))
+                .collect::<Vec<_>>(),
+            0,
+        );
+        let cells: Vec<Vec<Action>> = rows
+            .iter()
+            .map(|(k, at)| {
+                at.iter()
+                    .enumerate()
+                    .map(|(j, &(r, c))| Action {
+                        primitive: if j % 2 == 0 {
+                            Primitive::Grasp
+                        } else {
+                            Primitive::Push
+                        },
+                        row: r,
+                        col: c,
+                        rotation: *k,
+                    })
+                    .collect()
+            })
+            .collect();
+        let n: i64 = cells.iter().map(|c| c.len() as i64).sum();
+        let weights = Tensor::rand([n], (Kind::Float, Device::Cpu)) + 0.5;
+        let full = policy.dqn().q_at_cells(&states, &cells, true, false);
+        let cropped = policy.dqn().q_at_cells(&states, &cells, true, true);
+        let scale = max_abs(&full).max(1e-3);
+        let worst = max_abs(&(&full - &cropped)) / scale;
+        assert!(
+            worst < 1e-4,
+            "decoder {decoder}: values differ by {worst} of {scale}"
+        );
+        let g_full = take_grads(&policy, (&full * &weights).sum(Kind::Float));
+        let g_crop = take_grads(&policy, (&cropped * &weights).sum(Kind::Float));
+        assert_eq!(g_full.len(), g_crop.len());
+        for (name, a) in &g_full {
+            let b = &g_crop[name];
+            let scale = max_abs(a).max(1e-6);
+            let worst = max_abs(&(a - b)) / scale;
+            assert!(
+                worst < 1e-3,
+                "decoder {decoder}: grad of {name} differs by {worst}"
+            );
+        }
+    }
+    // Batch norm in training reads the whole map: no exact crop.
+    let batch = NetworkConfig {
+        normalisation: Normalisation::Batch,
+        ..light()
+    };
+    assert!(!Policy::new(&batch, SPACE, Device::Cpu).dqn().crop_exact());
+}

@@ -167,6 +167,22 @@ fn pid_of(pattern: &str) -> Option<u32> {
         .ok()
 }
 
+/// `--max-duration` ends a resumed run in order when its clock runs out, with a final
+/// checkpoint, past iteration `reached`.
+fn stops_at_its_time_limit(config: &Path, run_dir: &Path, reached: u64) {
+    let timed = Launch::start(
+        config,
+        run_dir,
+        &["--actors", "1", "--resume", "--max-duration", "15s"],
+    );
+    let (status, summary) = timed.finish(Duration::from_secs(180));
+    assert!(status.success(), "{status}: {summary}");
+    assert_eq!(summary["reason"], "reached the 15s time limit");
+    let iteration = summary["learner"]["global_iteration"].as_u64().unwrap();
+    assert!(iteration >= reached, "{summary}");
+    assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
+}
+
 #[test]
 fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
@@ -255,6 +271,8 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
             > summary["learner"]["updates_this_run"].as_u64().unwrap(),
         "the resumed learner continued its update count: {summary}"
     );
+
+    stops_at_its_time_limit(&config, &run_dir, target);
     // The learning curve: the untrained point first, as CSV and PNG.
     let csv = std::fs::read_to_string(run_dir.join("curve.csv")).unwrap();
     let rows: Vec<&str> = csv.lines().collect();

@@ -78,6 +78,15 @@ pub struct LearnerConfig {
     /// executed, so nothing trained the map down there; it stayed high beside the target and 8
     /// of 20 best grasps of a trained policy sat on the mask's outermost ring of cells.
     pub grasp_outside_negatives: usize,
+    /// The update computes each row's Q on a crop of its rotated input around the cells it
+    /// trains (the executed cell, its outside-mask cells) instead of on the whole map: the same
+    /// values and gradients (a test holds it) for a fraction of the work. Applies where a crop is
+    /// exact — the light trunk with `network.normalisation = "affine"` — and elsewhere the
+    /// learner warns at start and reads the whole map. Not the paper's (whose batch norm sees the whole
+    /// map). Default true: a row reads about 144 × 144 of its 320 × 320 input; `opg-learner
+    /// bench --iterations 50` (median of three, 2 cores) went from 3.8 to 11 updates/s with
+    /// affine normalisation and this together.
+    pub loss_crop: bool,
     /// Updates between weight broadcasts (K).
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown.
@@ -108,6 +117,7 @@ impl Default for LearnerConfig {
             coordinator_min_positives: 20,
             coordinator_balanced: true,
             grasp_twins: true,
+            loss_crop: true,
             grasp_outside_negatives: 4,
             broadcast_every: 10,
             checkpoint_every: 500,

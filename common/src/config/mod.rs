@@ -29,7 +29,7 @@ pub use eval::EvalConfig;
 pub use ipc::IpcConfig;
 pub use learner::{LearnerConfig, NextQSource, OptimizerKind};
 pub use method::{ActionTypeRule, AmodalMode, MethodConfig};
-pub use network::{NetworkConfig, TrunkKind};
+pub use network::{NetworkConfig, Normalisation, TrunkKind};
 pub use planner::PlannerConfig;
 pub use replay::{ReplayConfig, SamplerKind};
 pub use run::RunConfig;

@@ -15,6 +15,20 @@ pub enum TrunkKind {
     Densenet121,
 }
 
+/// How the Q-networks' own convolutions (the input layers, the light trunk, the heads)
+/// normalise their outputs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Normalisation {
+    /// Batch norm (the paper's): statistics over the batch and the whole map in training,
+    /// running statistics when acting.
+    Batch,
+    /// No statistics: a learnt scale and shift per channel. A cell's output depends on its
+    /// receptive field only, in training as when acting, so a crop around a cell gives the
+    /// full map's value and gradient there (`learner.loss_crop`).
+    Affine,
+}
+
 /// The Q-networks and the coordinator (ARCHITECTURE §5, paper §III-C/F).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -47,6 +61,13 @@ pub struct NetworkConfig {
     /// 16, 78 % at stride 8; random-15 at 500 iterations 30 % and 50 % (20 trials); at the cost
     /// of 3.2 → 2.4 actions/s.
     pub light_decoder: bool,
+    /// Normalisation of the Q-networks' own convolutions (DenseNet-121 keeps its batch norms).
+    /// Default "affine" (not the paper's "batch"): it makes the learner's cropped loss
+    /// (`learner.loss_crop`) exact, and a policy behaves the same in training and acting. A
+    /// layer norm over each cell's channels would be exact too, but where the rotated input is
+    /// zero padding its Jacobian is 1/√ε: on a random network a gradient step of 1e-5 already
+    /// overshot, where batch norm and affine follow the first-order prediction.
+    pub normalisation: Normalisation,
 }
 
 impl Default for NetworkConfig {
@@ -60,6 +81,7 @@ impl Default for NetworkConfig {
             depth_scale_m: 0.1,
             mask_to_heads: true,
             light_decoder: true,
+            normalisation: Normalisation::Affine,
         }
     }
 }
