@@ -346,6 +346,7 @@ pub fn run(
             &mut teaching,
             &decision,
         )?;
+        let tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
         let acted = act(&senses, &mut episodes, &decided, &decision)?;
         let transition = record(
             options.actor_id,
@@ -355,11 +356,16 @@ pub fn run(
             &decision,
             &acted,
         );
-        match adder.add(&transition) {
-            Ok(()) => {}
-            // Told to stop while replay (stopping too) was away: this last one is not delivered.
-            Err(opg_replay::client::ClientError::Stopped) => break,
-            Err(e) => return Err(e).context("sending the transition to replay"),
+        let labels = tried.iter().map(|(d, a)| {
+            let mut t = record(options.actor_id, &episodes, &learner, d, &decision, a);
+            t.meta.counterfactual = true;
+            t
+        });
+        if !send(
+            &mut adder,
+            std::iter::once(transition.clone()).chain(labels),
+        )? {
+            break;
         }
         summary.actions += 1;
         let kind = decided.choice.action.primitive;
@@ -476,6 +482,92 @@ fn decide<'a>(
     })
 }
 
+/// Sends transitions to replay in order; false when told to stop while replay (stopping too)
+/// was away, so that the rest is not delivered.
+fn send(
+    adder: &mut ReplayAdder,
+    transitions: impl Iterator<Item = Transition>,
+) -> anyhow::Result<bool> {
+    for t in transitions {
+        match adder.add(&t) {
+            Ok(()) => {}
+            Err(opg_replay::client::ClientError::Stopped) => return Ok(false),
+            Err(e) => return Err(e).context("sending a transition to replay"),
+        }
+    }
+    Ok(true)
+}
+
+/// `actor.counterfactual_grasps` more grasps at `decision` ([`crate::counterfactual`]), each on
+/// its own clone of the scene before the action, with what each did. Their next states are
+/// observed only where a grasp's target has a future term (`method.grasp_gamma` > 0).
+fn try_on_clones(
+    senses: &Senses<'_>,
+    episodes: &Episodes,
+    decided: &Decided,
+    decision: &Decision,
+) -> anyhow::Result<Vec<(Decided, Acted)>> {
+    let config = senses.config;
+    let k = config.actor.counterfactual_grasps;
+    if k == 0 {
+        return Ok(Vec::new());
+    }
+    let t = Instant::now();
+    let seed = opg_common::seeds::mix(
+        opg_common::seeds::mix(config.run.seed ^ 0xc0f7, episodes.scene_id),
+        episodes.episode_id << 16 | episodes.step as u64,
+    );
+    let grasps = crate::counterfactual::choose_grasps(
+        k,
+        &decision.state.amodal,
+        decision.state.side as usize,
+        &decision.q,
+        decided.choice.action,
+        seed,
+    );
+    let target = episodes.target;
+    let mut tried = Vec::with_capacity(grasps.len());
+    for action in grasps {
+        let mut clone = episodes.sim.clone();
+        let outcome = clone
+            .execute(action, &decision.obs.heightmap)
+            .context("a counterfactual grasp")?;
+        let grasped_target = outcome.grasped == Some(target);
+        let future = config.method.grasp_gamma > 0.0 && clone.in_scene().any(|i| i == target);
+        let next = if future {
+            Some(observe(&clone, target, senses)?)
+        } else {
+            None
+        };
+        // A cell the decision rules out (outside the mask) has no prediction: 0.
+        let q = Some(opg_policy::net::q_at(&decision.q, action)).filter(|q| q.is_finite());
+        let choice = Choice {
+            action,
+            q: q.unwrap_or(0.0),
+            explored: true,
+        };
+        let decided = Decided {
+            choice,
+            features: decided.features,
+            demonstration: None,
+        };
+        let acted = Acted {
+            outcome,
+            grasped_target,
+            next,
+        };
+        let result = if grasped_target { "target" } else { "miss" };
+        let counted = &senses.metrics.counterfactual_grasps;
+        counted.with_label_values(&[result]).inc();
+        tried.push((decided, acted));
+    }
+    senses
+        .metrics
+        .seconds("counterfactual")
+        .inc_by(t.elapsed().as_secs_f64());
+    Ok(tried)
+}
+
 /// Executes the decided primitive and observes the next state while the target is there.
 fn act(
     senses: &Senses<'_>,
@@ -555,6 +647,7 @@ fn record(
         side: side as u16,
         has_next_state: !terminal,
         teacher: decided.demonstration,
+        counterfactual: false,
     };
     Transition {
         meta,
@@ -591,5 +684,112 @@ fn end_of_attempt(config: &Config, episodes: &Episodes, acted: &Acted) -> Option
         Some(AttemptEnd::OutOfActions)
     } else {
         None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opg_common::schedule::{Stage, TargetSelection};
+
+    fn control() -> ControlRecord {
+        ControlRecord {
+            global_iteration: 0,
+            updates: 0,
+            weights_version: 1,
+            stage: Stage::EpsilonGreedy,
+            epsilon: 0.5,
+            target_candidates: 3,
+            obstacles: 8,
+            target_selection: TargetSelection::Random,
+            t_g: 0.5,
+            coordinator_ready: false,
+        }
+    }
+
+    /// The grasps tried on clones, under `grasp_gamma`, at the first state of actor 0's first
+    /// scene; and the scene afterwards.
+    fn tried(grasp_gamma: f32) -> (Vec<(Decided, Acted)>, Episodes, Action) {
+        let mut config = Config::default();
+        config.actor.counterfactual_grasps = 6;
+        config.method.grasp_gamma = grasp_gamma;
+        let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
+        let perception = Perception::new(&config.sim);
+        let (masks, metrics) = (MaskSource::Oracle, ActorMetrics::new(0));
+        let senses = Senses {
+            perception: &perception,
+            masks: &masks,
+            policy: &policy,
+            config: &config,
+            metrics: &metrics,
+        };
+        let episodes = Episodes::new(&config, 0, &control(), &perception).unwrap();
+        let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
+        let executed = opg_policy::net::best_action(&decision.q, Primitive::Grasp);
+        let decided = Decided {
+            choice: Choice::greedy(executed),
+            features: coordinator_features(
+                &decision.view.amodal_heightmap,
+                &decision.obs.heightmap.height,
+                decision.obs.heightmap.size,
+                decision.view.occlusion_ratio,
+                0.0,
+                executed.q,
+                0,
+                config.method.boundary_strip_px,
+                config.method.occupied_height_m,
+            ),
+            demonstration: None,
+        };
+        let tried = try_on_clones(&senses, &episodes, &decided, &decision).unwrap();
+        (tried, episodes, executed.action)
+    }
+
+    #[test]
+    fn grasps_on_clones_leave_the_scene_alone_and_replay_exactly() {
+        let (tried, episodes, executed) = tried(0.0);
+        assert_eq!(tried.len(), 6);
+        let poses = |sim: &opg_sim::Simulator| -> Vec<[f32; 3]> {
+            sim.in_scene()
+                .map(|i| sim.pose(i).unwrap().position.to_array())
+                .collect()
+        };
+        let fresh = Episodes::new(
+            &Config::default(),
+            0,
+            &control(),
+            &Perception::new(&Config::default().sim),
+        )
+        .unwrap();
+        assert_eq!(
+            poses(&episodes.sim),
+            poses(&fresh.sim),
+            "the scene itself is untouched"
+        );
+        let perception = Perception::new(&Config::default().sim);
+        let heightmap = perception.observe(&episodes.sim).heightmap;
+        for (d, a) in &tried {
+            let action = d.choice.action;
+            assert_eq!(action.primitive, Primitive::Grasp);
+            assert_ne!(action, executed);
+            assert!(d.choice.explored && d.demonstration.is_none());
+            // With grasp_gamma = 0 a grasp's target is its reward: no next state is observed.
+            assert!(a.next.is_none());
+            // The clone's outcome is what executing there on another clone gives.
+            let again = episodes.sim.clone().execute(action, &heightmap).unwrap();
+            assert_eq!(again.grasped, a.outcome.grasped, "{action:?}");
+            assert_eq!(again.moved, a.outcome.moved, "{action:?}");
+        }
+    }
+
+    #[test]
+    fn with_a_future_term_each_grasp_that_leaves_the_target_observes_its_next_state() {
+        let (tried, episodes, _) = tried(0.5);
+        for (_, a) in &tried {
+            assert_eq!(a.next.is_some(), !a.grasped_target);
+            if let Some(next) = &a.next {
+                assert_eq!(next.truth.index, episodes.target);
+            }
+        }
     }
 }

@@ -19,6 +19,7 @@
 //! - [`metrics`]: the actor's Prometheus metrics.
 
 pub mod agent;
+pub mod counterfactual;
 pub mod episode;
 pub mod evaluator;
 pub mod export_wire;

@@ -25,6 +25,9 @@ pub struct ActorMetrics {
     /// Grasps by what they did: target (grasped it), other_object (grasped another),
     /// inside_mask (missed, but inside the target's amodal mask), outside (missed elsewhere).
     pub grasps: IntCounterVec,
+    /// Counterfactual grasps tried on clones (`actor.counterfactual_grasps`), by result:
+    /// target (retrieved it on the clone) or miss.
+    pub counterfactual_grasps: IntCounterVec,
     /// Success rate over the last [`SUCCESS_WINDOW`] attempts.
     pub success_rate: Gauge,
     /// Weights version in use.
@@ -56,7 +59,14 @@ impl ActorMetrics {
                 &["result"],
             ),
         );
-        for p in ["sim", "render", "amodal", "inference", "paced"] {
+        for p in [
+            "sim",
+            "render",
+            "amodal",
+            "inference",
+            "paced",
+            "counterfactual",
+        ] {
             phase_seconds.with_label_values(&[p]);
         }
         for r in ["retrieved", "failed"] {
@@ -74,7 +84,21 @@ impl ActorMetrics {
                 grasps.with_label_values(&[r, how]);
             }
         }
+        let counterfactual_grasps: IntCounterVec = register(
+            &registry,
+            IntCounterVec::new(
+                Opts::new(
+                    "opg_actor_counterfactual_grasps_total",
+                    "Grasps tried on clones of the scene and sent as labels, by result",
+                ),
+                &["result"],
+            ),
+        );
+        for r in ["target", "miss"] {
+            counterfactual_grasps.with_label_values(&[r]);
+        }
         ActorMetrics {
+            counterfactual_grasps,
             actions: register(
                 &registry,
                 IntCounter::new("opg_actor_actions_total", "Actions taken"),

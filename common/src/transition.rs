@@ -120,6 +120,10 @@ pub struct TransitionMeta {
     pub has_next_state: bool,
     /// `Some` when a teacher chose the action rather than the policy: a demonstration.
     pub teacher: Option<Teacher>,
+    /// Tried on a clone of the scene at the state, not executed (`actor.counterfactual_grasps`):
+    /// a label for the grasp head. Also `explored`, so the coordinator does not learn from it;
+    /// no action report goes with it, so T_g and the iteration count never see it.
+    pub counterfactual: bool,
 }
 
 /// The heightmaps of one state: colour I, depth D, amodal mask A and visible mask.

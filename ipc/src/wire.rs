@@ -27,7 +27,7 @@ use opg_common::transition::{
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 4;
+pub const WIRE_VERSION: u16 = 5;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -411,6 +411,7 @@ pub mod fixtures {
                 2 => Some(Teacher::Heuristic),
                 _ => None,
             },
+            counterfactual: seed % 4 == 3,
         };
         Transition {
             meta,

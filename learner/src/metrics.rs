@@ -36,6 +36,8 @@ pub struct LearnerMetrics {
     pub checkpoints: IntCounter,
     /// Batch rows whose action a teacher chose (demonstrations, `actor.teacher`), by teacher.
     pub demonstrations: IntCounterVec,
+    /// Batch rows that are counterfactual grasp labels (`actor.counterfactual_grasps`).
+    pub counterfactual_rows: IntCounter,
 }
 
 impl LearnerMetrics {
@@ -131,6 +133,13 @@ impl LearnerMetrics {
                 }
                 d
             },
+            counterfactual_rows: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_counterfactual_rows_total",
+                    "Batch rows that are grasps tried on clones of a scene",
+                ),
+            ),
             registry,
         }
     }

@@ -301,10 +301,13 @@ fn sample_batch(
     }
 }
 
-/// Demonstrations train as the policy's own actions for now; counted so a run shows what
-/// share of its updates a teacher made (#10 treats them apart).
+/// Demonstrations and counterfactual labels train as the policy's own actions; counted so a
+/// run shows what share of its updates a teacher made and what share the clones labelled.
 fn count_demonstrations(items: &[TrainingItem], metrics: &LearnerMetrics) {
     for item in items {
+        if item.meta.counterfactual {
+            metrics.counterfactual_rows.inc();
+        }
         if let Some(teacher) = item.meta.teacher {
             let label = match teacher {
                 Teacher::Planner => "planner",

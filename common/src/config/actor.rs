@@ -38,6 +38,14 @@ pub struct ActorConfig {
     pub teacher: TeacherChoice,
     /// The share of training episodes (target attempts) the teacher plays, drawn per episode.
     pub teacher_share: f32,
+    /// Counterfactual grasp labels: at each state this many more grasps are tried on clones of
+    /// the scene — a quarter at the policy's best grasps, a quarter on cells just around the
+    /// perceived target mask, the rest on the mask, rotations drawn — and each is sent as a
+    /// transition flagged `counterfactual` (explored, never reported as an action: it feeds
+    /// neither T_g, the iteration count nor the coordinator). With `method.grasp_gamma` = 0 a
+    /// grasp's target is its own reward, so these are exact labels; otherwise each also
+    /// renders its next state. 0: off (the paper's one executed grasp per state).
+    pub counterfactual_grasps: usize,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
 }
@@ -68,6 +76,7 @@ impl Default for ActorConfig {
             grasp_exploration: 0.3,
             teacher: TeacherChoice::None,
             teacher_share: 0.0,
+            counterfactual_grasps: 0,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }
@@ -80,6 +89,9 @@ impl ActorConfig {
         v.device("actor.device", &a.device);
         if a.threads > 1024 {
             v.fail("actor.threads", "must be in 0..=1024");
+        }
+        if a.counterfactual_grasps > 64 {
+            v.fail("actor.counterfactual_grasps", "must be at most 64");
         }
         if a.attempt_max_actions == 0 {
             v.fail("actor.attempt_max_actions", "must be at least 1");
