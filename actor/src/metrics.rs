@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 use std::sync::Mutex;
 
-use opg_ipc::metrics::register;
+use opg_ipc::metrics::{counter_by_label, register};
 use prometheus::{Counter, CounterVec, Gauge, IntCounter, IntCounterVec, IntGauge, Opts, Registry};
 
 /// Attempts the success-rate gauge looks back over.
@@ -52,12 +52,11 @@ impl ActorMetrics {
                 &["phase"],
             ),
         );
-        let attempts: IntCounterVec = register(
+        let attempts = counter_by_label(
             &registry,
-            IntCounterVec::new(
-                Opts::new("opg_actor_attempts_total", "Target attempts by result"),
-                &["result"],
-            ),
+            ("opg_actor_attempts_total", "Target attempts by result"),
+            "result",
+            &["retrieved", "failed"],
         );
         for p in [
             "sim",
@@ -68,9 +67,6 @@ impl ActorMetrics {
             "counterfactual",
         ] {
             phase_seconds.with_label_values(&[p]);
-        }
-        for r in ["retrieved", "failed"] {
-            attempts.with_label_values(&[r]);
         }
         let grasps: IntCounterVec = register(&registry, IntCounterVec::new(
             Opts::new(
@@ -84,19 +80,15 @@ impl ActorMetrics {
                 grasps.with_label_values(&[r, how]);
             }
         }
-        let counterfactual_grasps: IntCounterVec = register(
+        let counterfactual_grasps = counter_by_label(
             &registry,
-            IntCounterVec::new(
-                Opts::new(
-                    "opg_actor_counterfactual_grasps_total",
-                    "Grasps tried on clones of the scene and sent as labels, by result",
-                ),
-                &["result"],
+            (
+                "opg_actor_counterfactual_grasps_total",
+                "Grasps tried on clones of the scene and sent as labels, by result",
             ),
+            "result",
+            &["target", "miss"],
         );
-        for r in ["target", "miss"] {
-            counterfactual_grasps.with_label_values(&[r]);
-        }
         ActorMetrics {
             counterfactual_grasps,
             actions: register(

@@ -110,6 +110,24 @@ pub fn register<M: Collector + Clone + 'static>(
     m
 }
 
+/// Registers an integer counter with one label, its series for each of `values` present (at 0)
+/// from the start, so that a scrape shows every series before the first count.
+pub fn counter_by_label(
+    registry: &Registry,
+    (name, help): (&str, &str),
+    label: &str,
+    values: &[&str],
+) -> prometheus::IntCounterVec {
+    let counter = register(
+        registry,
+        prometheus::IntCounterVec::new(prometheus::Opts::new(name, help), &[label]),
+    );
+    for v in values {
+        counter.with_label_values(&[v]);
+    }
+    counter
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,6 +1,6 @@
 //! The learner's Prometheus metrics.
 
-use opg_ipc::metrics::register;
+use opg_ipc::metrics::{counter_by_label, register};
 use prometheus::{
     Gauge, Histogram, HistogramOpts, IntCounter, IntCounterVec, IntGauge, Opts, Registry,
 };
@@ -117,22 +117,15 @@ impl LearnerMetrics {
                 &registry,
                 IntCounter::new("opg_learner_checkpoints_total", "Checkpoints written"),
             ),
-            demonstrations: {
-                let d: IntCounterVec = register(
-                    &registry,
-                    IntCounterVec::new(
-                        Opts::new(
-                            "opg_learner_demonstrations_total",
-                            "Batch rows whose action a teacher chose, by teacher",
-                        ),
-                        &["teacher"],
-                    ),
-                );
-                for t in ["planner", "heuristic"] {
-                    d.with_label_values(&[t]);
-                }
-                d
-            },
+            demonstrations: counter_by_label(
+                &registry,
+                (
+                    "opg_learner_demonstrations_total",
+                    "Batch rows whose action a teacher chose, by teacher",
+                ),
+                "teacher",
+                &["planner", "heuristic"],
+            ),
             counterfactual_rows: register(
                 &registry,
                 IntCounter::new(
