@@ -423,7 +423,7 @@ fn decide<'a>(
     );
     if a.teacher != TeacherChoice::None && teaching.drawn_for != Some(episodes.episode_id) {
         teaching.drawn_for = Some(episodes.episode_id);
-        teaching.teacher = (episodes.uniform() < a.teacher_share)
+        teaching.teacher = (episodes.uniform() < a.teacher_share_at(control.global_iteration))
             .then(|| opg_play::teacher::for_episode(a.teacher, config, teaching.oracle))
             .flatten();
     }
@@ -647,6 +647,9 @@ fn record(
         side: side as u16,
         has_next_state: !terminal,
         teacher: decided.demonstration,
+        student_best: decided
+            .demonstration
+            .map(|_| opg_policy::net::best_action(&decision.q, executed.primitive).action),
         counterfactual: false,
     };
     Transition {
@@ -780,6 +783,43 @@ mod tests {
             assert_eq!(again.grasped, a.outcome.grasped, "{action:?}");
             assert_eq!(again.moved, a.outcome.moved, "{action:?}");
         }
+    }
+
+    #[test]
+    fn buried_scenes_drop_blocks_onto_their_first_target_from_bury_from_on() {
+        let mut config = Config::default();
+        config.schedule.bury.share = 1.0;
+        config.schedule.bury.from = 100;
+        let perception = Perception::new(&config.sim);
+        let occlusion = |e: &Episodes| {
+            let obs = perception.observe(&e.sim);
+            opg_sim::masks::occlusion_stats(&e.sim, &perception.camera, &obs.frame)
+                .into_iter()
+                .find(|s| s.index == e.target)
+                .expect("the target is visible")
+                .occlusion_ratio
+        };
+        let mut kept = 0;
+        for actor in 0..3 {
+            let before = Episodes::new(&config, actor, &control(), &perception).unwrap();
+            let mut late = control();
+            late.global_iteration = 100;
+            let buried = Episodes::new(&config, actor, &late, &perception).unwrap();
+            if buried.scene_id != before.scene_id {
+                continue; // that burial hid the target: the scene was redrawn
+            }
+            kept += 1;
+            assert_eq!(buried.target, before.target, "the target is chosen first");
+            let objects = |e: &Episodes| e.sim.in_scene().count();
+            assert!(objects(&buried) > objects(&before), "actor {actor}");
+            assert!(
+                occlusion(&buried) > occlusion(&before),
+                "actor {actor}: {} → {}",
+                occlusion(&before),
+                occlusion(&buried)
+            );
+        }
+        assert!(kept >= 2, "{kept} of 3 burials kept");
     }
 
     #[test]

@@ -2,9 +2,10 @@
 //! `obstacles` objects from the control record, a target chosen among the candidates (random,
 //! or the most occluded in the later stage), attempts on it until it is grasped, lost, or
 //! `attempt_max_actions` pass; the scene is kept until every candidate is retrieved or lost, or
-//! `scene_max_failed_attempts` attempts failed.
+//! `scene_max_failed_attempts` attempts failed. From `schedule.bury.from` a share of scenes gets
+//! blocks dropped onto its first target (`schedule.bury`).
 
-use opg_common::config::{ActorConfig, Config};
+use opg_common::config::{ActorConfig, BuryConfig, Config};
 use opg_common::schedule::TargetSelection;
 use opg_common::seeds::mix; // independent streams per (seed, actor, scene)
 use opg_ipc::learner_protocol::ControlRecord;
@@ -12,9 +13,9 @@ use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use opg_sim::masks::occlusion_stats;
+use opg_sim::masks::{occlusion_stats, OcclusionStats};
 use opg_sim::scene::Palette;
-use opg_sim::{Perception, SimError, Simulator};
+use opg_sim::{BlockDrop, Perception, SimError, Simulator};
 
 /// How a target attempt ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -31,6 +32,7 @@ pub enum AttemptEnd {
 #[derive(Debug)]
 pub struct Episodes {
     actor: ActorConfig,
+    bury: BuryConfig,
     sim_config: opg_common::config::SimConfig,
     seed: u64,
     rng: ChaCha8Rng,
@@ -62,6 +64,7 @@ impl Episodes {
         let seed = mix(config.run.seed, actor_id as u64 + 1);
         let mut e = Episodes {
             actor: config.actor.clone(),
+            bury: config.schedule.bury,
             sim_config: config.sim.clone(),
             seed,
             rng: ChaCha8Rng::seed_from_u64(seed),
@@ -95,22 +98,50 @@ impl Episodes {
             in_scene.truncate(control.target_candidates as usize);
             self.candidates = in_scene;
             self.failed_attempts = 0;
-            if self.next_target(control, perception) {
-                return Ok(());
+            if !self.next_target(control, perception) {
+                continue;
             }
+            if self.bury.active_at(control.global_iteration) && self.uniform() < self.bury.share {
+                // A failed burial (the target pushed out or hidden) redraws the scene.
+                if !self.bury_target(perception, scene_seed)? {
+                    continue;
+                }
+            }
+            return Ok(());
         }
+    }
+
+    /// Drops `schedule.bury.blocks` blocks onto the current target; false when the target then
+    /// is out of the workspace or hidden.
+    fn bury_target(&mut self, perception: &Perception, scene_seed: u64) -> Result<bool, SimError> {
+        let colors = opg_sim::scene::palette::VPG;
+        let color = colors[self.rng.random_range(0..colors.len())].1;
+        let drop = BlockDrop::onto_target(self.bury.blocks);
+        let seed = mix(scene_seed, 0xb0b);
+        self.sim
+            .drop_blocks_onto(self.target, drop, seed, color, None)?;
+        let target = self.target;
+        Ok(self
+            .visible_candidates(perception)
+            .iter()
+            .any(|s| s.index == target))
+    }
+
+    /// The remaining candidates that are in the scene and at least partly visible.
+    fn visible_candidates(&mut self, perception: &Perception) -> Vec<OcclusionStats> {
+        let in_scene: Vec<usize> = self.sim.in_scene().collect();
+        self.candidates.retain(|c| in_scene.contains(c));
+        let obs = perception.observe(&self.sim);
+        occlusion_stats(&self.sim, &perception.camera, &obs.frame)
+            .into_iter()
+            .filter(|s| s.visible_pixels > 0 && self.candidates.contains(&s.index))
+            .collect()
     }
 
     /// Chooses the next target among the remaining candidates that are at least partly
     /// visible; false when there is none.
     fn next_target(&mut self, control: &ControlRecord, perception: &Perception) -> bool {
-        let in_scene: Vec<usize> = self.sim.in_scene().collect();
-        self.candidates.retain(|c| in_scene.contains(c));
-        let obs = perception.observe(&self.sim);
-        let stats: Vec<_> = occlusion_stats(&self.sim, &perception.camera, &obs.frame)
-            .into_iter()
-            .filter(|s| s.visible_pixels > 0 && self.candidates.contains(&s.index))
-            .collect();
+        let stats = self.visible_candidates(perception);
         if stats.is_empty() {
             return false;
         }

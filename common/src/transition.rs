@@ -120,6 +120,10 @@ pub struct TransitionMeta {
     pub has_next_state: bool,
     /// `Some` when a teacher chose the action rather than the policy: a demonstration.
     pub teacher: Option<Teacher>,
+    /// On a demonstration: the policy's own argmax of the executed primitive's head at the
+    /// state, as the actor computed it (the learner's large-margin loss ranks the teacher's
+    /// action above it, `learner.teacher_margin`); `None` on every other transition.
+    pub student_best: Option<Action>,
     /// Tried on a clone of the scene at the state, not executed (`actor.counterfactual_grasps`):
     /// a label for the grasp head. Also `explored`, so the coordinator does not learn from it;
     /// no action report goes with it, so T_g and the iteration count never see it.

@@ -33,8 +33,7 @@ use std::sync::Arc;
 use opg_common::Config;
 use opg_play::evaluate::{TrialLimits, TrialScene};
 use opg_sim::masks::{occlusion_stats, OcclusionStats};
-use opg_sim::mesh::{MeshId, MeshLibrary};
-use opg_sim::{parse_case, CaseFile, ObjectSpec, Palette, Perception, Pose, SimError, Simulator};
+use opg_sim::{parse_case, BlockDrop, CaseFile, Palette, Perception, SimError, Simulator};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::Quat;
@@ -42,10 +41,8 @@ use serde::Serialize;
 
 /// Extra blocks dropped onto a challenging preset's target.
 pub const EXTRA_OBSTACLES: usize = 2;
-/// Drop height of an extra block's centre above the target's top, m.
-pub const DROP_ABOVE_M: f32 = 0.05;
-/// Largest horizontal offset of an extra block from the target's centre, m.
-pub const DROP_SPREAD_M: f32 = 0.015;
+/// Where the extra blocks start: above and beside the target (the simulator's placement).
+pub use opg_sim::world::{DROP_ABOVE_M, DROP_SPREAD_M};
 /// Occlusion rise that makes a placement count.
 pub const MIN_OCCLUSION_RISE: f32 = 0.1;
 /// Seeded placements tried per challenging trial.
@@ -454,12 +451,11 @@ impl TrialSpec {
             .into_iter()
             .find(|s| s.index == target)
             .map_or(1.0, |s| s.occlusion_ratio);
-        let lib = MeshLibrary::get();
         let block_color = opg_sim::scene::palette::gti_label_color("block").unwrap_or([128; 3]);
         let mut best: Option<(f32, u64)> = None;
         for attempt in 0..PLACEMENT_TRIES {
             let placement_seed = mix(self.seed, attempt, 1);
-            let sim = Self::drop_on_target(base()?, target, placement_seed, lib, block_color)?;
+            let sim = Self::drop_on_target(base()?, target, placement_seed, block_color)?;
             let Some(stats) = visible_stats(&sim, perception)
                 .into_iter()
                 .find(|s| s.index == target && sim.in_scene().any(|i| i == target))
@@ -482,7 +478,7 @@ impl TrialSpec {
                 self.group
             ))
         })?;
-        let sim = Self::drop_on_target(base()?, target, placement_seed, lib, block_color)?;
+        let sim = Self::drop_on_target(base()?, target, placement_seed, block_color)?;
         let stats = visible_stats(&sim, perception)
             .into_iter()
             .find(|s| s.index == target)
@@ -498,32 +494,10 @@ impl TrialSpec {
         mut sim: Simulator,
         target: usize,
         placement_seed: u64,
-        lib: &MeshLibrary,
         color: [u8; 3],
     ) -> Result<Simulator, SimError> {
-        let mut rng = ChaCha8Rng::seed_from_u64(placement_seed);
-        for _ in 0..EXTRA_OBSTACLES {
-            let centre = sim.pose(target)?.position;
-            let top = sim.top_height(target)?;
-            let (dx, dy) = (
-                rng.random_range(-DROP_SPREAD_M..=DROP_SPREAD_M),
-                rng.random_range(-DROP_SPREAD_M..=DROP_SPREAD_M),
-            );
-            let mesh = MeshId(rng.random_range(0..lib.len()) as u8);
-            let rotation = Simulator::random_orientation(&mut rng);
-            let mut position = centre;
-            position.x += dx;
-            position.y += dy;
-            position.z = top + DROP_ABOVE_M;
-            sim.drop_object(ObjectSpec {
-                mesh,
-                color,
-                label: Some("block".into()),
-                pose: Pose { position, rotation },
-            })?;
-        }
-        sim.settle();
-        sim.remove_outside_workspace();
+        let drop = BlockDrop::onto_target(EXTRA_OBSTACLES);
+        sim.drop_blocks_onto(target, drop, placement_seed, color, Some("block"))?;
         Ok(sim)
     }
 

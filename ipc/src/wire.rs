@@ -27,7 +27,7 @@ use opg_common::transition::{
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 5;
+pub const WIRE_VERSION: u16 = 6;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -276,6 +276,19 @@ fn validate_meta(meta: &TransitionMeta, header: &WireHeader) -> Result<(), Decod
             n.rotation, n.row, n.col, meta.side
         ));
     }
+    if let Some(b) = &meta.student_best {
+        if meta.teacher.is_none() || b.primitive != meta.action.primitive {
+            return bad(
+                "a student's best action goes only with a demonstration, of its primitive".into(),
+            );
+        }
+        if b.row >= meta.side || b.col >= meta.side || b.rotation >= 16 {
+            return bad(format!(
+                "student's best action (rotation {}, pixel {}, {}) outside 16 rotations and side {}",
+                b.rotation, b.row, b.col, meta.side
+            ));
+        }
+    }
     if meta.terminal == meta.has_next_state {
         return bad("a transition carries a next state exactly when it is not terminal".into());
     }
@@ -356,6 +369,16 @@ pub mod fixtures {
     pub fn transition(side: u16, seed: u64, terminal: bool) -> Transition {
         let state = heightmaps(side, seed);
         let next_state = (!terminal).then(|| heightmaps(side, seed.wrapping_add(1)));
+        let action = Action {
+            primitive: if seed % 2 == 0 {
+                Primitive::Push
+            } else {
+                Primitive::Grasp
+            },
+            rotation: (seed % 16) as u8,
+            row: (seed % side as u64) as u16,
+            col: ((seed / 3) % side as u64) as u16,
+        };
         let meta = TransitionMeta {
             actor_id: (seed % 7) as u32,
             scene_id: seed / 10,
@@ -364,16 +387,7 @@ pub mod fixtures {
             global_iteration: seed,
             policy_version: seed / 50,
             sent_at_ns: 0,
-            action: Action {
-                primitive: if seed % 2 == 0 {
-                    Primitive::Push
-                } else {
-                    Primitive::Grasp
-                },
-                rotation: (seed % 16) as u8,
-                row: (seed % side as u64) as u16,
-                col: ((seed / 3) % side as u64) as u16,
-            },
+            action,
             explored: seed % 3 == 0,
             predicted_q: 0.3,
             next_best_push_q: 0.2,
@@ -411,6 +425,12 @@ pub mod fixtures {
                 2 => Some(Teacher::Heuristic),
                 _ => None,
             },
+            student_best: (seed % 5 == 1 || seed % 5 == 2).then(|| Action {
+                rotation: ((seed + 3) % 16) as u8,
+                row: ((seed + 7) % side as u64) as u16,
+                col: ((seed + 9) % side as u64) as u16,
+                ..action
+            }),
             counterfactual: seed % 4 == 3,
         };
         Transition {
@@ -495,6 +515,8 @@ mod tests {
             assert_eq!(t.meta.teacher, teacher, "fixture seed {seed}");
             let (_, meta) = decode_meta(&encode_transition(&t).unwrap()).unwrap();
             assert_eq!(meta.teacher, teacher);
+            assert_eq!(meta.student_best, t.meta.student_best);
+            assert_eq!(meta.student_best.is_some(), teacher.is_some());
         }
     }
 
@@ -586,6 +608,20 @@ mod tests {
             reason(&encode_transition(&t).unwrap()),
             RejectReason::BadMetadata,
             "the next-state argmax is checked like the action"
+        );
+        let mut t = fixtures::transition(64, 11, false);
+        t.meta.student_best.as_mut().expect("a demonstration").row = 64;
+        assert_eq!(
+            reason(&encode_transition(&t).unwrap()),
+            RejectReason::BadMetadata,
+            "the student's best action is checked like the action"
+        );
+        let mut t = fixtures::transition(64, 10, false);
+        t.meta.student_best = Some(t.meta.action);
+        assert_eq!(
+            reason(&encode_transition(&t).unwrap()),
+            RejectReason::BadMetadata,
+            "a student's best action without a demonstration"
         );
         let mut t = fixtures::transition(64, 4, false);
         t.meta.predicted_q = f32::NAN;

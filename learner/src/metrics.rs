@@ -38,6 +38,10 @@ pub struct LearnerMetrics {
     pub demonstrations: IntCounterVec,
     /// Batch rows that are counterfactual grasp labels (`actor.counterfactual_grasps`).
     pub counterfactual_rows: IntCounter,
+    /// Demonstrations ranked above the student's own choice (`learner.teacher_margin_weight`).
+    pub margin_rows: IntCounter,
+    /// Summed large-margin loss of the last update that had such rows.
+    pub margin_loss: Gauge,
 }
 
 impl LearnerMetrics {
@@ -131,6 +135,20 @@ impl LearnerMetrics {
                 IntCounter::new(
                     "opg_learner_counterfactual_rows_total",
                     "Batch rows that are grasps tried on clones of a scene",
+                ),
+            ),
+            margin_rows: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_margin_rows_total",
+                    "Rewarded demonstrations ranked above the student's own argmax (DQfD margin)",
+                ),
+            ),
+            margin_loss: register(
+                &registry,
+                Gauge::new(
+                    "opg_learner_margin_loss",
+                    "Large-margin loss of the last update with demonstrations to rank",
                 ),
             ),
             registry,

@@ -325,6 +325,10 @@ fn record_update(metrics: &LearnerMetrics, report: &StepReport, started: Instant
     if let Some(c) = report.coordinator_loss {
         metrics.coordinator_loss.set(c);
     }
+    metrics.margin_rows.inc_by(report.margin_rows as u64);
+    if let Some(m) = report.margin_loss {
+        metrics.margin_loss.set(m);
+    }
     metrics
         .batch_reward
         .set(report.rewards.iter().sum::<f32>() as f64 / report.rewards.len() as f64);

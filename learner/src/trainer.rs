@@ -80,8 +80,14 @@ pub fn decode_batch(
 /// What one update did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StepReport {
-    /// Importance-weighted Huber loss of the Q-networks.
+    /// The Q-networks' loss: importance-weighted Huber terms and, on rewarded demonstrations,
+    /// the large-margin terms, averaged over all terms.
     pub loss: f64,
+    /// Demonstrations ranked above the student's own choice in this update
+    /// (`learner.teacher_margin_weight`).
+    pub margin_rows: usize,
+    /// Their weighted large-margin loss, summed (None: no such row).
+    pub margin_loss: Option<f64>,
     /// Binary cross-entropy of the coordinator (None: no grasp in the batch).
     pub coordinator_loss: Option<f64>,
     /// Successful grasps among the coordinator's examples in this batch.
@@ -277,7 +283,7 @@ impl Trainer {
     pub fn step(&mut self, items: &[TrainingItem], t_g: f32) -> StepReport {
         assert!(!items.is_empty(), "an update needs items");
         let (rewards, targets) = self.targets(items, t_g);
-        let rows = self.loss_rows(items, &targets);
+        let rows = self.loss_rows(items, &rewards, &targets);
         let loss = rows.loss_sum / rows.terms as f64;
         self.optimise(&loss);
         self.sync_target();
@@ -294,6 +300,8 @@ impl Trainer {
         let (coordinator_positives, coordinator_examples) = coordinator_counts(items);
         StepReport {
             loss: loss.double_value(&[]),
+            margin_rows: rows.margin_rows,
+            margin_loss: rows.margin_loss.map(|m| m.double_value(&[])),
             coordinator_loss,
             coordinator_positives,
             coordinator_examples,
@@ -323,31 +331,42 @@ impl Trainer {
     }
 
     /// The weighted Huber loss at the executed actions (and their grasp twins) towards their
-    /// targets, and at each grasp row's cells outside the target's mask towards 0
-    /// (`learner.grasp_outside_negatives`), all read in one pass (`learner.loss_crop`: on crops).
-    fn loss_rows(&self, items: &[TrainingItem], targets: &[f32]) -> LossRows {
+    /// targets, at each grasp row's cells outside the target's mask towards 0
+    /// (`learner.grasp_outside_negatives`), and the large-margin terms of rewarded
+    /// demonstrations (`learner.teacher_margin_weight`), all read in one pass
+    /// (`learner.loss_crop`: on crops).
+    fn loss_rows(&self, items: &[TrainingItem], rewards: &[f32], targets: &[f32]) -> LossRows {
         let device = self.policy.device();
         let executed: Vec<Action> = items.iter().map(|i| i.meta.action).collect();
         let rotations = self.policy.dqn().shape().rotations as u8;
         let (actions, source) = training_rows(&executed, rotations, self.learner.grasp_twins);
         let outside = self.outside_mask_actions(items, &actions, &source);
-        // Row r reads its action first, then its outside cells.
+        let margins = self.margin_rows(items, rewards);
+        // Row r reads its action first, then its outside cells; then one row per margin term
+        // reads the student's action (at its own rotation).
         let cells: Vec<Vec<Action>> = actions
             .iter()
             .zip(&outside)
             .map(|(a, o)| std::iter::once(*a).chain(o.iter().copied()).collect())
+            .chain(margins.iter().map(|&(_, student)| vec![student]))
             .collect();
-        let states: Vec<&Heightmaps> = source.iter().map(|&b| &items[b].state).collect();
+        let states: Vec<&Heightmaps> = source
+            .iter()
+            .chain(margins.iter().map(|(b, _)| b))
+            .map(|&b| &items[b].state)
+            .collect();
         let x = states_tensor(&states, self.depth_scale_m, device);
         let values = self.policy.dqn().q_at_cells(&x, &cells, true, self.crop);
-        let mut first = Vec::with_capacity(cells.len());
+        let mut first = Vec::with_capacity(actions.len());
         let mut rest = Vec::new();
         let mut at = 0i64;
-        for row in &cells {
+        for row in &cells[..actions.len()] {
             first.push(at);
             rest.extend(at + 1..at + row.len() as i64);
             at += row.len() as i64;
         }
+        // The margin rows follow, one cell each.
+        let student_at: Vec<i64> = (at..at + margins.len() as i64).collect();
         let pick =
             |index: &[i64]| values.index_select(0, &Tensor::from_slice(index).to_device(device));
         let weights = |w: Vec<f32>| Tensor::from_slice(&w).to_device(device);
@@ -369,11 +388,51 @@ impl Trainer {
             let zeros = q_out.zeros_like();
             loss_sum += (q_out.huber_loss(&zeros, Reduction::None, delta) * w_out).sum(Kind::Float);
         }
+        let margin_loss = (!margins.is_empty()).then(|| {
+            // Executed rows come first in item order, so item b's Q(a_E) is q[b].
+            let demonstrated: Vec<i64> = margins.iter().map(|&(b, _)| b as i64).collect();
+            let q_teacher = q.index_select(0, &Tensor::from_slice(&demonstrated).to_device(device));
+            let q_student = pick(&student_at);
+            let w_margin = weights(margins.iter().map(|&(b, _)| items[b].weight).collect());
+            let l = self.learner.teacher_margin as f64;
+            let lambda = self.learner.teacher_margin_weight as f64;
+            ((q_student + l - q_teacher).relu() * w_margin).sum(Kind::Float) * lambda
+        });
+        if let Some(m) = &margin_loss {
+            loss_sum += m;
+        }
         LossRows {
             q,
             loss_sum,
-            terms: actions.len() + rest.len(),
+            terms: actions.len() + rest.len() + margins.len(),
+            margin_rows: margins.len(),
+            margin_loss,
         }
+    }
+
+    /// The demonstrations that get a large-margin term (`learner.teacher_margin_weight` > 0):
+    /// a teacher's transitions whose action earned a reward — a grasp that took the target, a
+    /// push with a positive reward — where the policy's own argmax differs. Returns (item,
+    /// the student's action).
+    fn margin_rows(&self, items: &[TrainingItem], rewards: &[f32]) -> Vec<(usize, Action)> {
+        if self.learner.teacher_margin_weight <= 0.0 {
+            return Vec::new();
+        }
+        items
+            .iter()
+            .zip(rewards)
+            .enumerate()
+            .filter_map(|(b, (item, &r))| {
+                let m = &item.meta;
+                let student = m.student_best.filter(|_| m.teacher.is_some())?;
+                let worked = match m.outcome {
+                    OutcomeFacts::Grasp { target_grasped, .. } => target_grasped,
+                    OutcomeFacts::Push { .. } => r > 0.0,
+                };
+                (worked && student != m.action && student.primitive == m.action.primitive)
+                    .then_some((b, student))
+            })
+            .collect()
     }
 
     /// Per training row, the grasps at cells just outside the target's mask near the row's
@@ -478,6 +537,10 @@ struct LossRows {
     loss_sum: Tensor,
     /// How many terms `loss_sum` adds up.
     terms: usize,
+    /// Large-margin terms in `loss_sum`.
+    margin_rows: usize,
+    /// Their weighted sum, λ included (None: none).
+    margin_loss: Option<Tensor>,
 }
 
 /// The grasps the coordinator learns from (argmax grasps, not explored ones): (successes,

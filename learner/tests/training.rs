@@ -469,3 +469,88 @@ fn outside_negatives_lie_outside_the_mask_near_the_grasp_and_repeat_for_a_seed()
     assert!(outside_mask_cells(&vec![1u8; side * side], side, (20, 20), 4, 1).is_empty());
     assert!(outside_mask_cells(&mask, side, (20, 20), 0, 1).is_empty());
 }
+
+/// Q of `trainer`'s network at `actions` of `item`'s state (eval mode, whole map).
+fn q_at(
+    trainer: &Trainer,
+    item: &TrainingItem,
+    actions: &[opg_common::action::Action],
+) -> Vec<f32> {
+    let x = opg_policy::input::states_tensor(&[&item.state], 0.1, Device::Cpu);
+    actions
+        .iter()
+        .map(|a| {
+            let q = tch::no_grad(|| {
+                trainer
+                    .policy()
+                    .dqn()
+                    .q_at_cells(&x, &[vec![*a]], false, false)
+            });
+            q.double_value(&[0]) as f32
+        })
+        .collect()
+}
+
+#[test]
+fn a_rewarded_demonstration_is_ranked_above_the_students_own_choice() {
+    let config = Config::default(); // λ = 1, margin 0.2
+    assert_eq!(config.network.depth_scale_m, 0.1);
+    // Fixture seed 11: the planner's grasp; terminal, so it took the target.
+    let demo = item(11, true);
+    let student = demo
+        .meta
+        .student_best
+        .expect("a demonstration carries the student's choice");
+    assert_ne!(student, demo.meta.action);
+    assert_eq!(demo.meta.action.primitive, Primitive::Grasp);
+
+    // Only rewarded demonstrations whose student chose otherwise get a margin term.
+    let mut t = trainer(&config, 5);
+    assert_eq!(t.step(&[demo.clone()], 0.5).margin_rows, 1);
+    let mut failed = item(11, false);
+    assert!(matches!(
+        failed.meta.outcome,
+        OutcomeFacts::Grasp {
+            target_grasped: false,
+            ..
+        }
+    ));
+    assert_eq!(
+        t.step(&[failed.clone()], 0.5).margin_rows,
+        0,
+        "a failed demonstration: TD only"
+    );
+    failed.meta.teacher = None;
+    assert_eq!(t.step(&[failed], 0.5).margin_rows, 0);
+    let mut agreed = demo.clone();
+    agreed.meta.student_best = Some(agreed.meta.action);
+    assert_eq!(
+        t.step(&[agreed], 0.5).margin_rows,
+        0,
+        "nothing to rank when they agree"
+    );
+    let mut off = config.clone();
+    off.learner.teacher_margin_weight = 0.0;
+    assert_eq!(trainer(&off, 5).step(&[demo.clone()], 0.5).margin_rows, 0);
+
+    // Trained on the demonstration, the gap opens to the margin with the loss on, and the
+    // margin term is what opens it: without it the student's cell follows the teacher's.
+    let gap_after = |config: &Config| {
+        let mut t = trainer(config, 5);
+        let mut last = None;
+        for _ in 0..150 {
+            last = t.step(&[demo.clone()], 0.5).margin_loss;
+        }
+        let q = q_at(&t, &demo, &[demo.meta.action, student]);
+        (q[0] - q[1], last)
+    };
+    let (gap, last_margin_loss) = gap_after(&config);
+    let (gap_without, none) = gap_after(&off);
+    assert!(none.is_none());
+    assert!(gap >= 0.15, "Q(teacher) − Q(student) = {gap}");
+    assert!(
+        gap > gap_without + 0.05,
+        "with the margin {gap}, without {gap_without}"
+    );
+    assert!(last_margin_loss.expect("a margin row") < 0.05);
+}

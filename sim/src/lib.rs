@@ -42,4 +42,4 @@ pub use masks::{Mask, ObjectMasks, TargetSelection};
 pub use observation::{Observation, Perception};
 pub use primitives::{rotation_angle, Action, Outcome, Primitive};
 pub use scene::{ObjectSpec, Palette, Pose};
-pub use world::{ObjectStatus, Simulator};
+pub use world::{BlockDrop, ObjectStatus, Simulator};

@@ -106,6 +106,34 @@ impl Clone for Simulator {
     }
 }
 
+/// Drop height of a block's centre above the target's top in [`BlockDrop::onto_target`], m.
+pub const DROP_ABOVE_M: f32 = 0.05;
+/// Largest offset of a block from the target's centre in [`BlockDrop::onto_target`], m.
+pub const DROP_SPREAD_M: f32 = 0.015;
+
+/// Blocks dropped onto an object ([`Simulator::drop_blocks_onto`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct BlockDrop {
+    /// How many, one after the other.
+    pub count: usize,
+    /// Drop height of a block's centre above the object's top, m.
+    pub above_m: f32,
+    /// Largest offset of a block from the object's centre in x and in y, m.
+    pub spread_m: f32,
+}
+
+impl BlockDrop {
+    /// `count` blocks placed as the challenging suite places its extra ones: 5 cm above the
+    /// object's top, within 1.5 cm of its centre.
+    pub fn onto_target(count: usize) -> Self {
+        BlockDrop {
+            count,
+            above_m: DROP_ABOVE_M,
+            spread_m: DROP_SPREAD_M,
+        }
+    }
+}
+
 impl Simulator {
     /// An empty table.
     pub fn new(config: &SimConfig) -> Self {
@@ -197,6 +225,46 @@ impl Simulator {
             (self.config.drop.max_seconds_per_object * self.config.physics.timestep_hz).ceil();
         self.run_until_still(steps as u32, Some(index));
         Ok(index)
+    }
+
+    /// Drops `drop.count` blocks onto object `target`, one after the other: each from
+    /// `drop.above_m` over the target's top at up to `drop.spread_m` from its centre in x and y,
+    /// a random mesh and orientation, let come to rest; then the scene settles and objects that
+    /// left the workspace are removed. Deterministic for a seed. (The challenging suite's extra
+    /// blocks and the training curriculum's buried targets.)
+    pub fn drop_blocks_onto(
+        &mut self,
+        target: usize,
+        drop: BlockDrop,
+        seed: u64,
+        color: [u8; 3],
+        label: Option<&str>,
+    ) -> Result<(), SimError> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let lib = MeshLibrary::get();
+        for _ in 0..drop.count {
+            let centre = self.pose(target)?.position;
+            let top = self.top_height(target)?;
+            let (dx, dy) = (
+                rng.random_range(-drop.spread_m..=drop.spread_m),
+                rng.random_range(-drop.spread_m..=drop.spread_m),
+            );
+            let mesh = MeshId(rng.random_range(0..lib.len()) as u8);
+            let rotation = random_rotation(&mut rng);
+            let mut position = centre;
+            position.x += dx;
+            position.y += dy;
+            position.z = top + drop.above_m;
+            self.drop_object(ObjectSpec {
+                mesh,
+                color,
+                label: label.map(str::to_owned),
+                pose: Pose { position, rotation },
+            })?;
+        }
+        self.settle();
+        self.remove_outside_workspace();
+        Ok(())
     }
 
     /// A uniformly random orientation (for dropped objects).

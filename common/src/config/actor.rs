@@ -36,8 +36,12 @@ pub struct ActorConfig {
     /// `heuristic` (the scripted baseline). Their transitions carry the teacher on the wire
     /// (a demonstration) so the learner can treat them apart.
     pub teacher: TeacherChoice,
-    /// The share of training episodes (target attempts) the teacher plays, drawn per episode.
+    /// The share of training episodes (target attempts) the teacher plays, drawn per episode:
+    /// this share at global iteration 0, falling linearly to 0 at `teacher_until`.
     pub teacher_share: f32,
+    /// Global iteration at which the teacher's share has decayed to 0; 0: `teacher_share`
+    /// throughout. The evaluated policy (the learning curve, `opg-eval`) never calls a teacher.
+    pub teacher_until: u64,
     /// Counterfactual grasp labels: at each state this many more grasps are tried on clones of
     /// the scene — a quarter at the policy's best grasps, a quarter on cells just around the
     /// perceived target mask, the rest on the mask, rotations drawn — and each is sent as a
@@ -76,6 +80,7 @@ impl Default for ActorConfig {
             grasp_exploration: 0.3,
             teacher: TeacherChoice::None,
             teacher_share: 0.0,
+            teacher_until: 0,
             counterfactual_grasps: 0,
             metrics_addr: "127.0.0.1:0".into(),
         }
@@ -83,6 +88,19 @@ impl Default for ActorConfig {
 }
 
 impl ActorConfig {
+    /// The share of episodes the teacher plays at `global_iteration` (`teacher_share` decaying
+    /// linearly to 0 at `teacher_until`).
+    pub fn teacher_share_at(&self, global_iteration: u64) -> f32 {
+        if self.teacher == TeacherChoice::None {
+            return 0.0;
+        }
+        if self.teacher_until == 0 {
+            return self.teacher_share;
+        }
+        let left = 1.0 - global_iteration as f64 / self.teacher_until as f64;
+        (self.teacher_share as f64 * left.max(0.0)) as f32
+    }
+
     /// Checks this section's rules that serde cannot express, each broken one into `v`.
     pub(crate) fn validate(&self, v: &mut Validator) {
         let a = self;
@@ -111,5 +129,29 @@ impl ActorConfig {
             );
         }
         v.socket_address("actor.metrics_addr", &a.metrics_addr, "127.0.0.1:9102");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_teachers_share_decays_linearly_to_zero_at_teacher_until() {
+        let mut a = ActorConfig {
+            teacher: TeacherChoice::Planner,
+            teacher_share: 0.5,
+            teacher_until: 4000,
+            ..ActorConfig::default()
+        };
+        assert_eq!(a.teacher_share_at(0), 0.5);
+        assert!((a.teacher_share_at(1000) - 0.375).abs() < 1e-6);
+        assert!((a.teacher_share_at(3000) - 0.125).abs() < 1e-6);
+        assert_eq!(a.teacher_share_at(4000), 0.0);
+        assert_eq!(a.teacher_share_at(9000), 0.0);
+        a.teacher_until = 0;
+        assert_eq!(a.teacher_share_at(9000), 0.5, "0: a constant share");
+        a.teacher = TeacherChoice::None;
+        assert_eq!(a.teacher_share_at(0), 0.0, "no teacher, no share");
     }
 }

@@ -87,6 +87,17 @@ pub struct LearnerConfig {
     /// bench --iterations 50` (median of three, 2 cores) went from 3.8 to 11 updates/s with
     /// affine normalisation and this together.
     pub loss_crop: bool,
+    /// Large-margin loss on demonstrations (DQfD, Hester et al. 2018), beside their TD loss: on
+    /// a teacher's transition whose action earned a reward (a grasp that took the target, a
+    /// push rewarded for enabling a grasp or revealing it), λ · max(0, Q(a_S) + margin −
+    /// Q(a_E)) with a_E the teacher's action and a_S the policy's own argmax of that head at
+    /// the state as the actor computed it. This is λ (`teacher_margin_weight`); 0: off.
+    /// Only rewarded demonstrations are ranked so that the student is never pushed towards
+    /// an action whose worth it could not see in the outcome; a teacher's failures train by TD
+    /// alone, like the student's own.
+    pub teacher_margin_weight: f32,
+    /// The margin l(a_E, a) for a ≠ a_E, in Q units (Q_g is about a success probability).
+    pub teacher_margin: f32,
     /// Updates between weight broadcasts (K).
     pub broadcast_every: u64,
     /// Updates between checkpoints; 0: only at shutdown.
@@ -119,6 +130,8 @@ impl Default for LearnerConfig {
             grasp_twins: true,
             loss_crop: true,
             grasp_outside_negatives: 4,
+            teacher_margin_weight: 1.0,
+            teacher_margin: 0.2,
             broadcast_every: 10,
             checkpoint_every: 500,
             keep_checkpoints: 3,
@@ -139,7 +152,7 @@ impl LearnerConfig {
         }
         v.numbers("learner", l)
             .positive(&["learning_rate", "coordinator_learning_rate", "huber_delta"])
-            .non_negative(&["weight_decay"]);
+            .non_negative(&["weight_decay", "teacher_margin_weight", "teacher_margin"]);
         if !(l.momentum.is_finite() && (0.0..1.0).contains(&l.momentum)) {
             v.fail("learner.momentum", "must be in [0, 1)");
         }

@@ -33,7 +33,7 @@ pub use network::{NetworkConfig, Normalisation, TrunkKind};
 pub use planner::PlannerConfig;
 pub use replay::{ReplayConfig, SamplerKind};
 pub use run::RunConfig;
-pub use schedule::{CurriculumStage, ScheduleConfig};
+pub use schedule::{BuryConfig, CurriculumStage, ScheduleConfig};
 pub use sim::{
     CameraConfig, DropConfig, GraspConfig, HeightmapConfig, PhysicsConfig, PushConfig,
     SettleConfig, SimConfig, WorkspaceConfig,

@@ -40,6 +40,42 @@ pub struct ScheduleConfig {
     pub obstacles_after: u32,
     /// Targets are chosen at random until this iteration, then the most occluded. Paper: 3000.
     pub random_target_until: u64,
+    /// Scenes whose first target gets blocks dropped onto it, as the challenging suite does.
+    pub bury: BuryConfig,
+}
+
+/// Buried targets in training scenes (`schedule.bury`): from global iteration `from`, a share
+/// of new scenes gets `blocks` blocks dropped onto its first target from 5 cm above its top,
+/// within 1.5 cm of its centre (the challenging suite's placement), kept when the target stays
+/// in the workspace and partly visible. Not the paper's, whose training scenes are random drops
+/// only; the suites test targets under blocks (occlusion bands to 0.8, the challenging
+/// presets), which random drops of 25 objects rarely make.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BuryConfig {
+    /// Share of new scenes; 0: none (the paper).
+    pub share: f32,
+    /// Global iteration from which scenes are buried.
+    pub from: u64,
+    /// Blocks dropped onto the target.
+    pub blocks: usize,
+}
+
+impl Default for BuryConfig {
+    fn default() -> Self {
+        Self {
+            share: 0.0,
+            from: 3000,
+            blocks: 2,
+        }
+    }
+}
+
+impl BuryConfig {
+    /// Whether scenes started at `global_iteration` may be buried.
+    pub fn active_at(&self, global_iteration: u64) -> bool {
+        self.share > 0.0 && self.blocks > 0 && global_iteration >= self.from
+    }
 }
 
 impl Default for ScheduleConfig {
@@ -65,6 +101,7 @@ impl Default for ScheduleConfig {
             ],
             obstacles_after: 18,
             random_target_until: 3000,
+            bury: BuryConfig::default(),
         }
     }
 }
@@ -82,6 +119,12 @@ impl ScheduleConfig {
         }
         if !(0.0..=1.0).contains(&sc.coordinator_epsilon) {
             v.fail("schedule.coordinator_epsilon", "must be in [0, 1]");
+        }
+        if !(sc.bury.share.is_finite() && (0.0..=1.0).contains(&sc.bury.share)) {
+            v.fail("schedule.bury.share", "must be in [0, 1]");
+        }
+        if sc.bury.blocks > 8 {
+            v.fail("schedule.bury.blocks", "must be at most 8");
         }
         if sc.target_candidates == 0 {
             v.fail("schedule.target_candidates", "must be at least 1");
