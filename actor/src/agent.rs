@@ -444,7 +444,13 @@ fn decide<'a>(
                 grasp_failures: episodes.grasp_failures,
                 step: episodes.step,
             };
+            let started = Instant::now();
             let action = t.act(&state).context("the teacher's action")?;
+            senses
+                .metrics
+                .seconds("teacher")
+                .inc_by(started.elapsed().as_secs_f64());
+            senses.metrics.teacher_decisions.inc();
             // Recorded with the policy's Q at it (its TD error is the policy's), not explored.
             Choice::of(action, &decision.q)
         }
@@ -526,6 +532,9 @@ fn try_on_clones(
         seed,
     );
     let target = episodes.target;
+    // The policy's own best grasp at this state, when it did not execute it: its clone's
+    // outcome is an unbiased example for the coordinator (`learner.coordinator_counterfactuals`).
+    let argmax = opg_policy::net::best_action(&decision.q, Primitive::Grasp);
     let mut tried = Vec::with_capacity(grasps.len());
     for action in grasps {
         let mut clone = episodes.sim.clone();
@@ -544,7 +553,7 @@ fn try_on_clones(
         let choice = Choice {
             action,
             q: q.unwrap_or(0.0),
-            explored: true,
+            explored: !(action == argmax.action && argmax.q.is_finite()),
         };
         let decided = Decided {
             choice,
@@ -713,6 +722,14 @@ mod tests {
     /// The grasps tried on clones, under `grasp_gamma`, at the first state of actor 0's first
     /// scene; and the scene afterwards.
     fn tried(grasp_gamma: f32) -> (Vec<(Decided, Acted)>, Episodes, Action) {
+        tried_after(Primitive::Grasp, grasp_gamma)
+    }
+
+    /// As [`tried`], with the policy's best action of `executed`'s head executed.
+    fn tried_after(
+        executed: Primitive,
+        grasp_gamma: f32,
+    ) -> (Vec<(Decided, Acted)>, Episodes, Action) {
         let mut config = Config::default();
         config.actor.counterfactual_grasps = 6;
         config.method.grasp_gamma = grasp_gamma;
@@ -728,7 +745,7 @@ mod tests {
         };
         let episodes = Episodes::new(&config, 0, &control(), &perception).unwrap();
         let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
-        let executed = opg_policy::net::best_action(&decision.q, Primitive::Grasp);
+        let executed = opg_policy::net::best_action(&decision.q, executed);
         let decided = Decided {
             choice: Choice::greedy(executed),
             features: coordinator_features(
@@ -775,6 +792,8 @@ mod tests {
             let action = d.choice.action;
             assert_eq!(action.primitive, Primitive::Grasp);
             assert_ne!(action, executed);
+            // Only the policy's own best grasp counts as not explored (the executed action
+            // here is that grasp, so none).
             assert!(d.choice.explored && d.demonstration.is_none());
             // With grasp_gamma = 0 a grasp's target is its reward: no next state is observed.
             assert!(a.next.is_none());
@@ -783,6 +802,18 @@ mod tests {
             assert_eq!(again.grasped, a.outcome.grasped, "{action:?}");
             assert_eq!(again.moved, a.outcome.moved, "{action:?}");
         }
+    }
+
+    #[test]
+    fn after_a_push_the_policys_best_grasp_tried_on_a_clone_is_not_explored() {
+        let (tried, _, pushed) = tried_after(Primitive::Push, 0.0);
+        assert_eq!(pushed.primitive, Primitive::Push);
+        let (first, rest) = tried.split_first().expect("grasps were tried");
+        assert!(
+            !first.0.choice.explored,
+            "the argmax grasp is the coordinator's example"
+        );
+        assert!(rest.iter().all(|(d, _)| d.choice.explored));
     }
 
     #[test]

@@ -16,9 +16,12 @@ pub struct ActorMetrics {
     pub registry: Registry,
     /// Actions taken.
     pub actions: IntCounter,
+    /// Decisions a teacher made (`actor.teacher`).
+    pub teacher_decisions: IntCounter,
     /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, exact
     /// masks), amodal (the perceived mask: the amodal module under `learned`), inference,
-    /// paced (waiting for the learner).
+    /// paced (waiting for the learner), counterfactual (grasps on clones), teacher (its
+    /// decisions, `actor.teacher`).
     pub phase_seconds: CounterVec,
     /// Target attempts by result.
     pub attempts: IntCounterVec,
@@ -65,6 +68,7 @@ impl ActorMetrics {
             "inference",
             "paced",
             "counterfactual",
+            "teacher",
         ] {
             phase_seconds.with_label_values(&[p]);
         }
@@ -94,6 +98,13 @@ impl ActorMetrics {
             actions: register(
                 &registry,
                 IntCounter::new("opg_actor_actions_total", "Actions taken"),
+            ),
+            teacher_decisions: register(
+                &registry,
+                IntCounter::new(
+                    "opg_actor_teacher_decisions_total",
+                    "Actions a teacher chose instead of the policy",
+                ),
             ),
             phase_seconds,
             attempts,

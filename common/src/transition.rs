@@ -125,8 +125,10 @@ pub struct TransitionMeta {
     /// action above it, `learner.teacher_margin`); `None` on every other transition.
     pub student_best: Option<Action>,
     /// Tried on a clone of the scene at the state, not executed (`actor.counterfactual_grasps`):
-    /// a label for the grasp head. Also `explored`, so the coordinator does not learn from it;
-    /// no action report goes with it, so T_g and the iteration count never see it.
+    /// a label for the grasp head. Also `explored`, except the policy's own best grasp at a
+    /// state where it did something else; the coordinator learns from that one only with
+    /// `learner.coordinator_counterfactuals`. No action report goes with it, so T_g and the
+    /// iteration count never see it.
     pub counterfactual: bool,
 }
 

@@ -297,7 +297,8 @@ impl Trainer {
             .map(|(i, (q, y))| (i.key, (q - y).abs() as f64))
             .collect();
         let coordinator_loss = self.coordinator_step(items);
-        let (coordinator_positives, coordinator_examples) = coordinator_counts(items);
+        let (coordinator_positives, coordinator_examples) =
+            coordinator_counts(items, self.learner.coordinator_counterfactuals);
         StepReport {
             loss: loss.double_value(&[]),
             margin_rows: rows.margin_rows,
@@ -500,7 +501,8 @@ impl Trainer {
             .filter_map(|i| match i.meta.outcome {
                 // Explored grasps did not go where the features' best grasp Q points.
                 OutcomeFacts::Grasp { target_grasped, .. }
-                    if i.meta.action.primitive == Primitive::Grasp && !i.meta.explored =>
+                    if i.meta.action.primitive == Primitive::Grasp
+                        && coordinator_example(i, self.learner.coordinator_counterfactuals) =>
                 {
                     Some((i.meta.coordinator, if target_grasped { 1.0 } else { 0.0 }))
                 }
@@ -545,8 +547,12 @@ struct LossRows {
 
 /// The grasps the coordinator learns from (argmax grasps, not explored ones): (successes,
 /// examples), counted per sampled item.
-fn coordinator_counts(items: &[TrainingItem]) -> (u64, u64) {
-    let learned = || items.iter().filter(|i| !i.meta.explored);
+fn coordinator_counts(items: &[TrainingItem], counterfactuals: bool) -> (u64, u64) {
+    let learned = || {
+        items
+            .iter()
+            .filter(move |i| coordinator_example(i, counterfactuals))
+    };
     let examples = learned()
         .filter(|i| i.meta.action.primitive == Primitive::Grasp)
         .count() as u64;
@@ -562,6 +568,13 @@ fn coordinator_counts(items: &[TrainingItem]) -> (u64, u64) {
         })
         .count() as u64;
     (positives, examples)
+}
+
+/// Whether the coordinator learns from this item (if it is a grasp): the policy's own argmax
+/// grasps, executed or, with `counterfactuals` (`learner.coordinator_counterfactuals`), tried
+/// on a clone.
+fn coordinator_example(i: &TrainingItem, counterfactuals: bool) -> bool {
+    !i.meta.explored && (counterfactuals || !i.meta.counterfactual)
 }
 
 /// The rows an update trains: every executed action, then with `twins` each grasp's twin

@@ -166,6 +166,22 @@ fn the_coordinator_trains_on_grasps_only() {
     let explored = item(3, false);
     assert!(explored.meta.explored);
     assert_eq!(t.step(&[explored], 0.5).coordinator_loss, None);
+    // The policy's own argmax grasp tried on a clone: an example only when configured.
+    let mut clone_argmax = item(7, false);
+    clone_argmax.meta.counterfactual = true;
+    (clone_argmax.meta.teacher, clone_argmax.meta.student_best) = (None, None);
+    assert_eq!(clone_argmax.meta.action.primitive, Primitive::Grasp);
+    assert!(!clone_argmax.meta.explored);
+    let report = t.step(std::slice::from_ref(&clone_argmax), 0.5);
+    assert_eq!(
+        (report.coordinator_loss, report.coordinator_examples),
+        (None, 0)
+    );
+    let mut with = config.clone();
+    with.learner.coordinator_counterfactuals = true;
+    let report = trainer(&with, 5).step(std::slice::from_ref(&clone_argmax), 0.5);
+    assert!(report.coordinator_loss.is_some());
+    assert_eq!(report.coordinator_examples, 1);
 
     // Balanced: with 1 success in 10 grasps so far, a success weighs (9 + 1) / (1 + 1) = 5.
     let success = item(1, true);
@@ -506,7 +522,7 @@ fn a_rewarded_demonstration_is_ranked_above_the_students_own_choice() {
 
     // Only rewarded demonstrations whose student chose otherwise get a margin term.
     let mut t = trainer(&config, 5);
-    assert_eq!(t.step(&[demo.clone()], 0.5).margin_rows, 1);
+    assert_eq!(t.step(std::slice::from_ref(&demo), 0.5).margin_rows, 1);
     let mut failed = item(11, false);
     assert!(matches!(
         failed.meta.outcome,
@@ -531,7 +547,12 @@ fn a_rewarded_demonstration_is_ranked_above_the_students_own_choice() {
     );
     let mut off = config.clone();
     off.learner.teacher_margin_weight = 0.0;
-    assert_eq!(trainer(&off, 5).step(&[demo.clone()], 0.5).margin_rows, 0);
+    assert_eq!(
+        trainer(&off, 5)
+            .step(std::slice::from_ref(&demo), 0.5)
+            .margin_rows,
+        0
+    );
 
     // Trained on the demonstration, the gap opens to the margin with the loss on, and the
     // margin term is what opens it: without it the student's cell follows the teacher's.
@@ -539,7 +560,7 @@ fn a_rewarded_demonstration_is_ranked_above_the_students_own_choice() {
         let mut t = trainer(config, 5);
         let mut last = None;
         for _ in 0..150 {
-            last = t.step(&[demo.clone()], 0.5).margin_loss;
+            last = t.step(std::slice::from_ref(&demo), 0.5).margin_loss;
         }
         let q = q_at(&t, &demo, &[demo.meta.action, student]);
         (q[0] - q[1], last)

@@ -87,6 +87,12 @@ pub struct LearnerConfig {
     /// bench --iterations 50` (median of three, 2 cores) went from 3.8 to 11 updates/s with
     /// affine normalisation and this together.
     pub loss_crop: bool,
+    /// The coordinator also learns from counterfactual grasps (`actor.counterfactual_grasps`)
+    /// at the policy's own best grasp, tried on a clone where the policy pushed (or explored).
+    /// It otherwise sees the argmax grasp's outcome only in the states where it chose to
+    /// grasp: a coordinator that says "push" in a kind of state never learns that grasping
+    /// there works. Not the paper's (which has no clones). Default false.
+    pub coordinator_counterfactuals: bool,
     /// Large-margin loss on demonstrations (DQfD, Hester et al. 2018), beside their TD loss: on
     /// a teacher's transition whose action earned a reward (a grasp that took the target, a
     /// push rewarded for enabling a grasp or revealing it), λ · max(0, Q(a_S) + margin −
@@ -130,6 +136,7 @@ impl Default for LearnerConfig {
             grasp_twins: true,
             loss_crop: true,
             grasp_outside_negatives: 4,
+            coordinator_counterfactuals: false,
             teacher_margin_weight: 1.0,
             teacher_margin: 0.2,
             broadcast_every: 10,
