@@ -161,6 +161,50 @@ pub const DEPARTURES: &[Departure] = &[
         reason: "each training row runs the network on a crop around the cells it trains, \
                  not the whole map: the same loss and gradients for a fraction of the work",
     },
+    Departure {
+        key: "actor.counterfactual_grasps",
+        default: "8",
+        paper: "0",
+        reason: "each state also tries 8 grasps on clones of the scene, sent as exact labels: \
+                 the grasp head otherwise learns from one executed grasp per action",
+    },
+    Departure {
+        key: "actor.teacher_share",
+        default: "0.5",
+        paper: "0.0",
+        reason: "the privileged planner (actor.teacher) plays that share of early training \
+                 episodes, decaying to 0 at actor.teacher_until; the learner adds a DQfD margin \
+                 loss on its rewarded actions",
+    },
+    Departure {
+        key: "learner.coordinator_counterfactuals",
+        default: "true",
+        paper: "false",
+        reason: "the coordinator also learns from the policy's best grasp tried on a clone \
+                 where it pushed, so it learns where grasping would have worked",
+    },
+    Departure {
+        key: "schedule.curriculum",
+        default: "[{ until = 1000, obstacles = [3, 3] }, { until = 3000, obstacles = [3, 8] }, \
+                  { until = 5000, obstacles = [13, 23] }]",
+        paper: "[{ until = 1000, obstacles = [3, 3] }, { until = 3000, obstacles = [3, 8] }, \
+                { until = 5000, obstacles = [13, 13] }]",
+        reason: "the last stage grows to 23 obstacles, so that training reaches the suites' \
+                 30-object scenes",
+    },
+    Departure {
+        key: "schedule.obstacles_after",
+        default: "23",
+        paper: "18",
+        reason: "after the curriculum, scenes as dense as the suites' 30-object ones",
+    },
+    Departure {
+        key: "schedule.bury.share",
+        default: "0.25",
+        paper: "0.0",
+        reason: "from iteration 3000 a quarter of the scenes get two blocks dropped onto the \
+                 target, as the challenging presets and the occlusion bands test",
+    },
 ];
 
 /// Which side of a departure a config is checked against.

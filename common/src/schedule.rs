@@ -81,7 +81,10 @@ mod tests {
 
     #[test]
     fn the_papers_schedule() {
-        let s = ScheduleConfig::default();
+        let paper = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/paper.toml");
+        let s = crate::Config::from_file(&paper)
+            .unwrap_or_else(|e| panic!("{e:#}"))
+            .schedule;
         let p = at(0, &s);
         assert_eq!(
             (p.stage, p.epsilon, p.obstacles),
@@ -94,7 +97,8 @@ mod tests {
         let p = at(1000, &s);
         assert_eq!(
             (p.stage, p.epsilon, p.obstacles),
-            (Stage::Coordinator, 0.1, 3)
+            (Stage::Coordinator, 0.0, 3),
+            "the paper's coordinator stage takes no random action types"
         );
         // 3 → 8 over 1000..3000: 2000 iterations for 5 obstacles, one more every 400.
         assert_eq!(at(1399, &s).obstacles, 3);
@@ -107,5 +111,19 @@ mod tests {
         assert_eq!(at(4999, &s).obstacles, 13);
         assert_eq!(at(5000, &s).obstacles, 18);
         assert_eq!(at(u64::MAX, &s).obstacles, 18);
+    }
+
+    #[test]
+    fn the_default_curriculum_grows_to_the_suites_scenes_in_its_last_stage() {
+        let s = ScheduleConfig::default();
+        assert_eq!(at(2999, &s).obstacles, 7);
+        assert_eq!(at(3000, &s).obstacles, 13);
+        // 13 → 23 over 3000..5000: one more every 200.
+        assert_eq!(at(3199, &s).obstacles, 13);
+        assert_eq!(at(3200, &s).obstacles, 14);
+        assert_eq!(at(4999, &s).obstacles, 22);
+        assert_eq!(at(5000, &s).obstacles, 23);
+        // With the 7 target candidates, the suites' 30 objects.
+        assert_eq!(at(u64::MAX, &s).obstacles + s.target_candidates, 30);
     }
 }

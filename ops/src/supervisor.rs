@@ -19,6 +19,13 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
 use tokio::process::{Child, Command};
 use tokio::sync::mpsc;
 
+/// The OpenMP variable the children get as `PASSIVE` unless the launcher's environment sets it.
+/// libtorch's OpenMP threads otherwise spin after each parallel region (GNU OpenMP's active
+/// wait), and with more processes than cores the spinning takes the time the actors and the
+/// other libtorch pool need: `opg-learner bench` beside two busy processes on the 2-core machine
+/// gave 1.80 updates/s with the default and 2.77 with `PASSIVE`.
+pub const OMP_WAIT_POLICY: &str = "OMP_WAIT_POLICY";
+
 /// Supervision limits.
 #[derive(Debug, Clone, Copy)]
 pub struct Limits {
@@ -142,6 +149,9 @@ impl Plan {
         };
         let mut c = Command::new(self.bin_dir.join(bin));
         c.arg("--config").arg(&self.config_file).args(args);
+        if std::env::var_os(OMP_WAIT_POLICY).is_none() {
+            c.env(OMP_WAIT_POLICY, "PASSIVE");
+        }
         c
     }
 }
@@ -609,5 +619,37 @@ fn write_targets(run_dir: &Path, procs: &[(String, Option<SocketAddr>)], run: &s
     .is_ok()
     {
         let _ = std::fs::rename(&tmp, &path);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn children_get_a_passive_openmp_wait_unless_the_environment_sets_one() {
+        let plan = Plan {
+            bin_dir: PathBuf::from("bin"),
+            run_dir: PathBuf::from("run"),
+            config_file: PathBuf::from("run/config.toml"),
+            actors: 1,
+            max_iterations: None,
+            max_duration: None,
+            limits: Limits::default(),
+        };
+        let set_by_user = std::env::var_os(OMP_WAIT_POLICY);
+        for role in [Role::Replay, Role::Learner, Role::Actor(0), Role::Evaluator] {
+            let command = plan.command(role);
+            let value = command
+                .as_std()
+                .get_envs()
+                .find(|(k, _)| *k == OMP_WAIT_POLICY)
+                .and_then(|(_, v)| v);
+            match &set_by_user {
+                // The child inherits the user's value untouched.
+                Some(_) => assert_eq!(value, None, "{}", role.name()),
+                None => assert_eq!(value, Some("PASSIVE".as_ref()), "{}", role.name()),
+            }
+        }
     }
 }

@@ -381,12 +381,10 @@ fn a_teacher_plays_its_share_of_episodes_and_the_learner_sees_them_flagged() {
     let base = smoke_config(dir.path(), "teach");
     let config = dir.path().join("teacher.toml");
     let text = std::fs::read_to_string(&base).unwrap();
-    // The smoke profile's [actor] table gains the teacher (one table per TOML file).
-    let text = text.replace(
-        "[actor]\n",
-        "[actor]\nteacher = \"planner\"\nteacher_share = 0.5\n",
-    );
-    assert!(text.contains("teacher = \"planner\""), "{text}");
+    // The smoke profile turns the default profile's teacher off; here it plays half the
+    // episodes (the default teacher, the planner).
+    let text = text.replace("teacher_share = 0.0", "teacher_share = 0.5");
+    assert!(text.contains("teacher_share = 0.5"), "{text}");
     std::fs::write(&config, text).unwrap();
     let run_dir = dir.path().join("run");
     let processes = "four processes up (replay, learner, one actor, evaluator)";

@@ -37,7 +37,8 @@ pub struct ActorConfig {
     /// (a demonstration) so the learner can treat them apart.
     pub teacher: TeacherChoice,
     /// The share of training episodes (target attempts) the teacher plays, drawn per episode:
-    /// this share at global iteration 0, falling linearly to 0 at `teacher_until`.
+    /// this share at global iteration 0, falling linearly to 0 at `teacher_until`. Default 0.5
+    /// (the planner, decaying to 0 at 4000); the paper has no teacher (0).
     pub teacher_share: f32,
     /// Global iteration at which the teacher's share has decayed to 0; 0: `teacher_share`
     /// throughout. The evaluated policy (the learning curve, `opg-eval`) never calls a teacher.
@@ -48,7 +49,7 @@ pub struct ActorConfig {
     /// transition flagged `counterfactual` (explored, never reported as an action: it feeds
     /// neither T_g, the iteration count nor the coordinator). With `method.grasp_gamma` = 0 a
     /// grasp's target is its own reward, so these are exact labels; otherwise each also
-    /// renders its next state. 0: off (the paper's one executed grasp per state).
+    /// renders its next state. 0: off (the paper's one executed grasp per state); default 8.
     pub counterfactual_grasps: usize,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
@@ -78,10 +79,10 @@ impl Default for ActorConfig {
             replay_timeout_s: 60,
             pace_to_learner: true,
             grasp_exploration: 0.3,
-            teacher: TeacherChoice::None,
-            teacher_share: 0.0,
-            teacher_until: 0,
-            counterfactual_grasps: 0,
+            teacher: TeacherChoice::Planner,
+            teacher_share: 0.5,
+            teacher_until: 4000,
+            counterfactual_grasps: 8,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }

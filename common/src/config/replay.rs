@@ -66,7 +66,7 @@ impl Default for ReplayConfig {
             beta: 0.4,
             priority_epsilon: 1e-3,
             min_size_to_sample: 64,
-            samples_per_insert: 8.0,
+            samples_per_insert: 16.0,
             error_buffer: 1024.0,
             block_inserts: false,
             snapshot_interval_s: 60,

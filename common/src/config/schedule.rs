@@ -34,9 +34,11 @@ pub struct ScheduleConfig {
     pub coordinator_epsilon: f32,
     /// Target candidates per scene. Paper: 7.
     pub target_candidates: u32,
-    /// Obstacle curriculum. Paper: 3 until 1000, 3 → 8 until 3000, 13 until 5000.
+    /// Obstacle curriculum. Paper: 3 until 1000, 3 → 8 until 3000, 13 until 5000. Default: the
+    /// last stage grows 13 → 23, so that training reaches the suites' 30-object scenes
+    /// (obstacles plus the target candidates).
     pub curriculum: Vec<CurriculumStage>,
-    /// Obstacles after the last stage. Paper: 18.
+    /// Obstacles after the last stage. Paper: 18; default 23 (the suites' 30 objects).
     pub obstacles_after: u32,
     /// Targets are chosen at random until this iteration, then the most occluded. Paper: 3000.
     pub random_target_until: u64,
@@ -53,7 +55,7 @@ pub struct ScheduleConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BuryConfig {
-    /// Share of new scenes; 0: none (the paper).
+    /// Share of new scenes; 0: none (the paper). Default 0.25.
     pub share: f32,
     /// Global iteration from which scenes are buried.
     pub from: u64,
@@ -64,7 +66,7 @@ pub struct BuryConfig {
 impl Default for BuryConfig {
     fn default() -> Self {
         Self {
-            share: 0.0,
+            share: 0.25,
             from: 3000,
             blocks: 2,
         }
@@ -96,10 +98,10 @@ impl Default for ScheduleConfig {
                 },
                 CurriculumStage {
                     until: 5000,
-                    obstacles: [13, 13],
+                    obstacles: [13, 23],
                 },
             ],
-            obstacles_after: 18,
+            obstacles_after: 23,
             random_target_until: 3000,
             bury: BuryConfig::default(),
         }
