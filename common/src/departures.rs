@@ -177,13 +177,6 @@ pub const DEPARTURES: &[Departure] = &[
                  loss on its rewarded actions",
     },
     Departure {
-        key: "learner.coordinator_counterfactuals",
-        default: "true",
-        paper: "false",
-        reason: "the coordinator also learns from the policy's best grasp tried on a clone \
-                 where it pushed, so it learns where grasping would have worked",
-    },
-    Departure {
         key: "schedule.curriculum",
         default: "[{ until = 1000, obstacles = [3, 3] }, { until = 3000, obstacles = [3, 8] }, \
                   { until = 5000, obstacles = [13, 23] }]",

@@ -172,17 +172,16 @@ fn the_coordinator_trains_on_grasps_only() {
     (clone_argmax.meta.teacher, clone_argmax.meta.student_best) = (None, None);
     assert_eq!(clone_argmax.meta.action.primitive, Primitive::Grasp);
     assert!(!clone_argmax.meta.explored);
-    assert!(config.learner.coordinator_counterfactuals, "the default");
     let report = t.step(std::slice::from_ref(&clone_argmax), 0.5);
-    assert!(report.coordinator_loss.is_some());
-    assert_eq!(report.coordinator_examples, 1);
-    let mut without = config.clone();
-    without.learner.coordinator_counterfactuals = false;
-    let report = trainer(&without, 5).step(std::slice::from_ref(&clone_argmax), 0.5);
     assert_eq!(
         (report.coordinator_loss, report.coordinator_examples),
         (None, 0)
     );
+    let mut with = config.clone();
+    with.learner.coordinator_counterfactuals = true;
+    let report = trainer(&with, 5).step(std::slice::from_ref(&clone_argmax), 0.5);
+    assert!(report.coordinator_loss.is_some());
+    assert_eq!(report.coordinator_examples, 1);
 
     // Balanced: with 1 success in 10 grasps so far, a success weighs (9 + 1) / (1 + 1) = 5.
     let success = item(1, true);

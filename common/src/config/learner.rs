@@ -91,7 +91,7 @@ pub struct LearnerConfig {
     /// at the policy's own best grasp, tried on a clone where the policy pushed (or explored).
     /// It otherwise sees the argmax grasp's outcome only in the states where it chose to
     /// grasp: a coordinator that says "push" in a kind of state never learns that grasping
-    /// there works. Not the paper's (which has no clones). Default true.
+    /// there works. Not the paper's (which has no clones). Default false: not yet measured.
     pub coordinator_counterfactuals: bool,
     /// Large-margin loss on demonstrations (DQfD, Hester et al. 2018), beside their TD loss: on
     /// a teacher's transition whose action earned a reward (a grasp that took the target, a
@@ -136,7 +136,7 @@ impl Default for LearnerConfig {
             grasp_twins: true,
             loss_crop: true,
             grasp_outside_negatives: 4,
-            coordinator_counterfactuals: true,
+            coordinator_counterfactuals: false,
             teacher_margin_weight: 1.0,
             teacher_margin: 0.2,
             broadcast_every: 10,

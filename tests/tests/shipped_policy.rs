@@ -1,0 +1,80 @@
+//! The policy shipped in `models/` plays as its recorded evaluation says: one random-15 trial
+//! at seed 0 with its own amodal network, action for action as the first trial of the
+//! recorded 100 (`models/<name>/eval/learned-s0/results.json`), from the files a fresh clone
+//! has.
+
+use std::path::PathBuf;
+use std::process::Command;
+
+use opg_integration_tests::binary;
+use serde_json::Value;
+
+/// The shipped policy's folder under `models/` (the README's Table I row names it).
+const SHIPPED: &str = "recipe-45m-v1";
+
+fn model_dir() -> PathBuf {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
+    PathBuf::from(manifest).join("../models").join(SHIPPED)
+}
+
+fn read_json(path: &std::path::Path) -> Value {
+    let text = std::fs::read_to_string(path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+/// The first trial of the suite `name` in an opg-eval results.json.
+fn first_trial(results: &Value, name: &str) -> Value {
+    let suite = results["suites"]
+        .as_array()
+        .expect("suites")
+        .iter()
+        .find(|s| s["suite"] == name)
+        .unwrap_or_else(|| panic!("no {name} in the results"));
+    suite["records"][0].clone()
+}
+
+#[test]
+fn the_shipped_policy_plays_its_first_recorded_trial_again() {
+    let model = model_dir();
+    let models = model.parent().expect("models/");
+    let total: u64 = walk(models).iter().map(|f| f.metadata().unwrap().len()).sum();
+    assert!(total <= 10_000_000, "models/ holds {total} bytes, over 10 MB");
+    let out = tempfile::tempdir().unwrap();
+    let status = Command::new(binary("opg-eval"))
+        .args(["--policy", "opg", "--checkpoint"])
+        .arg(&model)
+        .args(["--suite", "random-15", "--trials", "1", "--seed", "0"])
+        .args(["--amodal", "learned", "--amodal-checkpoint"])
+        .arg(model.join("amodal/amodal.safetensors"))
+        .args(["--workers", "1", "--out"])
+        .arg(out.path())
+        .status()
+        .expect("opg-eval runs");
+    assert!(status.success(), "opg-eval exited with {status}");
+    let played = first_trial(&read_json(&out.path().join("results.json")), "random-15");
+    let recorded = first_trial(
+        &read_json(&model.join("eval/learned-s0/results.json")),
+        "random-15",
+    );
+    for field in ["scene_seed", "actions", "end"] {
+        assert_eq!(
+            played[field], recorded[field],
+            "trial 0's {field} differs from the recorded evaluation"
+        );
+    }
+}
+
+/// Every file under `dir`.
+fn walk(dir: &std::path::Path) -> Vec<std::fs::DirEntry> {
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())) {
+        let entry = entry.unwrap();
+        if entry.file_type().unwrap().is_dir() {
+            files.extend(walk(&entry.path()));
+        } else {
+            files.push(entry);
+        }
+    }
+    files
+}
