@@ -13,7 +13,7 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     /// The document is not TOML.
-    #[error("invalid config {origin}: {message}")]
+    #[error("invalid config{}: {message}", spaced(origin))]
     Parse {
         /// Where the document came from.
         origin: String,
@@ -21,7 +21,7 @@ pub enum ConfigError {
         message: String,
     },
     /// Sections or values break the schema: every problem found in the document.
-    #[error("invalid config {origin}: {}", list(problems))]
+    #[error("invalid config{}: {}", spaced(origin), list(problems))]
     Invalid {
         /// Where the document came from.
         origin: String,
@@ -37,6 +37,15 @@ pub struct Problem {
     pub field: String,
     /// The rule it broke, e.g. "must be a finite number > 0", or what could not be read.
     pub rule: String,
+}
+
+/// The origin after a space; nothing for a config checked in memory (no origin).
+fn spaced(origin: &str) -> String {
+    if origin.is_empty() {
+        String::new()
+    } else {
+        format!(" {origin}")
+    }
 }
 
 fn list(problems: &[Problem]) -> String {

@@ -90,7 +90,7 @@ impl Broadcaster {
     /// Opens the weights and control services; `weights_bytes` sizes the first allocation
     /// (larger messages later still go out: the allocation grows).
     pub fn connect(config: &Config, weights_bytes: usize) -> Result<Self, BroadcastError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, "opg-learner-broadcast")?;
         let qos = latest_value_qos(config);
         let weights_stream = ipc::open_stream(&node, &names.weights, qos)?;
@@ -166,7 +166,7 @@ pub struct PolicyListener {
 impl PolicyListener {
     /// Subscribes to the weights and control services; `name` names the node.
     pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, name)?;
         let qos = latest_value_qos(config);
         let weights = ipc::subscriber(&node, &names.weights, qos)?;
@@ -214,7 +214,7 @@ pub struct ActionReporter {
 impl ActionReporter {
     /// Opens the action-report service.
     pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, name)?;
         let publisher = ipc_try!(
             ipc::open_stream(&node, &names.actions, action_qos(config))?
@@ -249,7 +249,7 @@ pub struct ActionReportReceiver {
 impl ActionReportReceiver {
     /// Subscribes to the action reports.
     pub fn connect(config: &Config) -> Result<Self, BroadcastError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, "opg-learner-actions")?;
         let subscriber = ipc::subscriber(&node, &names.actions, action_qos(config))?;
         Ok(ActionReportReceiver {

@@ -89,7 +89,7 @@ macro_rules! ctx {
 /// flat namespace) and, if configured, its own root directory.
 pub fn iceoryx_config(cfg: &IpcConfig) -> Result<IoxConfig, IpcError> {
     let mut config = IoxConfig::default();
-    let prefix = format!("iox2_{}_", cfg.namespace);
+    let prefix = format!("iox2_{}_", cfg.namespace());
     config.global.prefix = FileName::new(prefix.as_bytes()).map_err(ctx!("file prefix"))?;
     if let Some(root) = &cfg.root {
         config
@@ -230,11 +230,40 @@ pub fn dead_nodes(cfg: &IpcConfig) -> Result<usize, IpcError> {
     Ok(dead)
 }
 
+/// A live iceoryx2 node of a namespace: another process of a run is using it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveNode {
+    /// The node's name (the process's role: `replay`, `learner`, `actor-0`, …).
+    pub name: String,
+    /// Its process, where iceoryx2 can tell.
+    pub pid: Option<u32>,
+}
+
+/// The live nodes of this namespace (processes of a run that is using it).
+pub fn live_nodes(cfg: &IpcConfig) -> Result<Vec<LiveNode>, IpcError> {
+    let config = iceoryx_config(cfg)?;
+    let mut live = Vec::new();
+    Node::<Ipc>::list(&config, |state| {
+        if let NodeState::Alive(view) = state {
+            live.push(LiveNode {
+                name: view
+                    .details()
+                    .as_ref()
+                    .map_or_else(|| "?".into(), |d| d.name().to_string()),
+                pid: view.id().pid::<Ipc>().ok().map(|p| p.value() as u32),
+            });
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(ctx!("listing nodes"))?;
+    Ok(live)
+}
+
 /// Removes the shared-memory files of a namespace (`/dev/shm/<prefix>*`) once nothing of it
 /// runs: what iceoryx2 leaves after the last node (a small management file) or after crashes.
 /// Returns how many were removed. For tests, benchmarks and the launcher at the end of a run.
 pub fn remove_namespace_files(cfg: &IpcConfig) -> usize {
-    let prefix = format!("iox2_{}_", cfg.namespace);
+    let prefix = format!("iox2_{}_", cfg.namespace());
     let Ok(entries) = std::fs::read_dir("/dev/shm") else {
         return 0;
     };

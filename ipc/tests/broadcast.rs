@@ -21,7 +21,7 @@ fn light() -> NetworkConfig {
 
 fn test_config(tag: &str) -> Config {
     let mut c = Config::default();
-    c.ipc.namespace = format!("pt{tag}{}", std::process::id());
+    c.ipc.namespace = Some(format!("pt{tag}{}", std::process::id()));
     c
 }
 

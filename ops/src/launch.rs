@@ -80,9 +80,22 @@ pub fn run(args: &LaunchArgs) -> i32 {
             run_dir.display()
         ));
     }
+    // Each run its own iceoryx2 namespace unless the config names one; saved in the run's
+    // config.toml, so a resume (from anywhere) meets its own run's services.
+    let mut config = config;
+    if config.ipc.namespace.is_none() {
+        config.ipc.namespace = Some(opg_common::config::namespace_for_run_dir(&run_dir));
+    }
+    match opg_ipc::services::live_nodes(&config.ipc) {
+        Ok(live) if !live.is_empty() => return bad_input(&namespace_in_use(&config, &live)),
+        Ok(_) => {}
+        Err(e) => {
+            eprintln!("opg-launch: reading the iceoryx2 nodes of the namespace: {e}");
+            return 1;
+        }
+    }
     // Actors and the evaluator load the amodal module themselves; a missing file is caught
     // here, and the path is saved absolute so a resume from elsewhere finds it.
-    let mut config = config;
     if config.method.amodal == opg_common::config::AmodalMode::Learned {
         let given = std::path::Path::new(&config.method.amodal_checkpoint);
         match std::fs::canonicalize(given) {
@@ -108,6 +121,38 @@ pub fn run(args: &LaunchArgs) -> i32 {
             1
         }
     }
+}
+
+/// Why a launch onto a namespace with live nodes is refused: the namespace, the processes
+/// holding it and the run directory each was started on (from its command line, where
+/// readable), and how to choose another.
+fn namespace_in_use(config: &Config, live: &[opg_ipc::services::LiveNode]) -> String {
+    let holders: Vec<String> = live
+        .iter()
+        .map(|n| match n.pid {
+            Some(pid) => match run_dir_of(pid) {
+                Some(dir) => format!("{} (pid {pid}, --run-dir {dir})", n.name),
+                None => format!("{} (pid {pid})", n.name),
+            },
+            None => n.name.clone(),
+        })
+        .collect();
+    format!(
+        "ipc.namespace \"{}\" is in use by {} live process(es) of another run: {}; stop that \
+         run, or give this one a namespace of its own (leave ipc.namespace unset and opg-launch \
+         derives one from --run-dir)",
+        config.ipc.namespace(),
+        live.len(),
+        holders.join(", ")
+    )
+}
+
+/// The `--run-dir` argument of process `pid`, read from `/proc/<pid>/cmdline`.
+fn run_dir_of(pid: u32) -> Option<String> {
+    let cmdline = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+    let mut args = cmdline.split(|&b| b == 0);
+    args.by_ref().find(|a| *a == b"--run-dir")?;
+    args.next().map(|a| String::from_utf8_lossy(a).into_owned())
 }
 
 fn bad_input(message: &str) -> i32 {
@@ -151,10 +196,11 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         },
     };
     eprintln!(
-        "opg-launch: run `{}` (seed {}) in {}: 1 replay, 1 learner, {} actor(s){}{}{}",
+        "opg-launch: run `{}` (seed {}) in {}, namespace {}: 1 replay, 1 learner, {} actor(s){}{}{}",
         config.run.name,
         config.run.seed,
         run_dir.display(),
+        config.ipc.namespace(),
         args.actors,
         if args.resume { ", resuming" } else { "" },
         args.max_iterations
@@ -170,6 +216,11 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         .build()
         .context("tokio runtime")?;
     let outcome = runtime.block_on(supervise(&plan, config, shutdown))?;
+    // The run's own namespace ends with it: what iceoryx2 keeps in /dev/shm after the last
+    // node (a management file per namespace) would otherwise pile up, one per run.
+    if opg_ipc::services::live_nodes(&config.ipc).is_ok_and(|live| live.is_empty()) {
+        opg_ipc::services::remove_namespace_files(&config.ipc);
+    }
     let summary = serde_json::json!({
         "reason": outcome.reason,
         "iteration": outcome.progress.iteration,

@@ -75,7 +75,7 @@ impl ReplayAdder {
         name: &str,
         delivery_timeout: Duration,
     ) -> Result<Self, ClientError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, name)?;
         let stream = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
         let publisher = bounded_publisher(&stream, 64 << 10, SEND_BLOCK, "transitions publisher")?;
@@ -162,7 +162,7 @@ pub struct ReplaySampler {
 impl ReplaySampler {
     /// Opens the learner-side services of the configured namespace.
     pub fn connect(config: &Config, sampler_id: u32) -> Result<Self, ClientError> {
-        let names = ServiceNames::new(&config.ipc.namespace);
+        let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, &format!("opg-sampler-{sampler_id}"))?;
         let req_stream = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
         let requests = ipc_try!(

@@ -165,7 +165,7 @@ pub fn run(
     on_ready: impl FnOnce(&ServiceInfo),
 ) -> Result<ServiceSummary, ServiceError> {
     let r = &config.replay;
-    let names = ServiceNames::new(&config.ipc.namespace);
+    let names = ServiceNames::new(config.ipc.namespace());
     let cleaned_nodes = ipc::cleanup_stale(&config.ipc)?;
     if cleaned_nodes > 0 {
         tracing::warn!(

@@ -203,6 +203,7 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
         "opg-replay",
         "opg-amodal",
         "opg-eval",
+        "opg-actor",
     ] {
         let o = run_ok(bin, &["--print-config"]);
         let printed = String::from_utf8(o.stdout).unwrap();
@@ -226,6 +227,21 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
     run_ok(
         "opg-sim",
         &["--config", file.to_str().unwrap(), "--print-config"],
+    );
+}
+
+#[test]
+fn a_standalone_actor_joins_the_namespace_it_is_given() {
+    let o = run_ok("opg-actor", &["--namespace", "exp7", "--print-config"]);
+    let printed = String::from_utf8(o.stdout).unwrap();
+    assert!(printed.contains("[ipc]\nnamespace = \"exp7\""), "{printed}");
+    // Unset, a process started by hand uses the standalone namespace.
+    let o = run_ok("opg-actor", &["--print-config"]);
+    assert!(!String::from_utf8(o.stdout).unwrap().contains("namespace ="));
+    let err = refused("opg-actor", &["--namespace", "two words", "--print-config"]);
+    assert!(
+        err.contains("--namespace") && err.contains("ipc.namespace"),
+        "{err}"
     );
 }
 

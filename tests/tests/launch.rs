@@ -413,3 +413,88 @@ fn a_teacher_plays_its_share_of_episodes_and_the_learner_sees_them_flagged() {
     let (status, summary) = launch.finish(Duration::from_secs(120));
     assert!(status.success(), "{status}: {summary}");
 }
+
+/// The smoke profile as a user runs it: no namespace configured.
+fn plain_smoke_config(dir: &Path) -> PathBuf {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run through cargo");
+    let path = dir.join("plain-smoke.toml");
+    std::fs::copy(PathBuf::from(manifest).join("../configs/smoke.toml"), &path).unwrap();
+    path
+}
+
+/// The namespace a launch wrote into its run's config.toml.
+fn run_namespace(run_dir: &Path) -> String {
+    let text = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    let config: toml::Table = text.parse().unwrap();
+    config["ipc"]["namespace"].as_str().unwrap().to_string()
+}
+
+#[test]
+fn two_runs_side_by_side_keep_to_their_own_namespaces() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = plain_smoke_config(dir.path());
+    let processes = "four processes up (replay, learner, one actor, evaluator)";
+    let (a_dir, b_dir) = (dir.path().join("run-a"), dir.path().join("run-b"));
+    let (a, a_eps) = Launch::start_until_up(&config, &a_dir, &["--actors", "1"], processes, 4);
+    let (b, b_eps) = Launch::start_until_up(&config, &b_dir, &["--actors", "1"], processes, 4);
+    let (a_ns, b_ns) = (run_namespace(&a_dir), run_namespace(&b_dir));
+    assert!(
+        a_ns.starts_with("opg-run-a-") && b_ns.starts_with("opg-run-b-"),
+        "{a_ns} {b_ns}"
+    );
+    for (launch, eps) in [(&a, &a_eps), (&b, &b_eps)] {
+        wait_for(
+            "both runs training",
+            launch,
+            Duration::from_secs(180),
+            || {
+                metric(&eps["actor-0"], "opg_actor_actions_total") >= 10.0
+                    && metric(&eps["learner"], "opg_learner_updates_total") >= 3.0
+            },
+        );
+    }
+    // Each run's replay and learner have seen its own actor's actions and no more: read
+    // replay and learner first, the actor (whose count only grows) last. One in flight may
+    // count on the receiving side first; the other run's tens of actions would show.
+    for (name, eps) in [("run a", &a_eps), ("run b", &b_eps)] {
+        let inserted = metric(&eps["replay"], "opg_replay_inserts_total");
+        let reported = metric(&eps["learner"], "opg_learner_global_iteration");
+        let acted = metric(&eps["actor-0"], "opg_actor_actions_total");
+        assert!(
+            inserted <= acted + 1.0 && reported <= acted + 1.0,
+            "{name}: replay holds {inserted} inserts and the learner {reported} actions, \
+             but its actor acted {acted} times"
+        );
+    }
+    // A third launch onto run a's namespace is refused, naming it and who holds it.
+    let onto_a = dir.path().join("onto-a.toml");
+    let smoke = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&onto_a, format!("{smoke}\n[ipc]\nnamespace = \"{a_ns}\"\n")).unwrap();
+    let c_dir = dir.path().join("run-c");
+    let refused = Command::new(binary("opg-launch"))
+        .arg("--config")
+        .arg(&onto_a)
+        .arg("--run-dir")
+        .arg(&c_dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&a_ns) && err.contains("opg-replay") && err.contains("run-a"),
+        "{err}"
+    );
+    assert!(!c_dir.exists(), "a refused launch touches nothing");
+    for launch in [a, b] {
+        launch.signal("-INT");
+        let (status, summary) = launch.finish(Duration::from_secs(120));
+        assert!(status.success(), "{status}: {summary}");
+    }
+    // Each run's shared-memory files went with it.
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.contains(&a_ns) || n.contains(&b_ns))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}

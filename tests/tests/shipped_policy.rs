@@ -18,8 +18,8 @@ fn model_dir() -> PathBuf {
 }
 
 fn read_json(path: &std::path::Path) -> Value {
-    let text = std::fs::read_to_string(path)
-        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    let text =
+        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
@@ -38,8 +38,14 @@ fn first_trial(results: &Value, name: &str) -> Value {
 fn the_shipped_policy_plays_its_first_recorded_trial_again() {
     let model = model_dir();
     let models = model.parent().expect("models/");
-    let total: u64 = walk(models).iter().map(|f| f.metadata().unwrap().len()).sum();
-    assert!(total <= 10_000_000, "models/ holds {total} bytes, over 10 MB");
+    let total: u64 = walk(models)
+        .iter()
+        .map(|f| f.metadata().unwrap().len())
+        .sum();
+    assert!(
+        total <= 10_000_000,
+        "models/ holds {total} bytes, over 10 MB"
+    );
     let out = tempfile::tempdir().unwrap();
     let status = Command::new(binary("opg-eval"))
         .args(["--policy", "opg", "--checkpoint"])

@@ -5,7 +5,8 @@
 use std::io::Write;
 
 use clap::Parser;
-use opg_common::cli::{init_tracing, ConfigArgs};
+use opg_common::cli::{init_tracing, ConfigArgs, EXIT_BAD_INPUT};
+use opg_common::config::Config;
 use opg_ipc::shutdown::shutdown_on_signals;
 
 #[derive(Debug, Parser)]
@@ -32,6 +33,10 @@ struct Cli {
     /// Where the evaluator writes curve.csv and curve.png.
     #[arg(long)]
     run_dir: Option<std::path::PathBuf>,
+    /// The iceoryx2 namespace of the run to join, in place of `ipc.namespace` (`opg-launch`
+    /// prints its run's namespace, and the run's config.toml holds it).
+    #[arg(long)]
+    namespace: Option<String>,
 }
 
 #[derive(Debug, clap::Subcommand)]
@@ -41,10 +46,30 @@ enum Command {
     ExportWire(opg_actor::export_wire::ExportArgs),
 }
 
+/// The configuration, `--namespace` applied; bad input exits 2 with what is wrong.
+fn load_config(cli: &Cli) -> Config {
+    let bad = |e: &dyn std::fmt::Display| -> ! {
+        eprintln!("opg-actor: {e}");
+        std::process::exit(EXIT_BAD_INPUT);
+    };
+    let mut config = cli.config.load().unwrap_or_else(|e| bad(&e));
+    if let Some(ns) = &cli.namespace {
+        config.ipc.namespace = Some(ns.clone());
+        config
+            .validate()
+            .unwrap_or_else(|e| bad(&format!("--namespace: {e}")));
+    }
+    if cli.config.print_config {
+        print!("{}", config.to_toml_string());
+        std::process::exit(0);
+    }
+    config
+}
+
 fn main() {
     let cli = Cli::parse();
     init_tracing();
-    let config = cli.config.load_or_exit("opg-actor");
+    let config = load_config(&cli);
     if let Some(Command::ExportWire(args)) = &cli.command {
         match opg_actor::export_wire::export_wire(&config, args) {
             Ok(n) => println!("{n} transitions written to {}", args.out.display()),

@@ -114,7 +114,7 @@ fn bench(config: &opg_common::Config, plan: opg_replay::bench::BenchPlan) -> any
     let mut c = config.clone();
     // Own namespace; no periodic snapshots; throughput without the sample-to-insert ratio
     // (which would pace the writers to the sampler — a policy, not a capacity).
-    c.ipc.namespace = format!("bench{}", std::process::id());
+    c.ipc.namespace = Some(format!("bench{}", std::process::id()));
     c.replay.snapshot_interval_s = 0;
     c.replay.samples_per_insert = 0.0;
     c.replay.min_size_to_sample = 16;
