@@ -167,9 +167,10 @@ impl Learner {
         config: &Config,
         name: &str,
         policy: &Policy,
+        metrics: &ActorMetrics,
         shutdown: &AtomicBool,
     ) -> anyhow::Result<Option<Self>> {
-        let mut listener = PolicyListener::connect(config, name)?;
+        let mut listener = PolicyListener::connect(config, name, metrics.rejected.clone())?;
         let reporter = ActionReporter::connect(config, &format!("{name}-reports"))?;
         let wait = Duration::from_secs(config.actor.wait_for_learner_s);
         let started = Instant::now();
@@ -180,10 +181,11 @@ impl Learner {
                 return Ok(None);
             }
             if let Some(w) = listener.latest_weights()? {
-                policy
-                    .load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
-                    .context("loading broadcast weights")?;
-                version = w.version;
+                // Weights that do not load are skipped; the next broadcast brings others.
+                match policy.load_safetensors(&w.safetensors, &format!("weights v{}", w.version)) {
+                    Ok(()) => version = w.version,
+                    Err(e) => listener.skip_unloadable(w.version, &e),
+                }
             }
             if let Some(c) = listener.latest_control()? {
                 control = Some(c);
@@ -229,7 +231,7 @@ impl Learner {
                     self.version = w.version;
                     metrics.weights_version.set(self.version as i64);
                 }
-                Err(e) => tracing::warn!("kept weights v{}: {e}", self.version),
+                Err(e) => self.listener.skip_unloadable(w.version, &e),
             }
         }
         if let Some(c) = self.listener.latest_control()? {
@@ -293,7 +295,7 @@ pub fn run(
         retrieved: 0,
         weights_version: 0,
     };
-    let Some(mut learner) = Learner::connect(config, &name, &policy, &shutdown)? else {
+    let Some(mut learner) = Learner::connect(config, &name, &policy, &metrics, &shutdown)? else {
         return Ok(summary);
     };
     on_ready(&ActorReady {

@@ -63,9 +63,11 @@ pub fn run(
         &registry,
         IntCounter::new("opg_eval_points_total", "Evaluation points"),
     );
+    let rejected =
+        opg_ipc::broadcast::rejected_broadcasts(&registry, "opg_eval_rejected_broadcasts_total");
     let endpoint = opg_ipc::metrics::serve(&a.metrics_addr, registry)
         .with_context(|| format!("serving metrics on {}", a.metrics_addr))?;
-    let mut listener = PolicyListener::connect(config, "opg-evaluator")?;
+    let mut listener = PolicyListener::connect(config, "opg-evaluator", rejected)?;
     std::fs::create_dir_all(run_dir)?;
     let csv: PathBuf = run_dir.join("curve.csv");
     let png = run_dir.join("curve.png");
@@ -96,9 +98,13 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(100));
             continue;
         }
-        policy
-            .load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
-            .context("loading broadcast weights")?;
+        if let Err(e) = policy.load_safetensors(&w.safetensors, &format!("weights v{}", w.version))
+        {
+            // Skipped; the point waits for weights that load.
+            listener.skip_unloadable(w.version, &e);
+            weights = None;
+            continue;
+        }
         let started = Instant::now();
         let context = evaluate::greedy_context(config, c.stage, c.coordinator_ready, c.t_g);
         let summary = evaluate::run(config, &policy, &masks, context, &protocol)?;

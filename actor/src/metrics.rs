@@ -39,6 +39,8 @@ pub struct ActorMetrics {
     pub policy_lag: IntGauge,
     /// Scenes dropped after the first.
     pub scenes: IntCounter,
+    /// Broadcasts skipped (`opg_actor_rejected_broadcasts_total{message}`).
+    pub rejected: IntCounterVec,
     recent: Mutex<VecDeque<bool>>,
 }
 
@@ -94,6 +96,10 @@ impl ActorMetrics {
             &["target", "miss"],
         );
         ActorMetrics {
+            rejected: opg_ipc::broadcast::rejected_broadcasts(
+                &registry,
+                "opg_actor_rejected_broadcasts_total",
+            ),
             counterfactual_grasps,
             actions: register(
                 &registry,

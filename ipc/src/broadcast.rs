@@ -18,6 +18,7 @@ use crate::services::{
     self as ipc, publish, Ipc, IpcError, Notifier, Publisher, ServiceNames, StreamQos, Subscriber,
 };
 use opg_common::config::Config;
+use prometheus::IntCounterVec;
 
 /// Why a broadcast or a report could not be sent or read.
 #[derive(Debug, thiserror::Error)]
@@ -156,16 +157,52 @@ pub struct ReceivedWeights {
     pub safetensors: Vec<u8>,
 }
 
-/// The actors' side: the newest weights and control record.
+/// Broadcasts a listener skipped, by label of the counter [`rejected_broadcasts`] makes.
+pub mod rejected {
+    /// A weights message that does not decode.
+    pub const WEIGHTS: &str = "weights";
+    /// A control record that does not decode.
+    pub const CONTROL: &str = "control";
+    /// Weights that decode but do not load into the policy (the caller's verdict).
+    pub const UNLOADABLE_WEIGHTS: &str = "unloadable_weights";
+}
+
+/// The counter of skipped broadcasts a [`PolicyListener`] keeps, registered in `registry` as
+/// `name` with the label `message` (each value of [`rejected`] present from the start).
+pub fn rejected_broadcasts(registry: &prometheus::Registry, name: &str) -> IntCounterVec {
+    crate::metrics::counter_by_label(
+        registry,
+        (
+            name,
+            "Broadcasts skipped: weights or control messages that do not decode, weights that do not load",
+        ),
+        "message",
+        &[
+            rejected::WEIGHTS,
+            rejected::CONTROL,
+            rejected::UNLOADABLE_WEIGHTS,
+        ],
+    )
+}
+
+/// The actors' side: the newest weights and control record. A message that does not decode
+/// is skipped, counted and logged, never fatal: with history 1 a restarted process would
+/// otherwise read the same bad message again at each start.
 pub struct PolicyListener {
     _node: Node<Ipc>,
     weights: Subscriber,
     control: Subscriber,
+    rejected: IntCounterVec,
 }
 
 impl PolicyListener {
-    /// Subscribes to the weights and control services; `name` names the node.
-    pub fn connect(config: &Config, name: &str) -> Result<Self, BroadcastError> {
+    /// Subscribes to the weights and control services; `name` names the node, `rejected`
+    /// counts the messages skipped ([`rejected_broadcasts`]).
+    pub fn connect(
+        config: &Config,
+        name: &str,
+        rejected: IntCounterVec,
+    ) -> Result<Self, BroadcastError> {
         let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, name)?;
         let qos = latest_value_qos(config);
@@ -175,32 +212,55 @@ impl PolicyListener {
             _node: node,
             weights,
             control,
+            rejected,
         })
     }
 
-    /// The newest weights that arrived since the last call, if any. A malformed message is an
-    /// error (the caller keeps its current weights).
+    /// The newest well-formed weights that arrived since the last call, if any; malformed
+    /// ones are skipped.
     pub fn latest_weights(&mut self) -> Result<Option<ReceivedWeights>, BroadcastError> {
         let mut newest = None;
         while let Some(sample) = ipc_try!(self.weights.receive(), "receiving weights") {
-            let m = WeightsMessage::decode(sample.payload())?;
-            newest = Some(ReceivedWeights {
-                version: m.version,
-                updates: m.updates,
-                global_iteration: m.global_iteration,
-                safetensors: m.safetensors.to_vec(),
-            });
+            match WeightsMessage::decode(sample.payload()) {
+                Ok(m) => {
+                    newest = Some(ReceivedWeights {
+                        version: m.version,
+                        updates: m.updates,
+                        global_iteration: m.global_iteration,
+                        safetensors: m.safetensors.to_vec(),
+                    });
+                }
+                Err(e) => self.skip(rejected::WEIGHTS, &e),
+            }
         }
         Ok(newest)
     }
 
-    /// The newest control record that arrived since the last call, if any.
+    /// The newest well-formed control record that arrived since the last call, if any;
+    /// malformed ones are skipped.
     pub fn latest_control(&mut self) -> Result<Option<ControlRecord>, BroadcastError> {
         let mut newest = None;
         while let Some(sample) = ipc_try!(self.control.receive(), "receiving control") {
-            newest = Some(ControlRecord::decode(sample.payload())?);
+            match ControlRecord::decode(sample.payload()) {
+                Ok(c) => newest = Some(c),
+                Err(e) => self.skip(rejected::CONTROL, &e),
+            }
         }
         Ok(newest)
+    }
+
+    /// Counts and logs weights of `version` that decoded but did not load (`error`); the
+    /// caller keeps the weights it has.
+    pub fn skip_unloadable(&self, version: u64, error: &dyn std::fmt::Display) {
+        self.skip(
+            rejected::UNLOADABLE_WEIGHTS,
+            &format!("weights v{version}: {error}"),
+        );
+    }
+
+    fn skip(&self, what: &str, error: &dyn std::fmt::Display) {
+        self.rejected.with_label_values(&[what]).inc();
+        tracing::warn!("skipped a broadcast {what} message: {error}");
     }
 }
 

@@ -186,6 +186,13 @@ pub fn notifier(node: &Node<Ipc>, name: &str) -> Result<Notifier, IpcError> {
         .map_err(ctx!(format!("notifying {name}")))
 }
 
+/// Connects `publisher` to the subscribers that appeared since it last looked (and hands
+/// them its kept history). Sending alone does not; writers call this now and then.
+pub fn update_connections(publisher: &Publisher) {
+    use iceoryx2::port::update_connections::UpdateConnections;
+    let _ = publisher.update_connections();
+}
+
 /// Publishes bytes on a stream; returns how many subscribers received them.
 pub fn publish(publisher: &Publisher, bytes: &[u8]) -> Result<usize, IpcError> {
     let sample = publisher

@@ -466,6 +466,7 @@ fn two_runs_side_by_side_keep_to_their_own_namespaces() {
              but its actor acted {acted} times"
         );
     }
+    corrupted_weights_are_skipped(&a_dir, &a, &a_eps, &b_eps);
     // A third launch onto run a's namespace is refused, naming it and who holds it.
     let onto_a = dir.path().join("onto-a.toml");
     let smoke = std::fs::read_to_string(&config).unwrap();
@@ -497,4 +498,71 @@ fn two_runs_side_by_side_keep_to_their_own_namespaces() {
         .filter(|n| n.contains(&a_ns) || n.contains(&b_ns))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+}
+
+/// Corrupted weights published on run a's weights service (as a faulty process would) are
+/// skipped and counted by its actor and its evaluator, and run a keeps training on the
+/// learner's next broadcasts; run b, on its own namespace, sees none of them.
+fn corrupted_weights_are_skipped(
+    a_dir: &Path,
+    a: &Launch,
+    a_eps: &HashMap<String, String>,
+    b_eps: &HashMap<String, String>,
+) {
+    let config = opg_common::config::Config::from_file(&a_dir.join("config.toml")).unwrap();
+    let names = opg_ipc::services::ServiceNames::new(config.ipc.namespace());
+    let node = opg_ipc::services::node(&config.ipc, "corrupter").unwrap();
+    let writer = opg_ipc::services::open_stream(
+        &node,
+        &names.weights,
+        opg_ipc::broadcast::latest_value_qos(&config),
+    )
+    .unwrap()
+    .publisher_builder()
+    .initial_max_slice_len(64)
+    .create()
+    .unwrap();
+    let skipped = |addr: &str, process: &str| {
+        let name = format!("opg_{process}_rejected_broadcasts_total");
+        labelled_metric(addr, &name, r#"message="weights""#)
+    };
+    let actor_skipped = || skipped(&a_eps["actor-0"], "actor");
+    let eval_skipped = || skipped(&a_eps["evaluator"], "eval");
+    let (updates, version) = (
+        metric(&a_eps["learner"], "opg_learner_updates_total"),
+        metric(&a_eps["actor-0"], "opg_actor_weights_version"),
+    );
+    // The learner broadcasts every few updates and a listener keeps the newest message only:
+    // the corrupted one goes out again and again until both have read one.
+    wait_for(
+        "run a's actor and evaluator skipping corrupted weights",
+        a,
+        Duration::from_secs(120),
+        || {
+            opg_ipc::services::update_connections(&writer);
+            opg_ipc::services::publish(&writer, b"corrupted weights").unwrap();
+            actor_skipped() >= 1.0 && eval_skipped() >= 1.0
+        },
+    );
+    drop((writer, node));
+    wait_for("run a training on", a, Duration::from_secs(120), || {
+        metric(&a_eps["learner"], "opg_learner_updates_total") >= updates + 5.0
+            && metric(&a_eps["actor-0"], "opg_actor_weights_version") > version
+    });
+    assert_eq!(
+        skipped(&b_eps["actor-0"], "actor"),
+        0.0,
+        "run b saw run a's traffic"
+    );
+}
+
+/// The sum of the series of `name` whose labels include `label` (e.g. `message="weights"`).
+fn labelled_metric(addr: &str, name: &str, label: &str) -> f64 {
+    let Ok(text) = http_get(addr.parse().unwrap(), "/metrics") else {
+        return f64::NAN;
+    };
+    text.lines()
+        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with('{') && l.contains(label))
+        .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
+        .sum()
 }

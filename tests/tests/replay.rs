@@ -436,7 +436,11 @@ fn learner_trains_from_replay_broadcasts_weights_and_resumes() {
     let t_g = 0.8 - 0.3 * 0.95f64.powi(5);
 
     // A late subscriber: the first weights (version 1) and the control record at once.
-    let mut listener = PolicyListener::connect(&config, "late-actor").unwrap();
+    let rejected = opg_ipc::broadcast::rejected_broadcasts(
+        &prometheus::Registry::new(),
+        "opg_test_rejected_broadcasts_total",
+    );
+    let mut listener = PolicyListener::connect(&config, "late-actor", rejected).unwrap();
     let mut weights = None;
     let mut control = None;
     wait_for(
