@@ -32,6 +32,8 @@ pub struct LearnerMetrics {
     pub rejected_items: IntCounter,
     /// Action reports that did not decode.
     pub bad_reports: IntCounter,
+    /// Batches from replay that did not decode (skipped).
+    pub bad_batches: IntCounter,
     /// Checkpoints written.
     pub checkpoints: IntCounter,
     /// Batch rows whose action a teacher chose (demonstrations, `actor.teacher`), by teacher.
@@ -115,6 +117,13 @@ impl LearnerMetrics {
                 IntCounter::new(
                     "opg_learner_bad_action_reports_total",
                     "Action reports that did not decode",
+                ),
+            ),
+            bad_batches: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_bad_batches_total",
+                    "Batches from replay that did not decode (skipped)",
                 ),
             ),
             checkpoints: register(

@@ -281,7 +281,12 @@ fn sample_batch(
     hold: Duration,
     metrics: &LearnerMetrics,
 ) -> anyhow::Result<Option<Batch>> {
-    match sampler.sample(batch_size as u32, None, hold) {
+    let bad_before = sampler.bad_batches();
+    let result = sampler.sample(batch_size as u32, None, hold);
+    metrics
+        .bad_batches
+        .inc_by(sampler.bad_batches().saturating_sub(bad_before));
+    match result {
         Ok(SampleResult::Batch(b)) => Ok(Some(b)),
         Ok(SampleResult::NotReady(status)) => {
             let reason = match status {

@@ -157,6 +157,7 @@ pub struct ReplaySampler {
     batch_listener: Listener,
     sampler_id: u32,
     next_request: u64,
+    bad_batches: u64,
 }
 
 impl ReplaySampler {
@@ -195,6 +196,7 @@ impl ReplaySampler {
             batch_listener,
             sampler_id,
             next_request: 0,
+            bad_batches: 0,
         })
     }
 
@@ -232,7 +234,16 @@ impl ReplaySampler {
         }
         loop {
             while let Some(sample) = ipc_try!(self.batches.receive(), "receiving batches") {
-                let batch = Batch::decode(sample.payload())?;
+                // A batch that does not decode is skipped and counted, never fatal: it may
+                // be another sampler's, and the next request brings a good one.
+                let batch = match Batch::decode(sample.payload()) {
+                    Ok(b) => b,
+                    Err(e) => {
+                        self.bad_batches += 1;
+                        tracing::warn!("skipped a batch that does not decode: {e}");
+                        continue;
+                    }
+                };
                 if batch.sampler_id != self.sampler_id || batch.request_id != self.next_request {
                     continue; // another learner's, or an answer to a request we gave up on
                 }
@@ -251,6 +262,11 @@ impl ReplaySampler {
         }
     }
 
+    /// Batches received that did not decode, since connecting.
+    pub fn bad_batches(&self) -> u64 {
+        self.bad_batches
+    }
+
     /// Sends new priorities (|δ| per key).
     pub fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<(), ClientError> {
         for chunk in updates.chunks(opg_ipc::replay_protocol::MAX_ITEMS) {
@@ -262,5 +278,66 @@ impl ReplaySampler {
         }
         let _ = self.learner_notifier.notify();
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use opg_ipc::replay_protocol::encode_batch;
+
+    /// A stand-in replay that answers one request with garbage, then with the real answer.
+    fn garbage_then_answer(config: &Config) -> std::thread::JoinHandle<()> {
+        let config = config.clone();
+        std::thread::spawn(move || {
+            let names = ServiceNames::new(config.ipc.namespace());
+            let node = ipc::node(&config.ipc, "fake-replay").unwrap();
+            let requests =
+                ipc::subscriber(&node, &names.sample_requests, learner_qos(&config)).unwrap();
+            let batches = ipc::open_stream(&node, &names.batches, batches_qos(&config))
+                .unwrap()
+                .publisher_builder()
+                .initial_max_slice_len(256)
+                .create()
+                .unwrap();
+            let ready = ipc::notifier(&node, &names.batches_ready).unwrap();
+            let start = Instant::now();
+            let request = loop {
+                assert!(start.elapsed() < Duration::from_secs(10), "no request");
+                if let Some(s) = requests.receive().unwrap() {
+                    break SampleRequest::decode(s.payload()).unwrap();
+                }
+                let _ = batches.update_connections();
+                std::thread::sleep(Duration::from_millis(5));
+            };
+            publish(&batches, b"garbage on the batches stream").unwrap();
+            let mut answer = Vec::new();
+            encode_batch(
+                &mut answer,
+                request.sampler_id,
+                request.request_id,
+                BatchStatus::NotEnoughData,
+                std::iter::empty(),
+            );
+            publish(&batches, &answer).unwrap();
+            let _ = ready.notify();
+        })
+    }
+
+    #[test]
+    fn a_batch_that_does_not_decode_is_skipped_and_counted() {
+        let mut config = Config::default();
+        config.ipc.namespace = Some(format!("sb{}", std::process::id()));
+        let mut sampler = ReplaySampler::connect(&config, 3).unwrap();
+        let fake = garbage_then_answer(&config);
+        let got = sampler.sample(8, None, Duration::from_millis(500)).unwrap();
+        assert!(
+            matches!(got, SampleResult::NotReady(BatchStatus::NotEnoughData)),
+            "{got:?}"
+        );
+        assert_eq!(sampler.bad_batches(), 1);
+        fake.join().unwrap();
+        drop(sampler);
+        opg_ipc::services::remove_namespace_files(&config.ipc);
     }
 }
