@@ -48,9 +48,11 @@ pub struct CurvePoint {
 
 const HEADER: &str = "global_iteration,weights_version,updates,trials,success_rate,mean_attempts,mean_attempts_successful,eval_seconds";
 
-/// Appends a point to `curve.csv` (writing the header first if the file is new).
+/// Appends a point to `curve.csv` (writing the header first if the file is new). A last
+/// line a crash cut short is cut off first, so the new row starts on a line of its own.
 pub fn append(csv: &Path, p: &CurvePoint) -> std::io::Result<()> {
-    let new = !csv.exists();
+    drop_torn_tail(csv)?;
+    let new = std::fs::metadata(csv).map_or(true, |m| m.len() == 0);
     let mut f = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -76,8 +78,13 @@ pub fn append(csv: &Path, p: &CurvePoint) -> std::io::Result<()> {
 /// Reads `curve.csv` back; rows that do not parse are reported by line.
 pub fn read(csv: &Path) -> Result<Vec<CurvePoint>, String> {
     let text = std::fs::read_to_string(csv).map_err(|e| format!("{}: {e}", csv.display()))?;
+    // Rows end in a newline; text after the last one is a row a crash cut short.
+    let whole = &text[..text.rfind('\n').map_or(0, |i| i + 1)];
+    if whole.len() < text.len() {
+        tracing::warn!("{}: ignoring a last line cut short", csv.display());
+    }
     let mut out = Vec::new();
-    for (n, line) in text.lines().enumerate().skip(1) {
+    for (n, line) in whole.lines().enumerate().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         let bad = || format!("{}:{}: not a curve row: {line}", csv.display(), n + 1);
         if f.len() != 8 {
@@ -96,6 +103,21 @@ pub fn read(csv: &Path) -> Result<Vec<CurvePoint>, String> {
         });
     }
     Ok(out)
+}
+
+/// Cuts `csv` back to its last newline when its last line is unfinished (a crash mid-append).
+fn drop_torn_tail(csv: &Path) -> std::io::Result<()> {
+    let Ok(bytes) = std::fs::read(csv) else {
+        return Ok(()); // no file yet
+    };
+    if bytes.is_empty() || bytes.ends_with(b"\n") {
+        return Ok(());
+    }
+    let keep = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(csv)?
+        .set_len(keep as u64)
 }
 
 /// Makes the embedded DejaVu Sans plotters' "sans-serif" (charts need no system font).
@@ -198,5 +220,41 @@ mod tests {
         assert_eq!(&bytes[1..4], b"PNG");
         std::fs::write(&csv, "header\n1,2,x\n").unwrap();
         assert!(read(&csv).unwrap_err().contains(":2:"));
+    }
+
+    #[test]
+    fn a_last_row_cut_short_is_ignored_and_the_next_append_replaces_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("curve.csv");
+        let p = |i| CurvePoint {
+            global_iteration: i,
+            weights_version: 1,
+            updates: i,
+            trials: 20,
+            success_rate: 0.5,
+            mean_attempts: 2.0,
+            mean_attempts_successful: 1.5,
+            seconds: 3.0,
+        };
+        append(&csv, &p(500)).unwrap();
+        // A crash in the middle of the next append.
+        let mut f = std::fs::OpenOptions::new().append(true).open(&csv).unwrap();
+        f.write_all(b"1000,2,10").unwrap();
+        drop(f);
+        let back = read(&csv).unwrap();
+        assert_eq!(
+            back.iter().map(|p| p.global_iteration).collect::<Vec<_>>(),
+            [500]
+        );
+        append(&csv, &p(1500)).unwrap();
+        let back = read(&csv).unwrap();
+        assert_eq!(
+            back.iter().map(|p| p.global_iteration).collect::<Vec<_>>(),
+            [500, 1500]
+        );
+        // A file cut inside its header starts over with one.
+        std::fs::write(&csv, "global_iter").unwrap();
+        append(&csv, &p(2000)).unwrap();
+        assert_eq!(read(&csv).unwrap().len(), 1);
     }
 }

@@ -13,15 +13,21 @@
 //! without linking the learner); this module writes checkpoints and restores a trainer.
 //!
 //! A checkpoint is written into a temporary folder, every file synced, then renamed into place;
-//! only then does `latest` (itself replaced by rename) point at it. A crash leaves either the old
-//! or the new checkpoint, never a half one. Loading checks each file's size and CRC against
-//! `state.json` before parsing, so truncation is named as such, and then loads strictly.
+//! only then does `latest` (itself replaced by rename) point at it. No step removes what
+//! `latest` names: a second checkpoint at the same update count (a final one right after a
+//! periodic one) goes to `ckpt-N.1`, and pruning never touches the current one. A crash at any
+//! step leaves the old or the new checkpoint, never neither; a failed write removes its
+//! temporary files, and one a crash left is removed by the next save. Loading checks each
+//! file's size and CRC against `state.json` before parsing, so truncation is named as such, and
+//! then loads strictly; a resume falls back to the newest checkpoint that reads back whole
+//! ([`newest_valid`]).
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 pub use opg_policy::checkpoint::{
-    checkpoints_dir, read_policy, read_state, resolve, CheckpointError, CheckpointState,
+    checkpoints_dir, newest_valid, read_policy, read_state, resolve, verify, CheckpointError,
+    CheckpointState,
 };
 use opg_policy::checkpoint::{
     err, read_checked, sync_dir, write_synced, CHECKPOINT_FORMAT, LATEST_FILE, OPTIMIZER_FILE,
@@ -56,10 +62,76 @@ pub fn save(
 ) -> Result<PathBuf, CheckpointError> {
     let root = checkpoints_dir(run_dir);
     std::fs::create_dir_all(&root).map_err(|e| err(&root, e.to_string()))?;
-    let name = format!("ckpt-{:010}", counters.updates);
+    remove_temporaries(&root);
+    let name = free_name(&root, counters.updates);
     let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir_all(&tmp).map_err(|e| err(&tmp, e.to_string()))?;
+    let latest_tmp = root.join(format!(".{LATEST_FILE}.tmp-{}", std::process::id()));
+    let written = write_into(&tmp, trainer, progress, counters, seed).and_then(|()| {
+        let dest = root.join(&name);
+        std::fs::rename(&tmp, &dest).map_err(|e| err(&dest, e.to_string()))?;
+        write_synced(&latest_tmp, name.as_bytes())?;
+        std::fs::rename(&latest_tmp, root.join(LATEST_FILE))
+            .map_err(|e| err(&root.join(LATEST_FILE), e.to_string()))?;
+        sync_dir(&root);
+        Ok(dest)
+    });
+    if written.is_err() {
+        // A full disk or a failed write leaves nothing behind; `latest` still names the old.
+        let _ = std::fs::remove_dir_all(&tmp);
+        let _ = std::fs::remove_file(&latest_tmp);
+    } else {
+        prune(&root, keep, &name);
+    }
+    written
+}
+
+/// `ckpt-<updates>`, or `ckpt-<updates>.<k>` with the first free k when a checkpoint at that
+/// update count exists (never replaced: `latest` may name it). Names sort by update count,
+/// and re-saves after the first.
+fn free_name(root: &Path, updates: u64) -> String {
+    let base = format!("ckpt-{updates:010}");
+    if !root.join(&base).exists() {
+        return base;
+    }
+    (1..)
+        .map(|k| format!("{base}.{k}"))
+        .find(|n| !root.join(n).exists())
+        .expect("a free name")
+}
+
+/// Removes temporary folders and files a crashed or failed save left in `root` (one learner
+/// writes a run's checkpoints, so none is in use).
+fn remove_temporaries(root: &Path) {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return;
+    };
+    for e in entries.filter_map(Result::ok) {
+        let name = e.file_name();
+        let Some(name) = name.to_str() else { continue };
+        if name.starts_with('.') && name.contains(".tmp-") {
+            let path = e.path();
+            let removed = if path.is_dir() {
+                std::fs::remove_dir_all(&path)
+            } else {
+                std::fs::remove_file(&path)
+            };
+            if removed.is_ok() {
+                tracing::info!("removed {}, left by an earlier save", path.display());
+            }
+        }
+    }
+}
+
+/// Writes every file of a checkpoint into the fresh folder `tmp`, each synced.
+fn write_into(
+    tmp: &Path,
+    trainer: &Trainer,
+    progress: &Progress,
+    counters: Counters,
+    seed: u64,
+) -> Result<(), CheckpointError> {
+    let _ = std::fs::remove_dir_all(tmp);
+    std::fs::create_dir_all(tmp).map_err(|e| err(tmp, e.to_string()))?;
 
     let policy_bytes = trainer
         .policy()
@@ -115,21 +187,8 @@ pub fn save(
     };
     let json = serde_json::to_vec_pretty(&state).expect("state serialises");
     write_synced(&tmp.join(STATE_FILE), &json)?;
-    sync_dir(&tmp);
-
-    let dest = root.join(&name);
-    if dest.exists() {
-        // Same update count written twice (a final checkpoint right after a periodic one).
-        std::fs::remove_dir_all(&dest).map_err(|e| err(&dest, e.to_string()))?;
-    }
-    std::fs::rename(&tmp, &dest).map_err(|e| err(&dest, e.to_string()))?;
-    let latest_tmp = root.join(format!(".{LATEST_FILE}.tmp-{}", std::process::id()));
-    write_synced(&latest_tmp, name.as_bytes())?;
-    std::fs::rename(&latest_tmp, root.join(LATEST_FILE))
-        .map_err(|e| err(&root.join(LATEST_FILE), e.to_string()))?;
-    sync_dir(&root);
-    prune(&root, keep, &name);
-    Ok(dest)
+    sync_dir(tmp);
+    Ok(())
 }
 
 /// Removes all but the newest `keep` checkpoints (never `current`).

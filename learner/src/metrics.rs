@@ -34,6 +34,8 @@ pub struct LearnerMetrics {
     pub bad_reports: IntCounter,
     /// Batches from replay that did not decode (skipped).
     pub bad_batches: IntCounter,
+    /// Periodic checkpoints that failed (training went on).
+    pub checkpoint_failures: IntCounter,
     /// Checkpoints written.
     pub checkpoints: IntCounter,
     /// Batch rows whose action a teacher chose (demonstrations, `actor.teacher`), by teacher.
@@ -117,6 +119,13 @@ impl LearnerMetrics {
                 IntCounter::new(
                     "opg_learner_bad_action_reports_total",
                     "Action reports that did not decode",
+                ),
+            ),
+            checkpoint_failures: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_checkpoint_failures_total",
+                    "Periodic checkpoints that failed to write (training went on)",
                 ),
             ),
             bad_batches: register(

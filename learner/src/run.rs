@@ -78,11 +78,18 @@ pub fn run(
     let l = &config.learner;
     let device = opg_policy::device::set_up("learner.device", &l.device, l.threads)
         .map_err(anyhow::Error::msg)?;
-    // Bad input first: a resume path that holds no checkpoint fails before anything is made.
+    // Bad input first: a resume path that holds no whole checkpoint fails before anything is
+    // made. A damaged or dangling newest one falls back to the newest whole one, said so.
     let resume_dir = options
         .resume
         .as_deref()
-        .map(checkpoint::resolve)
+        .map(|path| {
+            let (dir, passed_over) = checkpoint::newest_valid(path)?;
+            for why in passed_over {
+                tracing::warn!("resuming from {} instead: {why}", dir.display());
+            }
+            anyhow::Ok(dir)
+        })
         .transpose()?;
     write_resolved_config(config, &options.run_dir)?;
 
@@ -177,7 +184,15 @@ pub fn run(
             metrics.weights_version.set(counters.weights_version as i64);
         }
         if l.checkpoint_every > 0 && counters.updates % l.checkpoint_every == 0 {
-            save(config, options, &trainer, &progress, counters, &metrics)?;
+            // A periodic checkpoint that fails (a full disk) costs only itself: training goes
+            // on and the next one retries; the final one must succeed.
+            if let Err(e) = save(config, options, &trainer, &progress, counters, &metrics) {
+                metrics.checkpoint_failures.inc();
+                tracing::error!(
+                    "checkpoint at {} updates failed, training goes on: {e:#}",
+                    counters.updates
+                );
+            }
         }
     }
     // Final weights and checkpoint: what the actors and a later --resume continue from.

@@ -334,6 +334,113 @@ fn only_the_newest_checkpoints_are_kept() {
     assert_eq!(names, vec!["ckpt-0000000003", "ckpt-0000000004", "latest"]);
 }
 
+fn at(updates: u64) -> Counters {
+    Counters {
+        updates,
+        weights_version: updates,
+        coordinator_positives: 0,
+        coordinator_examples: 0,
+    }
+}
+
+fn latest_name(run: &Path) -> String {
+    std::fs::read_to_string(checkpoint::checkpoints_dir(run).join("latest")).unwrap()
+}
+
+#[test]
+fn a_second_save_at_one_update_count_never_removes_what_latest_names() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let t = trainer(&config, 12);
+    let mut progress = Progress::new(&config.method);
+    let first = checkpoint::save(dir.path(), &t, &progress, at(5), 0, 3).unwrap();
+    // More action reports counted, no update: the final checkpoint after a periodic one.
+    progress.apply(&report(1, 0.9));
+    let second = checkpoint::save(dir.path(), &t, &progress, at(5), 0, 3).unwrap();
+    assert!(first.ends_with("ckpt-0000000005") && second.ends_with("ckpt-0000000005.1"));
+    assert!(
+        first.join("state.json").is_file(),
+        "the first is still whole"
+    );
+    assert_eq!(latest_name(dir.path()), "ckpt-0000000005.1");
+    let (newest, passed_over) = checkpoint::newest_valid(dir.path()).unwrap();
+    assert_eq!((newest, passed_over.len()), (second, 0));
+    // Names still sort by update count: 6 comes after both.
+    let third = checkpoint::save(dir.path(), &t, &progress, at(6), 0, 2).unwrap();
+    let mut names: Vec<String> = std::fs::read_dir(checkpoint::checkpoints_dir(dir.path()))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(names, ["ckpt-0000000005.1", "ckpt-0000000006", "latest"]);
+    assert!(third.ends_with("ckpt-0000000006"));
+}
+
+#[test]
+fn resume_falls_back_to_the_newest_checkpoint_that_reads_back_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let t = trainer(&config, 13);
+    let progress = Progress::new(&config.method);
+    for updates in 1..=3 {
+        checkpoint::save(dir.path(), &t, &progress, at(updates), 0, 3).unwrap();
+    }
+    let root = checkpoint::checkpoints_dir(dir.path());
+    // The newest damaged (a torn weights file): the one before it.
+    let policy = root.join("ckpt-0000000003/policy.safetensors");
+    let bytes = std::fs::read(&policy).unwrap();
+    std::fs::write(&policy, &bytes[..bytes.len() / 2]).unwrap();
+    let (dir2, passed_over) = checkpoint::newest_valid(dir.path()).unwrap();
+    assert!(dir2.ends_with("ckpt-0000000002"), "{}", dir2.display());
+    assert_eq!(passed_over.len(), 1);
+    assert!(
+        passed_over[0].to_string().contains("ckpt-0000000003"),
+        "{}",
+        passed_over[0]
+    );
+    // `latest` dangling (its folder gone): the newest whole one, and why.
+    std::fs::remove_dir_all(root.join("ckpt-0000000002")).unwrap();
+    std::fs::write(root.join("latest"), "ckpt-0000000002").unwrap();
+    let (dir1, passed_over) = checkpoint::newest_valid(dir.path()).unwrap();
+    assert!(dir1.ends_with("ckpt-0000000001"), "{}", dir1.display());
+    assert_eq!(passed_over.len(), 2, "{passed_over:?}");
+    // A folder asked for by name is checked, with no fallback.
+    let e = checkpoint::newest_valid(&root.join("ckpt-0000000003")).unwrap_err();
+    assert!(e.to_string().contains("truncated"), "{e}");
+    // Nothing whole at all: every reason named.
+    std::fs::remove_dir_all(root.join("ckpt-0000000001")).unwrap();
+    let e = checkpoint::newest_valid(dir.path())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no checkpoint reads back whole") && e.contains("ckpt-0000000003"),
+        "{e}"
+    );
+}
+
+#[test]
+fn temporary_files_a_crashed_save_left_are_removed_by_the_next_save() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = Config::default();
+    let t = trainer(&config, 14);
+    let progress = Progress::new(&config.method);
+    checkpoint::save(dir.path(), &t, &progress, at(1), 0, 3).unwrap();
+    let root = checkpoint::checkpoints_dir(dir.path());
+    // What a crash mid-save leaves behind.
+    let crashed = root.join(".ckpt-0000000007.tmp-4242");
+    std::fs::create_dir_all(&crashed).unwrap();
+    std::fs::write(crashed.join("policy.safetensors"), b"half").unwrap();
+    std::fs::write(root.join(".latest.tmp-4242"), b"ckpt-00").unwrap();
+    let (newest, _) = checkpoint::newest_valid(dir.path()).unwrap();
+    assert!(
+        newest.ends_with("ckpt-0000000001"),
+        "a leftover is never a candidate"
+    );
+    checkpoint::save(dir.path(), &t, &progress, at(2), 0, 3).unwrap();
+    assert!(!crashed.exists() && !root.join(".latest.tmp-4242").exists());
+    assert_eq!(latest_name(dir.path()), "ckpt-0000000002");
+}
+
 #[test]
 fn recompute_takes_max_q_of_the_next_state_from_the_learners_network() {
     use opg_common::config::NextQSource;

@@ -76,6 +76,12 @@ impl Role {
             Role::Evaluator => "evaluator".into(),
         }
     }
+
+    /// Whether the run stops when this process runs out of restarts. The evaluator only draws
+    /// the learning curve: without it, training goes on.
+    pub fn critical(self) -> bool {
+        !matches!(self, Role::Evaluator)
+    }
 }
 
 /// One supervised process.
@@ -273,6 +279,38 @@ impl Process {
         Ok(())
     }
 
+    /// After an exit or a failed start (`what`): counts a restart and schedules it after the
+    /// back-off. Past the limit, a critical process gives the reason to stop the run; any
+    /// other is left stopped and the run goes on.
+    fn schedule_restart(&mut self, plan: &Plan, what: &str) -> Option<String> {
+        // A start that failed may leave its child running (no ready line in time): killed,
+        // and reaped by tokio once dropped.
+        if let Some(mut child) = self.child.take() {
+            let _ = child.start_kill();
+        }
+        self.restarts += 1;
+        let delay = plan
+            .limits
+            .first_backoff
+            .saturating_mul(1 << (self.restarts - 1).min(16))
+            .min(plan.limits.max_backoff);
+        let (name, max) = (self.role.name(), plan.limits.max_restarts);
+        eprintln!(
+            "opg-launch: {name} {what}; restart {} of {max} in {delay:?}",
+            self.restarts
+        );
+        self.restart_at = Some(Instant::now() + delay);
+        if self.restarts <= max {
+            return None;
+        }
+        if self.role.critical() {
+            return Some(format!("{name} exceeded {max} restarts"));
+        }
+        eprintln!("opg-launch: {name} exceeded {max} restarts; the run goes on without it");
+        self.restart_at = None; // left stopped
+        None
+    }
+
     /// Exit status if the child ended (reaped).
     fn exited(&mut self) -> Option<std::process::ExitStatus> {
         let status = self.child.as_mut()?.try_wait().ok().flatten()?;
@@ -355,12 +393,18 @@ pub async fn supervise(
         if shutdown.load(Ordering::Relaxed) {
             break;
         }
-        p.start(plan, &log_dir).await?;
-        eprintln!(
-            "opg-launch: {} ready, metrics at http://{}/metrics",
-            p.role.name(),
-            p.metrics.map_or("?".into(), |a| a.to_string())
-        );
+        match p.start(plan, &log_dir).await {
+            Ok(()) => eprintln!(
+                "opg-launch: {} ready, metrics at http://{}/metrics",
+                p.role.name(),
+                p.metrics.map_or("?".into(), |a| a.to_string())
+            ),
+            // Training needs every other process; the evaluator it can restart later.
+            Err(e) if !p.role.critical() => {
+                let _ = p.schedule_restart(plan, &format!("failed to start: {e:#}"));
+            }
+            Err(e) => return Err(e),
+        }
     }
     write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
 
@@ -431,26 +475,7 @@ async fn restart_exited(
     for p in procs.iter_mut() {
         p.drain_lines();
         if let Some(status) = p.exited() {
-            p.restarts += 1;
-            let delay = plan
-                .limits
-                .first_backoff
-                .saturating_mul(1 << (p.restarts - 1).min(16))
-                .min(plan.limits.max_backoff);
-            eprintln!(
-                "opg-launch: {} exited ({status}); restart {} of {} in {delay:?}",
-                p.role.name(),
-                p.restarts,
-                plan.limits.max_restarts
-            );
-            if p.restarts > plan.limits.max_restarts {
-                give_up = Some(format!(
-                    "{} exceeded {} restarts",
-                    p.role.name(),
-                    plan.limits.max_restarts
-                ));
-            }
-            p.restart_at = Some(Instant::now() + delay);
+            give_up = give_up.or(p.schedule_restart(plan, &format!("exited ({status})")));
         }
         if p.child.is_none()
             && p.restart_at.is_some_and(|t| Instant::now() >= t)
@@ -458,8 +483,7 @@ async fn restart_exited(
         {
             p.restart_at = None;
             if let Err(e) = p.start(plan, log_dir).await {
-                eprintln!("opg-launch: {e:#}");
-                p.restart_at = Some(Instant::now() + plan.limits.first_backoff);
+                give_up = give_up.or(p.schedule_restart(plan, &format!("failed to start: {e:#}")));
             } else {
                 eprintln!("opg-launch: {} restarted", p.role.name());
                 restarted = true;

@@ -149,10 +149,85 @@ pub fn resolve(path: &Path) -> Result<PathBuf, CheckpointError> {
             return Ok(root.join(name));
         }
     }
+    Err(err(path, NO_CHECKPOINT))
+}
+
+/// The newest checkpoint under `path` that reads back whole, for resuming: `path` itself when
+/// it is one `ckpt-*` folder (checked, no fallback: it was asked for by name); otherwise the
+/// one `latest` names, and when that is missing, dangling or damaged, the newest other
+/// `ckpt-*` folder whose state and files all check. Each one passed over comes back with why,
+/// for the caller to report; an error when none is whole.
+pub fn newest_valid(path: &Path) -> Result<(PathBuf, Vec<CheckpointError>), CheckpointError> {
+    if path.join(STATE_FILE).is_file() {
+        verify(path)?;
+        return Ok((path.to_path_buf(), Vec::new()));
+    }
+    let root = [checkpoints_dir(path), path.to_path_buf()]
+        .into_iter()
+        .find(|r| r.join(LATEST_FILE).is_file() || has_checkpoints(r))
+        .ok_or_else(|| err(path, NO_CHECKPOINT))?;
+    let mut candidates: Vec<PathBuf> = Vec::new();
+    let mut passed_over = Vec::new();
+    match resolve(&root) {
+        Ok(named) => candidates.push(named),
+        Err(e) => passed_over.push(e),
+    }
+    let mut others: Vec<PathBuf> = checkpoint_folders(&root);
+    // Newest first: names sort by update count (zero-padded), re-saves after their first.
+    others.sort();
+    others.reverse();
+    others.retain(|o| !candidates.contains(o));
+    candidates.extend(others);
+    for dir in candidates {
+        match verify(&dir) {
+            Ok(()) => return Ok((dir, passed_over)),
+            Err(e) => passed_over.push(e),
+        }
+    }
+    let why: Vec<String> = passed_over.iter().map(ToString::to_string).collect();
     Err(err(
-        path,
-        "no checkpoint here (expected a run directory, its checkpoints/ folder or a ckpt-* folder)",
+        &root,
+        format!("no checkpoint reads back whole: {}", why.join("; ")),
     ))
+}
+
+const NO_CHECKPOINT: &str =
+    "no checkpoint here (expected a run directory, its checkpoints/ folder or a ckpt-* folder)";
+
+/// The `ckpt-*` folders in `root` (not the temporary ones, which start with a dot).
+fn checkpoint_folders(root: &Path) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return Vec::new();
+    };
+    entries
+        .filter_map(Result::ok)
+        .filter(|e| {
+            e.file_name()
+                .to_str()
+                .is_some_and(|n| n.starts_with("ckpt-"))
+        })
+        .map(|e| e.path())
+        .filter(|p| p.is_dir())
+        .collect()
+}
+
+fn has_checkpoints(root: &Path) -> bool {
+    !checkpoint_folders(root).is_empty()
+}
+
+/// Checks a checkpoint folder: its state reads and every file it lists has its size and CRC.
+pub fn verify(dir: &Path) -> Result<(), CheckpointError> {
+    let state = read_state(dir)?;
+    for (name, record) in &state.files {
+        if name.contains('/') || name.starts_with('.') {
+            return Err(err(
+                &dir.join(STATE_FILE),
+                format!("lists {name:?}, not a file of the folder"),
+            ));
+        }
+        read_checked(dir, name, record)?;
+    }
+    Ok(())
 }
 
 /// Reads `name` in `dir`, checked against the size and CRC-32 recorded for it.

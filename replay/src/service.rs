@@ -223,36 +223,45 @@ pub fn run(
     let start_inserts = replay.store.counters().inserts;
     let mut last_connect = Instant::now();
 
-    while !shutdown.load(Ordering::Relaxed) {
-        ipc_try!(
-            waitset.wait_and_process_once_with_timeout(
-                |id| {
-                    if id.has_event_from(&transitions_guard) {
-                        let _ = ports.transitions_listener.try_wait(|_| {});
-                    }
-                    if id.has_event_from(&learner_guard) {
-                        let _ = ports.learner_listener.try_wait(|_| {});
-                    }
-                    CallbackProgression::Continue
-                },
-                POLL,
-            ),
-            "waiting for events"
-        );
-        if last_connect.elapsed() > Duration::from_millis(200) {
-            // New writers and samplers are picked up by receive(); this also covers quiet ones.
-            let _ = ports.transitions_sub.update_connections();
-            let _ = ports.requests_sub.update_connections();
-            let _ = ports.priorities_sub.update_connections();
-            let _ = ports.batch_pub.update_connections();
-            last_connect = Instant::now();
+    // An error of the loop (iceoryx2 failing to wait or receive) still ends with the final
+    // snapshot below; only then is it returned.
+    let mut serve = || -> Result<(), ServiceError> {
+        while !shutdown.load(Ordering::Relaxed) {
+            ipc_try!(
+                waitset.wait_and_process_once_with_timeout(
+                    |id| {
+                        if id.has_event_from(&transitions_guard) {
+                            let _ = ports.transitions_listener.try_wait(|_| {});
+                        }
+                        if id.has_event_from(&learner_guard) {
+                            let _ = ports.learner_listener.try_wait(|_| {});
+                        }
+                        CallbackProgression::Continue
+                    },
+                    POLL,
+                ),
+                "waiting for events"
+            );
+            if last_connect.elapsed() > Duration::from_millis(200) {
+                // New writers and samplers are picked up by receive(); this also covers quiet ones.
+                let _ = ports.transitions_sub.update_connections();
+                let _ = ports.requests_sub.update_connections();
+                let _ = ports.priorities_sub.update_connections();
+                let _ = ports.batch_pub.update_connections();
+                last_connect = Instant::now();
+            }
+            replay.apply_priorities(&ports.priorities_sub)?;
+            replay.queue_requests(&ports.requests_sub)?;
+            replay.insert_transitions(&ports.transitions_sub, r)?;
+            replay.answer_requests(&ports.batch_pub, &ports.batch_notifier);
+            replay.update_gauges();
+            snapshotter.poll(&replay.store, &replay.limiter, &replay.metrics);
         }
-        replay.apply_priorities(&ports.priorities_sub)?;
-        replay.queue_requests(&ports.requests_sub)?;
-        replay.insert_transitions(&ports.transitions_sub, r)?;
-        replay.answer_requests(&ports.batch_pub, &ports.batch_notifier);
-        replay.update_gauges();
-        snapshotter.poll(&replay.store, &replay.limiter, &replay.metrics);
+        Ok(())
+    };
+    let served = serve();
+    if let Err(e) = &served {
+        tracing::error!("replay stops on an error, after its final snapshot: {e}");
     }
     let Replay {
         store,
@@ -267,7 +276,9 @@ pub fn run(
     );
     let (inserts, samples) = limiter.counts();
     snapshotter.finish();
-    snapshot::write(&snapshot_dir, &snapshot::capture(&store), inserts, samples)?;
+    let snapshot = snapshot::write(&snapshot_dir, &snapshot::capture(&store), inserts, samples);
+    served?;
+    snapshot?;
     Ok(ServiceSummary {
         restored,
         items: store.len() as u64,

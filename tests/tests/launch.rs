@@ -566,3 +566,58 @@ fn labelled_metric(addr: &str, name: &str, label: &str) -> f64 {
         .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
         .sum()
 }
+
+#[test]
+fn an_evaluator_out_of_restarts_leaves_the_run_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = smoke_config(dir.path(), "noeval");
+    let run_dir = dir.path().join("run");
+    // A curve.csv whose middle row is garbage: the evaluator refuses it at every start.
+    std::fs::create_dir_all(&run_dir).unwrap();
+    std::fs::write(
+        run_dir.join("curve.csv"),
+        "header\nnot,a,row\n1,2,3,4,5,6,7,8\n",
+    )
+    .unwrap();
+    let launch = Launch::start(&config, &run_dir, &["--actors", "1", "--max-restarts", "1"]);
+    wait_for(
+        "the evaluator given up on",
+        &launch,
+        Duration::from_secs(120),
+        || {
+            launch
+                .log()
+                .contains("evaluator exceeded 1 restarts; the run goes on without it")
+        },
+    );
+    let learner = wait_endpoint(&run_dir, "learner", &launch);
+    let before = metric(&learner, "opg_learner_updates_total");
+    wait_for(
+        "training going on",
+        &launch,
+        Duration::from_secs(120),
+        || metric(&learner, "opg_learner_updates_total") >= before + 5.0,
+    );
+    launch.signal("-INT");
+    let (status, summary) = launch.finish(Duration::from_secs(120));
+    assert!(status.success(), "{status}: {summary}");
+    assert_eq!(summary["restarts"]["evaluator"], 2, "{summary}");
+}
+
+/// The metrics address of `process` once the launch has written it.
+fn wait_endpoint(run_dir: &Path, process: &str, launch: &Launch) -> String {
+    let mut found = None;
+    wait_for(
+        &format!("{process}'s endpoint"),
+        launch,
+        Duration::from_secs(120),
+        || {
+            found = endpoints(run_dir)
+                .into_iter()
+                .find(|(n, _)| n == process)
+                .map(|(_, a)| a);
+            found.is_some()
+        },
+    );
+    found.expect("waited for it")
+}
