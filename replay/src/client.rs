@@ -310,7 +310,12 @@ mod tests {
                 let _ = batches.update_connections();
                 std::thread::sleep(Duration::from_millis(5));
             };
-            publish(&batches, b"garbage on the batches stream").unwrap();
+            // Sent once the sampler's subscriber is connected, so it cannot be lost.
+            while publish(&batches, b"garbage on the batches stream").unwrap() == 0 {
+                assert!(start.elapsed() < Duration::from_secs(10), "no sampler");
+                let _ = batches.update_connections();
+                std::thread::sleep(Duration::from_millis(5));
+            }
             let mut answer = Vec::new();
             encode_batch(
                 &mut answer,
@@ -330,7 +335,7 @@ mod tests {
         config.ipc.namespace = Some(format!("sb{}", std::process::id()));
         let mut sampler = ReplaySampler::connect(&config, 3).unwrap();
         let fake = garbage_then_answer(&config);
-        let got = sampler.sample(8, None, Duration::from_millis(500)).unwrap();
+        let got = sampler.sample(8, None, Duration::from_secs(3)).unwrap();
         assert!(
             matches!(got, SampleResult::NotReady(BatchStatus::NotEnoughData)),
             "{got:?}"
