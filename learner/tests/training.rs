@@ -318,20 +318,12 @@ fn only_the_newest_checkpoints_are_kept() {
     let t = trainer(&config, 10);
     let progress = Progress::new(&config.method);
     for updates in 1..=4 {
-        let c = Counters {
-            updates,
-            weights_version: updates,
-            coordinator_positives: 0,
-            coordinator_examples: 0,
-        };
-        checkpoint::save(dir.path(), &t, &progress, c, 0, 2).unwrap();
+        checkpoint::save(dir.path(), &t, &progress, at(updates), 0, 2).unwrap();
     }
-    let mut names: Vec<String> = std::fs::read_dir(checkpoint::checkpoints_dir(dir.path()))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .collect();
-    names.sort();
-    assert_eq!(names, vec!["ckpt-0000000003", "ckpt-0000000004", "latest"]);
+    assert_eq!(
+        checkpoint_names(dir.path()),
+        ["ckpt-0000000003", "ckpt-0000000004", "latest"]
+    );
 }
 
 fn at(updates: u64) -> Counters {
@@ -341,6 +333,16 @@ fn at(updates: u64) -> Counters {
         coordinator_positives: 0,
         coordinator_examples: 0,
     }
+}
+
+/// The entries of a run's checkpoints folder, sorted.
+fn checkpoint_names(run: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(checkpoint::checkpoints_dir(run))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    names
 }
 
 fn latest_name(run: &Path) -> String {
@@ -367,12 +369,10 @@ fn a_second_save_at_one_update_count_never_removes_what_latest_names() {
     assert_eq!((newest, passed_over.len()), (second, 0));
     // Names still sort by update count: 6 comes after both.
     let third = checkpoint::save(dir.path(), &t, &progress, at(6), 0, 2).unwrap();
-    let mut names: Vec<String> = std::fs::read_dir(checkpoint::checkpoints_dir(dir.path()))
-        .unwrap()
-        .map(|e| e.unwrap().file_name().into_string().unwrap())
-        .collect();
-    names.sort();
-    assert_eq!(names, ["ckpt-0000000005.1", "ckpt-0000000006", "latest"]);
+    assert_eq!(
+        checkpoint_names(dir.path()),
+        ["ckpt-0000000005.1", "ckpt-0000000006", "latest"]
+    );
     assert!(third.ends_with("ckpt-0000000006"));
 }
 
