@@ -240,7 +240,7 @@ pub fn dead_nodes(cfg: &IpcConfig) -> Result<usize, IpcError> {
 /// A live iceoryx2 node of a namespace: another process of a run is using it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct LiveNode {
-    /// The node's name (the process's role: `replay`, `learner`, `actor-0`, …).
+    /// The node's name (`opg-replay`, `opg-learner-broadcast`, `opg-sampler-0`, an actor's, …).
     pub name: String,
     /// Its process, where iceoryx2 can tell.
     pub pid: Option<u32>,
