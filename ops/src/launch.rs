@@ -229,6 +229,7 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         "attempts_retrieved": outcome.progress.retrieved,
         "attempts_failed": outcome.progress.failed,
         "learner": outcome.learner_summary,
+        "replay": outcome.replay_summary,
         "restarts": outcome.restarts.iter().map(|(n, r)| (n.clone(), *r)).collect::<std::collections::BTreeMap<_, _>>(),
     });
     println!("{summary}");

@@ -3,6 +3,12 @@
 //! which is waitpid — iceoryx2 cannot see an unreaped zombie as dead), a live progress line,
 //! and an orderly stop: actors first, then the learner (final checkpoint), then replay
 //! (snapshot).
+//!
+//! Each child leads a process group of its own, so a terminal's Ctrl-C reaches the launcher
+//! alone and the stop order holds; each asks the kernel to SIGTERM it should the launcher die
+//! (`opg_ipc::shutdown`). A restart waits for its ready line on a task of its own — the loop
+//! goes on watching and restarting the others — and a child silent past the ready timeout is
+//! killed. Restart limits count a streak, which a stable uptime ends.
 
 use std::collections::VecDeque;
 use std::net::SocketAddr;
@@ -39,6 +45,8 @@ pub struct Limits {
     pub ready_timeout: Duration,
     /// How long a process may take to stop after SIGTERM before it is killed.
     pub stop_timeout: Duration,
+    /// Uptime after which a process's restart streak starts again from zero.
+    pub stable_uptime: Duration,
 }
 
 impl Default for Limits {
@@ -49,6 +57,7 @@ impl Default for Limits {
             max_backoff: Duration::from_secs(30),
             ready_timeout: Duration::from_secs(300),
             stop_timeout: Duration::from_secs(120),
+            stable_uptime: Duration::from_secs(600),
         }
     }
 }
@@ -87,12 +96,64 @@ impl Role {
 /// One supervised process.
 struct Process {
     role: Role,
-    child: Option<Child>,
-    lines: Option<mpsc::UnboundedReceiver<String>>,
-    restarts: u32,
-    restart_at: Option<Instant>,
+    state: State,
+    restarts: Restarts,
     metrics: Option<SocketAddr>,
     last_line: Option<Value>,
+}
+
+/// Where a process is in its life.
+enum State {
+    /// Not running: waiting for its restart time, or (`None`) left stopped.
+    Stopped { restart_at: Option<Instant> },
+    /// Started and waiting for its ready line, on a task of its own so that the loop goes on
+    /// restarting and watching the others meanwhile.
+    Starting(tokio::task::JoinHandle<anyhow::Result<Started>>),
+    /// Ready since `since`.
+    Running {
+        child: Child,
+        lines: mpsc::UnboundedReceiver<String>,
+        since: Instant,
+    },
+}
+
+/// A child that printed its ready line.
+struct Started {
+    child: Child,
+    lines: mpsc::UnboundedReceiver<String>,
+    metrics: Option<SocketAddr>,
+}
+
+/// A process's restarts: all of them, and the current streak, which the limit and the back-off
+/// read. A process that stays up for [`Limits::stable_uptime`] ends its streak, so a run of
+/// days is not stopped by five unrelated crashes spread over it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Restarts {
+    /// Every restart of this launch.
+    pub total: u32,
+    /// Restarts since the process last stayed up for the stable uptime.
+    pub streak: u32,
+}
+
+impl Restarts {
+    /// Counts a restart; returns the back-off before it, and whether the streak is past
+    /// `max_restarts`.
+    pub fn count(&mut self, limits: &Limits) -> (Duration, bool) {
+        self.total += 1;
+        self.streak += 1;
+        let delay = limits
+            .first_backoff
+            .saturating_mul(1 << (self.streak - 1).min(16))
+            .min(limits.max_backoff);
+        (delay, self.streak > limits.max_restarts)
+    }
+
+    /// Notes that the process has been up for `uptime`: long enough ends the streak.
+    pub fn note_uptime(&mut self, uptime: Duration, limits: &Limits) {
+        if uptime >= limits.stable_uptime {
+            self.streak = 0;
+        }
+    }
 }
 
 /// Where a run lives and what runs in it.
@@ -203,11 +264,9 @@ fn scrape(addr: Option<SocketAddr>) -> String {
         .unwrap_or_default()
 }
 
-async fn spawn(
-    plan: &Plan,
-    role: Role,
-    log_dir: &Path,
-) -> anyhow::Result<(Child, mpsc::UnboundedReceiver<String>)> {
+/// Starts `role`'s child and waits for its ready line, at most the ready timeout. A child that
+/// exits first or stays silent is killed and reaped before the error returns.
+async fn start_child(plan: Plan, role: Role, log_dir: PathBuf) -> anyhow::Result<Started> {
     let log_path = log_dir.join(format!("{}.log", role.name()));
     let log = std::fs::OpenOptions::new()
         .create(true)
@@ -219,13 +278,19 @@ async fn spawn(
         .stdout(Stdio::piped())
         .stderr(Stdio::from(log.try_clone()?))
         .stdin(Stdio::null())
+        // A group of its own: a terminal's Ctrl-C (SIGINT to the foreground group) reaches only
+        // the launcher, which then stops the children in order.
+        .process_group(0)
         // Stop on their own should this launcher die without stopping them (SIGKILL).
-        .env(opg_ipc::shutdown::EXIT_WITH_PARENT_ENV, "1")
+        .env(
+            opg_ipc::shutdown::EXIT_WITH_PARENT_ENV,
+            std::process::id().to_string(),
+        )
         .kill_on_drop(true)
         .spawn()
         .with_context(|| format!("starting {}", role.name()))?;
     let stdout = child.stdout.take().expect("piped");
-    let (tx, rx) = mpsc::unbounded_channel();
+    let (tx, mut lines) = mpsc::unbounded_channel();
     let mut log = tokio::fs::File::from_std(log);
     tokio::spawn(async move {
         let mut lines = BufReader::new(stdout).lines();
@@ -234,93 +299,133 @@ async fn spawn(
             let _ = tx.send(line);
         }
     });
-    Ok((child, rx))
+    let deadline = tokio::time::Instant::now() + plan.limits.ready_timeout;
+    let failure = loop {
+        let line = match tokio::time::timeout_at(deadline, lines.recv()).await {
+            Err(_) => {
+                break format!(
+                    "{} printed no ready line in {:?}; killed",
+                    role.name(),
+                    plan.limits.ready_timeout
+                )
+            }
+            Ok(None) => {
+                break format!(
+                    "{} exited before it was ready (see {})",
+                    role.name(),
+                    log_path.display()
+                )
+            }
+            Ok(Some(line)) => line,
+        };
+        if let Ok(v) = serde_json::from_str::<Value>(&line) {
+            if v["ready"] == true {
+                let metrics = v["metrics_addr"].as_str().and_then(|s| s.parse().ok());
+                return Ok(Started {
+                    child,
+                    lines,
+                    metrics,
+                });
+            }
+        }
+    };
+    let _ = child.kill().await;
+    anyhow::bail!(failure)
 }
 
 impl Process {
     fn new(role: Role) -> Self {
         Process {
             role,
-            child: None,
-            lines: None,
-            restarts: 0,
-            restart_at: None,
+            state: State::Stopped { restart_at: None },
+            restarts: Restarts::default(),
             metrics: None,
             last_line: None,
         }
     }
 
-    async fn start(&mut self, plan: &Plan, log_dir: &Path) -> anyhow::Result<()> {
-        let (child, mut lines) = spawn(plan, self.role, log_dir).await?;
-        self.child = Some(child);
-        let deadline = tokio::time::Instant::now() + plan.limits.ready_timeout;
-        loop {
-            let line = tokio::time::timeout_at(deadline, lines.recv())
-                .await
-                .map_err(|_| {
-                    anyhow::anyhow!("{} printed no ready line in time", self.role.name())
-                })?;
-            let Some(line) = line else {
-                anyhow::bail!(
-                    "{} exited before it was ready (see {}/{}.log)",
-                    self.role.name(),
-                    log_dir.display(),
-                    self.role.name()
-                );
-            };
-            if let Ok(v) = serde_json::from_str::<Value>(&line) {
-                if v["ready"] == true {
-                    self.metrics = v["metrics_addr"].as_str().and_then(|s| s.parse().ok());
-                    break;
-                }
-            }
-        }
-        self.lines = Some(lines);
-        Ok(())
+    fn running(&self) -> bool {
+        matches!(self.state, State::Running { .. })
+    }
+
+    fn ready(&mut self, started: Started) {
+        self.metrics = started.metrics;
+        self.state = State::Running {
+            child: started.child,
+            lines: started.lines,
+            since: Instant::now(),
+        };
     }
 
     /// After an exit or a failed start (`what`): counts a restart and schedules it after the
     /// back-off. Past the limit, a critical process gives the reason to stop the run; any
     /// other is left stopped and the run goes on.
     fn schedule_restart(&mut self, plan: &Plan, what: &str) -> Option<String> {
-        // A start that failed may leave its child running (no ready line in time): killed,
-        // and reaped by tokio once dropped.
-        if let Some(mut child) = self.child.take() {
-            let _ = child.start_kill();
-        }
-        self.restarts += 1;
-        let delay = plan
-            .limits
-            .first_backoff
-            .saturating_mul(1 << (self.restarts - 1).min(16))
-            .min(plan.limits.max_backoff);
+        let (delay, exhausted) = self.restarts.count(&plan.limits);
         let (name, max) = (self.role.name(), plan.limits.max_restarts);
         eprintln!(
             "opg-launch: {name} {what}; restart {} of {max} in {delay:?}",
-            self.restarts
+            self.restarts.streak
         );
-        self.restart_at = Some(Instant::now() + delay);
-        if self.restarts <= max {
+        self.state = State::Stopped {
+            restart_at: Some(Instant::now() + delay),
+        };
+        if !exhausted {
             return None;
         }
         if self.role.critical() {
             return Some(format!("{name} exceeded {max} restarts"));
         }
         eprintln!("opg-launch: {name} exceeded {max} restarts; the run goes on without it");
-        self.restart_at = None; // left stopped
+        self.state = State::Stopped { restart_at: None };
         None
     }
 
-    /// Exit status if the child ended (reaped).
-    fn exited(&mut self) -> Option<std::process::ExitStatus> {
-        let status = self.child.as_mut()?.try_wait().ok().flatten()?;
-        self.child = None;
-        Some(status)
+    /// One look at the process: lines read, a stable uptime noted, an exit or the end of a
+    /// start (ready or failed) handled, a due restart begun. Returns whether it became ready,
+    /// and why to stop the run if it ran out of restarts.
+    async fn step(&mut self, plan: &Plan, log_dir: &Path) -> (bool, Option<String>) {
+        self.drain_lines();
+        match &mut self.state {
+            State::Running { child, since, .. } => {
+                self.restarts.note_uptime(since.elapsed(), &plan.limits);
+                match child.try_wait() {
+                    Ok(Some(status)) => {
+                        let what = format!("exited ({status})");
+                        (false, self.schedule_restart(plan, &what))
+                    }
+                    _ => (false, None),
+                }
+            }
+            State::Starting(task) if task.is_finished() => match task.await {
+                Ok(Ok(started)) => {
+                    self.ready(started);
+                    eprintln!("opg-launch: {} restarted", self.role.name());
+                    (true, None)
+                }
+                Ok(Err(e)) => (
+                    false,
+                    self.schedule_restart(plan, &format!("failed to start: {e:#}")),
+                ),
+                Err(e) => (
+                    false,
+                    self.schedule_restart(plan, &format!("start task failed: {e}")),
+                ),
+            },
+            State::Starting(_) => (false, None),
+            State::Stopped { restart_at } => {
+                if restart_at.is_some_and(|t| Instant::now() >= t) {
+                    let task = start_child(plan.clone(), self.role, log_dir.to_path_buf());
+                    self.state = State::Starting(tokio::spawn(task));
+                }
+                (false, None)
+            }
+        }
     }
 
     fn drain_lines(&mut self) {
-        if let Some(rx) = self.lines.as_mut() {
-            while let Ok(line) = rx.try_recv() {
+        if let State::Running { lines, .. } = &mut self.state {
+            while let Ok(line) = lines.try_recv() {
                 if let Ok(v) = serde_json::from_str::<Value>(&line) {
                     self.last_line = Some(v);
                 }
@@ -328,8 +433,19 @@ impl Process {
         }
     }
 
+    /// SIGTERM, then SIGKILL after `timeout`; a start still under way is abandoned (its child,
+    /// not yet ready, has nothing to save and is killed).
     async fn stop(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
-        let child = self.child.as_mut()?;
+        let state = std::mem::replace(&mut self.state, State::Stopped { restart_at: None });
+        let (mut child, mut lines) = match state {
+            State::Running { child, lines, .. } => (child, lines),
+            State::Starting(task) => {
+                task.abort();
+                let _ = task.await;
+                return None;
+            }
+            State::Stopped { .. } => return None,
+        };
         if let Some(pid) = child.id() {
             let _ = nix::sys::signal::kill(
                 nix::unistd::Pid::from_raw(pid as i32),
@@ -347,8 +463,18 @@ impl Process {
                 child.wait().await.ok()
             }
         };
-        self.child = None;
-        self.drain_lines();
+        // The last lines (the learner's summary) are read after the exit, until the pipe
+        // closes.
+        let drain = async {
+            while let Some(line) = lines.recv().await {
+                if let Ok(v) = serde_json::from_str::<Value>(&line) {
+                    self.last_line = Some(v);
+                }
+            }
+        };
+        let _ = tokio::time::timeout(Duration::from_secs(5), drain).await;
+        let status_text = status.map_or("unknown status".into(), |s| s.to_string());
+        eprintln!("opg-launch: {} stopped ({status_text})", self.role.name());
         status
     }
 }
@@ -360,6 +486,8 @@ pub struct Outcome {
     pub progress: Progress,
     /// The learner's summary line.
     pub learner_summary: Option<Value>,
+    /// Replay's summary line (written after its final snapshot).
+    pub replay_summary: Option<Value>,
     /// Restarts, per process.
     pub restarts: Vec<(String, u32)>,
     /// Why it stopped.
@@ -389,21 +517,29 @@ pub async fn supervise(
         .chain((config.eval.every_iterations > 0).then_some(Role::Evaluator))
         .map(Process::new)
         .collect();
+    // The first start is in order, each process ready before the next begins: the learner
+    // needs replay, the actors the learner's first weights.
     for p in procs.iter_mut() {
         if shutdown.load(Ordering::Relaxed) {
             break;
         }
-        match p.start(plan, &log_dir).await {
-            Ok(()) => eprintln!(
-                "opg-launch: {} ready, metrics at http://{}/metrics",
-                p.role.name(),
-                p.metrics.map_or("?".into(), |a| a.to_string())
-            ),
+        match start_child(plan.clone(), p.role, log_dir.clone()).await {
+            Ok(started) => {
+                p.ready(started);
+                eprintln!(
+                    "opg-launch: {} ready, metrics at http://{}/metrics",
+                    p.role.name(),
+                    p.metrics.map_or("?".into(), |a| a.to_string())
+                );
+            }
             // Training needs every other process; the evaluator it can restart later.
             Err(e) if !p.role.critical() => {
                 let _ = p.schedule_restart(plan, &format!("failed to start: {e:#}"));
             }
-            Err(e) => return Err(e),
+            Err(e) => {
+                stop_in_order(&mut procs, plan.limits.stop_timeout).await;
+                return Err(e);
+            }
         }
     }
     write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
@@ -440,16 +576,15 @@ pub async fn supervise(
     };
 
     eprintln!("opg-launch: stopping ({reason}): actors, then the learner (final checkpoint), then replay (snapshot)");
-    let timeout = plan.limits.stop_timeout;
-    for p in procs.iter_mut().skip(2) {
-        p.stop(timeout).await;
-    }
-    let learner_status = procs[1].stop(timeout).await;
+    let learner_status = stop_in_order(&mut procs, plan.limits.stop_timeout).await;
     let learner_summary = procs[1]
         .last_line
         .clone()
         .filter(|v| v.get("checkpoint").is_some());
-    procs[0].stop(timeout).await;
+    let replay_summary = procs[0]
+        .last_line
+        .clone()
+        .filter(|v| v.get("snapshot_bytes").is_some());
     if let Some(s) = learner_status {
         if !s.success() {
             eprintln!("opg-launch: the learner exited with {s} while stopping");
@@ -458,13 +593,32 @@ pub async fn supervise(
     Ok(Outcome {
         progress: watch.progress,
         learner_summary,
-        restarts: procs.iter().map(|p| (p.role.name(), p.restarts)).collect(),
+        replay_summary,
+        restarts: procs
+            .iter()
+            .map(|p| (p.role.name(), p.restarts.total))
+            .collect(),
         reason,
     })
 }
 
-/// Notes each child that exited and restarts those whose back-off is over. Returns whether
-/// any was restarted, and why to give up when one ran out of restarts.
+/// Stops actors and the evaluator, then the learner (its final checkpoint), then replay (its
+/// snapshot, which then holds every transition the learner trained on). Returns the learner's
+/// exit status.
+async fn stop_in_order(
+    procs: &mut [Process],
+    timeout: Duration,
+) -> Option<std::process::ExitStatus> {
+    for p in procs.iter_mut().skip(2) {
+        p.stop(timeout).await;
+    }
+    let learner_status = procs[1].stop(timeout).await;
+    procs[0].stop(timeout).await;
+    learner_status
+}
+
+/// One look at every process (see [`Process::step`]). Returns whether any became ready again,
+/// and why to give up when a critical one ran out of restarts.
 async fn restart_exited(
     procs: &mut [Process],
     plan: &Plan,
@@ -473,22 +627,9 @@ async fn restart_exited(
     let mut give_up = None;
     let mut restarted = false;
     for p in procs.iter_mut() {
-        p.drain_lines();
-        if let Some(status) = p.exited() {
-            give_up = give_up.or(p.schedule_restart(plan, &format!("exited ({status})")));
-        }
-        if p.child.is_none()
-            && p.restart_at.is_some_and(|t| Instant::now() >= t)
-            && give_up.is_none()
-        {
-            p.restart_at = None;
-            if let Err(e) = p.start(plan, log_dir).await {
-                give_up = give_up.or(p.schedule_restart(plan, &format!("failed to start: {e:#}")));
-            } else {
-                eprintln!("opg-launch: {} restarted", p.role.name());
-                restarted = true;
-            }
-        }
+        let (ready, why) = p.step(plan, log_dir).await;
+        restarted |= ready;
+        give_up = give_up.or(why);
     }
     (restarted, give_up)
 }
@@ -521,8 +662,8 @@ impl Watch {
     /// Reads the learner's, replay's and actors' metrics into the progress.
     fn scrape(&mut self, procs: &[Process]) {
         let progress = &mut self.progress;
-        let learner = scrape(procs[1].metrics.filter(|_| procs[1].child.is_some()));
-        let replay = scrape(procs[0].metrics.filter(|_| procs[0].child.is_some()));
+        let learner = scrape(procs[1].metrics.filter(|_| procs[1].running()));
+        let replay = scrape(procs[0].metrics.filter(|_| procs[0].running()));
         if !learner.is_empty() {
             progress.iteration = metric_sum(&learner, "opg_learner_global_iteration", None);
             progress.updates = metric_sum(&learner, "opg_learner_updates_total", None);
@@ -535,7 +676,7 @@ impl Watch {
         }
         let (mut retrieved, mut failed, mut version) = (0.0, 0.0, 0.0f64);
         for p in procs.iter().filter(|p| matches!(p.role, Role::Actor(_))) {
-            let text = scrape(p.metrics.filter(|_| p.child.is_some()));
+            let text = scrape(p.metrics.filter(|_| p.running()));
             retrieved += metric_sum(&text, "opg_actor_attempts_total", Some("retrieved"));
             failed += metric_sum(&text, "opg_actor_attempts_total", Some("failed"));
             version = version.max(metric_sum(&text, "opg_actor_weights_version", None));
@@ -649,6 +790,135 @@ fn write_targets(run_dir: &Path, procs: &[(String, Option<SocketAddr>)], run: &s
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn fake_plan(bin_dir: &Path, run_dir: &Path, limits: Limits) -> Plan {
+        Plan {
+            bin_dir: bin_dir.to_path_buf(),
+            run_dir: run_dir.to_path_buf(),
+            config_file: run_dir.join("config.toml"),
+            actors: 1,
+            max_iterations: None,
+            max_duration: None,
+            limits,
+        }
+    }
+
+    /// Writes an executable shell script `name` into `dir`.
+    fn script(dir: &Path, name: &str, body: &str) {
+        use std::os::unix::fs::PermissionsExt;
+        let path = dir.join(name);
+        std::fs::write(&path, format!("#!/bin/sh\n{body}\n")).unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+
+    #[test]
+    fn a_restart_streak_ends_after_a_stable_uptime_and_backs_off_meanwhile() {
+        let limits = Limits {
+            max_restarts: 2,
+            first_backoff: Duration::from_secs(1),
+            max_backoff: Duration::from_secs(3),
+            stable_uptime: Duration::from_secs(600),
+            ..Limits::default()
+        };
+        let mut r = Restarts::default();
+        assert_eq!(r.count(&limits), (Duration::from_secs(1), false));
+        assert_eq!(r.count(&limits), (Duration::from_secs(2), false));
+        // Up for less than the stable uptime: the streak goes on, and the third is one too many.
+        r.note_uptime(Duration::from_secs(599), &limits);
+        assert_eq!(r.count(&limits), (Duration::from_secs(3), true));
+        // Up long enough: the streak starts again, the total stays.
+        r.note_uptime(Duration::from_secs(600), &limits);
+        assert_eq!(r.count(&limits), (Duration::from_secs(1), false));
+        assert_eq!(
+            r,
+            Restarts {
+                total: 4,
+                streak: 1
+            }
+        );
+    }
+
+    #[tokio::test]
+    async fn a_child_that_never_reports_ready_is_killed_at_the_ready_timeout() {
+        let dir = tempfile::tempdir().unwrap();
+        let pid_file = dir.path().join("pid");
+        script(
+            dir.path(),
+            "opg-replay",
+            &format!("echo $$ > {}\nexec sleep 1000", pid_file.display()),
+        );
+        let limits = Limits {
+            ready_timeout: Duration::from_millis(1500),
+            ..Limits::default()
+        };
+        let plan = fake_plan(dir.path(), dir.path(), limits);
+        let begun = Instant::now();
+        let e = start_child(plan, Role::Replay, dir.path().to_path_buf())
+            .await
+            .err()
+            .expect("no ready line, no start");
+        assert!(e.to_string().contains("printed no ready line"), "{e}");
+        assert!(begun.elapsed() < Duration::from_secs(10));
+        let pid: i32 = std::fs::read_to_string(&pid_file)
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        // Killed and reaped: the pid is gone (a zombie would still answer signal 0).
+        let alive = nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), None).is_ok();
+        assert!(!alive, "the silent child {pid} still runs");
+    }
+
+    #[tokio::test]
+    async fn restarts_go_on_while_another_process_is_slow_to_start() {
+        let dir = tempfile::tempdir().unwrap();
+        let starts = dir.path().join("actor-starts");
+        for name in ["opg-replay", "opg-learner"] {
+            script(dir.path(), name, "echo '{\"ready\":true}'\nexec sleep 1000");
+        }
+        // The evaluator fails its first start at once and then never gets ready; the actor is
+        // ready, then exits at once, every time.
+        let tried = dir.path().join("evaluator-tried");
+        script(
+            dir.path(),
+            "opg-actor",
+            &format!(
+                "case \"$*\" in *--evaluator*)\n\
+                 [ -e {tried} ] && exec sleep 1000\ntouch {tried}; exit 1;;\nesac\n\
+                 echo start >> {}\necho '{{\"ready\":true}}'\nexit 1",
+                starts.display(),
+                tried = tried.display(),
+            ),
+        );
+        let limits = Limits {
+            max_restarts: 1000,
+            first_backoff: Duration::from_millis(10),
+            max_backoff: Duration::from_millis(50),
+            ready_timeout: Duration::from_secs(60),
+            stop_timeout: Duration::from_secs(5),
+            ..Limits::default()
+        };
+        let plan = fake_plan(dir.path(), dir.path(), limits);
+        let mut config = Config::from_toml_str("", "test").unwrap();
+        config.eval.every_iterations = 1; // an evaluator in the plan
+        let shutdown = Arc::new(AtomicBool::new(false));
+        let stop = shutdown.clone();
+        let supervised = tokio::spawn({
+            let plan = plan.clone();
+            async move { supervise(&plan, &config, stop).await }
+        });
+        // The evaluator's restart waits for its ready line all this time, and the actor goes
+        // on being restarted meanwhile (about one restart per 1.5 s: three looks apart).
+        tokio::time::sleep(Duration::from_secs(10)).await;
+        shutdown.store(true, Ordering::Relaxed);
+        let outcome = supervised.await.unwrap().unwrap();
+        let actor_starts = std::fs::read_to_string(&starts).unwrap().lines().count();
+        assert!(
+            actor_starts >= 4,
+            "{actor_starts} actor starts in 10 s: {:?}",
+            outcome.restarts
+        );
+    }
 
     #[test]
     fn children_get_a_passive_openmp_wait_unless_the_environment_sets_one() {

@@ -120,6 +120,8 @@ pub struct ServiceSummary {
     pub insert_latency_p50_ms: f64,
     /// 99th percentile of the same, ms.
     pub insert_latency_p99_ms: f64,
+    /// Size of the final snapshot, bytes.
+    pub snapshot_bytes: u64,
 }
 
 /// Exact latency quantiles over a run (bounded: beyond a million samples, the oldest are kept).
@@ -278,8 +280,9 @@ pub fn run(
     snapshotter.finish();
     let snapshot = snapshot::write(&snapshot_dir, &snapshot::capture(&store), inserts, samples);
     served?;
-    snapshot?;
+    let snapshot_bytes = snapshot?;
     Ok(ServiceSummary {
+        snapshot_bytes,
         restored,
         items: store.len() as u64,
         inserts: store.counters().inserts - start_inserts,

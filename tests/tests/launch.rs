@@ -35,6 +35,7 @@ struct Launch {
 
 impl Launch {
     fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> Launch {
+        use std::os::unix::process::CommandExt;
         let log = run_dir.with_extension(format!("launch{}.log", extra.len()));
         let child = spawn_logged(
             Command::new(binary("opg-launch"))
@@ -42,7 +43,9 @@ impl Launch {
                 .arg(config)
                 .arg("--run-dir")
                 .arg(run_dir)
-                .args(extra),
+                .args(extra)
+                // As a terminal runs it: the launcher leads its own foreground process group.
+                .process_group(0),
             &log,
         );
         Launch { child, log }
@@ -96,6 +99,15 @@ impl Launch {
             .next_back()
             .unwrap_or_else(|| panic!("no summary; log:\n{}", self.log()));
         (status, summary)
+    }
+
+    /// What Ctrl-C in a terminal does: SIGINT to every process of the foreground group.
+    fn ctrl_c(&self) {
+        let group = format!("-{}", self.child.id());
+        Command::new("kill")
+            .args(["-INT", "--", &group])
+            .status()
+            .unwrap();
     }
 
     fn signal(&self, sig: &str) {
@@ -152,6 +164,13 @@ fn wait_for(what: &str, launch: &Launch, timeout: Duration, mut done: impl FnMut
         );
         std::thread::sleep(Duration::from_millis(200));
     }
+}
+
+/// The process group of `pid` (field 5 of `/proc/<pid>/stat`, after the parenthesised name).
+fn process_group(pid: u32) -> u32 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    let after_name = &stat[stat.rfind(')').unwrap() + 2..];
+    after_name.split(' ').nth(2).unwrap().parse().unwrap()
 }
 
 fn pid_of(pattern: &str) -> Option<u32> {
@@ -229,11 +248,7 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
     );
     assert_ne!(pid_of(&pattern), Some(pid), "a new actor 0 process");
 
-    // SIGINT: orderly stop with a final checkpoint.
-    launch.signal("-INT");
-    let (status, summary) = launch.finish(Duration::from_secs(120));
-    assert!(status.success(), "{status}: {summary}");
-    assert_eq!(summary["reason"], "signal");
+    let summary = ctrl_c_stops_in_order(launch, &run_dir, &pattern);
     assert_eq!(summary["restarts"]["actor-0"], 1);
     let stopped_at = summary["learner"]["global_iteration"].as_u64().unwrap();
     assert!(stopped_at as f64 > before);
@@ -303,6 +318,42 @@ fn smoke_launch_trains_survives_a_killed_actor_and_resumes() {
         Duration::from_secs(90),
         || pid_of(&children).is_none(),
     );
+}
+
+/// Ctrl-C: the children lead groups of their own, so only the launcher gets the SIGINT and
+/// stops them in order: actors, then the learner (final checkpoint), then replay (snapshot).
+/// Returns the launch's summary.
+fn ctrl_c_stops_in_order(launch: Launch, run_dir: &Path, actor_pattern: &str) -> Value {
+    let actor = pid_of(actor_pattern).expect("actor 0 runs");
+    assert_ne!(process_group(actor), process_group(launch.child.id()));
+    launch.ctrl_c();
+    let log_file = launch.log.clone();
+    let (status, summary) = launch.finish(Duration::from_secs(120));
+    assert!(status.success(), "{status}: {summary}");
+    assert_eq!(summary["reason"], "signal");
+    let log = std::fs::read_to_string(log_file).unwrap();
+    let stopped = |name: &str| {
+        log.find(&format!("opg-launch: {name} stopped (exit status: 0)"))
+            .unwrap_or_else(|| panic!("{name} did not stop cleanly; log:\n{log}"))
+    };
+    let learner_stopped = stopped("learner");
+    for name in ["actor-0", "actor-1", "evaluator"] {
+        assert!(
+            stopped(name) < learner_stopped,
+            "{name} after the learner:\n{log}"
+        );
+    }
+    assert!(
+        learner_stopped < stopped("replay"),
+        "replay before the learner:\n{log}"
+    );
+    assert!(summary["learner"]["checkpoint"].is_string(), "{summary}");
+    assert!(
+        summary["replay"]["snapshot_bytes"].as_u64() > Some(0),
+        "{summary}"
+    );
+    assert!(run_dir.join("replay/replay.snapshot").is_file());
+    summary
 }
 
 /// A real Prometheus (Debian's package; `scripts/test.sh` installs it) on the run's own
