@@ -15,7 +15,8 @@ use iceoryx2::prelude::*;
 use crate::learner_protocol::{ActionReport, ControlRecord, WeightsMessage};
 use crate::replay_protocol::ProtocolError;
 use crate::services::{
-    self as ipc, publish, Ipc, IpcError, Notifier, Publisher, ServiceNames, StreamQos, Subscriber,
+    self as ipc, max_participants, publish, EventQos, Ipc, IpcError, Notifier, Publisher,
+    ServiceNames, StreamQos, Subscriber,
 };
 use opg_common::config::Config;
 use prometheus::IntCounterVec;
@@ -60,6 +61,7 @@ fn subscribers(config: &Config) -> usize {
 /// QoS of the weights and control streams: latest value kept for late subscribers.
 pub fn latest_value_qos(config: &Config) -> StreamQos {
     StreamQos {
+        max_nodes: max_participants(config),
         // A restarted learner may overlap its predecessor for a moment.
         max_publishers: 2,
         max_subscribers: subscribers(config),
@@ -72,6 +74,7 @@ pub fn latest_value_qos(config: &Config) -> StreamQos {
 /// QoS of the action-report stream.
 pub fn action_qos(config: &Config) -> StreamQos {
     StreamQos {
+        max_nodes: max_participants(config),
         max_publishers: config.replay.max_publishers + 2,
         max_subscribers: 2,
         buffer: 4096,
@@ -283,7 +286,7 @@ impl ActionReporter {
                 .create(),
             "action-report publisher"
         );
-        let notifier = ipc::notifier(&node, &names.actions_ready)?;
+        let notifier = ipc::notifier(&node, &names.actions_ready, EventQos::for_run(config))?;
         Ok(ActionReporter {
             _node: node,
             publisher,

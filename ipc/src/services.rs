@@ -12,7 +12,7 @@ use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
-use opg_common::config::IpcConfig;
+use opg_common::config::{Config, IpcConfig};
 
 /// The payload type of every OPG service: variable-size bytes with our own bounded codecs.
 pub type Bytes = [u8];
@@ -112,9 +112,44 @@ pub fn node(cfg: &IpcConfig, name: &str) -> Result<Node<Ipc>, IpcError> {
         .map_err(ctx!(format!("creating node {name}")))
 }
 
+/// Processes of one run that may hold one service open at a time: the actors
+/// (`replay.max_publishers`), the learner's samplers (`replay.max_samplers`), replay, the
+/// evaluator, and four to spare (a tool, a restarted process beside the node its killed
+/// predecessor left until it is cleaned). Every service's node, notifier and listener limits
+/// follow it, so raising `replay.max_publishers` is all a larger run needs.
+pub fn max_participants(config: &Config) -> usize {
+    config.replay.max_publishers + config.replay.max_samplers + 6
+}
+
+/// QoS of an event service. Every process of a run must ask for the same (iceoryx2 refuses
+/// an opener that needs more than the service was created with): [`EventQos::for_run`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EventQos {
+    /// Most notifiers.
+    pub max_notifiers: usize,
+    /// Most listeners.
+    pub max_listeners: usize,
+    /// Most nodes (processes) with the service open.
+    pub max_nodes: usize,
+}
+
+impl EventQos {
+    /// The run's event QoS: any participant may notify or listen.
+    pub fn for_run(config: &Config) -> Self {
+        let n = max_participants(config);
+        EventQos {
+            max_notifiers: n,
+            max_listeners: n,
+            max_nodes: n,
+        }
+    }
+}
+
 /// QoS of a byte-stream service.
 #[derive(Debug, Clone, Copy)]
 pub struct StreamQos {
+    /// Most nodes (processes) with the service open: [`max_participants`].
+    pub max_nodes: usize,
     /// Most publishers.
     pub max_publishers: usize,
     /// Most subscribers.
@@ -138,6 +173,7 @@ pub fn open_stream(node: &Node<Ipc>, name: &str, qos: StreamQos) -> Result<Strea
         .publish_subscribe::<Bytes>()
         .max_publishers(qos.max_publishers)
         .max_subscribers(qos.max_subscribers)
+        .max_nodes(qos.max_nodes)
         .subscriber_max_buffer_size(qos.buffer)
         .enable_safe_overflow(qos.safe_overflow)
         .history_size(qos.history)
@@ -145,10 +181,13 @@ pub fn open_stream(node: &Node<Ipc>, name: &str, qos: StreamQos) -> Result<Strea
         .map_err(ctx!(format!("opening {name}")))
 }
 
-/// Opens (or creates) an event service.
-pub fn open_event(node: &Node<Ipc>, name: &str) -> Result<Event, IpcError> {
+/// Opens (or creates) an event service with the given QoS.
+pub fn open_event(node: &Node<Ipc>, name: &str, qos: EventQos) -> Result<Event, IpcError> {
     node.service_builder(&ServiceName::new(name).map_err(ctx!(format!("service name {name}")))?)
         .event()
+        .max_notifiers(qos.max_notifiers)
+        .max_listeners(qos.max_listeners)
+        .max_nodes(qos.max_nodes)
         .open_or_create()
         .map_err(ctx!(format!("opening {name}")))
 }
@@ -171,16 +210,16 @@ pub fn subscriber(node: &Node<Ipc>, name: &str, qos: StreamQos) -> Result<Subscr
 }
 
 /// Listens to event service `name`.
-pub fn listener(node: &Node<Ipc>, name: &str) -> Result<Listener, IpcError> {
-    open_event(node, name)?
+pub fn listener(node: &Node<Ipc>, name: &str, qos: EventQos) -> Result<Listener, IpcError> {
+    open_event(node, name, qos)?
         .listener_builder()
         .create()
         .map_err(ctx!(format!("listening to {name}")))
 }
 
 /// A notifier of event service `name`.
-pub fn notifier(node: &Node<Ipc>, name: &str) -> Result<Notifier, IpcError> {
-    open_event(node, name)?
+pub fn notifier(node: &Node<Ipc>, name: &str, qos: EventQos) -> Result<Notifier, IpcError> {
+    open_event(node, name, qos)?
         .notifier_builder()
         .create()
         .map_err(ctx!(format!("notifying {name}")))

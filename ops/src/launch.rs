@@ -80,6 +80,14 @@ pub fn run(args: &LaunchArgs) -> i32 {
             run_dir.display()
         ));
     }
+    // Every iceoryx2 service of the run admits this many actors (their limits follow it).
+    if args.actors as usize > config.replay.max_publishers {
+        return bad_input(&format!(
+            "--actors {}: the configuration allows at most {} actors (replay.max_publishers); \
+             raise replay.max_publishers to run more",
+            args.actors, config.replay.max_publishers
+        ));
+    }
     // Each run its own iceoryx2 namespace unless the config names one; saved in the run's
     // config.toml, so a resume (from anywhere) meets its own run's services.
     let mut config = config;

@@ -433,9 +433,23 @@ impl Process {
         }
     }
 
+    /// Sends SIGTERM to a running child (the first half of [`Process::stop`], so that many can
+    /// stop at once).
+    fn ask_to_stop(&self) {
+        if let State::Running { child, .. } = &self.state {
+            if let Some(pid) = child.id() {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(pid as i32),
+                    nix::sys::signal::Signal::SIGTERM,
+                );
+            }
+        }
+    }
+
     /// SIGTERM, then SIGKILL after `timeout`; a start still under way is abandoned (its child,
     /// not yet ready, has nothing to save and is killed).
     async fn stop(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        self.ask_to_stop();
         let state = std::mem::replace(&mut self.state, State::Stopped { restart_at: None });
         let (mut child, mut lines) = match state {
             State::Running { child, lines, .. } => (child, lines),
@@ -446,12 +460,6 @@ impl Process {
             }
             State::Stopped { .. } => return None,
         };
-        if let Some(pid) = child.id() {
-            let _ = nix::sys::signal::kill(
-                nix::unistd::Pid::from_raw(pid as i32),
-                nix::sys::signal::Signal::SIGTERM,
-            );
-        }
         let status = match tokio::time::timeout(timeout, child.wait()).await {
             Ok(s) => s.ok(),
             Err(_) => {
@@ -609,6 +617,10 @@ async fn stop_in_order(
     procs: &mut [Process],
     timeout: Duration,
 ) -> Option<std::process::ExitStatus> {
+    // The actors and the evaluator all at once: each finishes its action first.
+    for p in procs.iter().skip(2) {
+        p.ask_to_stop();
+    }
     for p in procs.iter_mut().skip(2) {
         p.stop(timeout).await;
     }

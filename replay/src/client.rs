@@ -17,7 +17,7 @@ use opg_common::config::Config;
 use opg_common::transition::Transition;
 use opg_ipc::replay_protocol::{Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest};
 use opg_ipc::services::{
-    self as ipc, IpcError, Listener, Notifier, Publisher, ServiceNames, Subscriber,
+    self as ipc, EventQos, IpcError, Listener, Notifier, Publisher, ServiceNames, Subscriber,
 };
 use opg_ipc::wire::encode_transition_sent_at;
 
@@ -79,7 +79,7 @@ impl ReplayAdder {
         let node = ipc::node(&config.ipc, name)?;
         let stream = ipc::open_stream(&node, &names.transitions, transitions_qos(config))?;
         let publisher = bounded_publisher(&stream, 64 << 10, SEND_BLOCK, "transitions publisher")?;
-        let notifier = ipc::notifier(&node, &names.transitions_ready)?;
+        let notifier = ipc::notifier(&node, &names.transitions_ready, EventQos::for_run(config))?;
         Ok(ReplayAdder {
             _node: node,
             publisher,
@@ -183,10 +183,11 @@ impl ReplaySampler {
                 .create(),
             "priorities publisher"
         );
-        let learner_notifier = ipc::notifier(&node, &names.learner_ready)?;
+        let learner_notifier =
+            ipc::notifier(&node, &names.learner_ready, EventQos::for_run(config))?;
         let batches = ipc::subscriber(&node, &names.batches, batches_qos(config))?;
         ipc_try!(batches.update_connections(), "connecting to replay");
-        let batch_listener = ipc::listener(&node, &names.batches_ready)?;
+        let batch_listener = ipc::listener(&node, &names.batches_ready, EventQos::for_run(config))?;
         Ok(ReplaySampler {
             _node: node,
             requests,
@@ -300,7 +301,8 @@ mod tests {
                 .initial_max_slice_len(256)
                 .create()
                 .unwrap();
-            let ready = ipc::notifier(&node, &names.batches_ready).unwrap();
+            let ready =
+                ipc::notifier(&node, &names.batches_ready, EventQos::for_run(&config)).unwrap();
             let start = Instant::now();
             let request = loop {
                 assert!(start.elapsed() < Duration::from_secs(10), "no request");

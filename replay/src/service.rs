@@ -21,7 +21,8 @@ use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_ipc::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
 use opg_ipc::services::{
-    self as ipc, IpcError, Listener, Notifier, Publisher, ServiceNames, StreamQos, Subscriber,
+    self as ipc, max_participants, EventQos, IpcError, Listener, Notifier, Publisher, ServiceNames,
+    StreamQos, Subscriber,
 };
 use opg_ipc::wire::{decode_meta, RejectReason};
 
@@ -40,6 +41,7 @@ const BATCH_SEND_TIMEOUT: Duration = Duration::from_millis(500);
 /// QoS of the transitions stream: back-pressure (no transition is dropped), buffer per replay.
 pub fn transitions_qos(config: &Config) -> StreamQos {
     StreamQos {
+        max_nodes: max_participants(config),
         max_publishers: config.replay.max_publishers,
         max_subscribers: 2,
         buffer: 64,
@@ -51,6 +53,7 @@ pub fn transitions_qos(config: &Config) -> StreamQos {
 /// QoS of the learner → replay streams (requests, priorities).
 pub fn learner_qos(config: &Config) -> StreamQos {
     StreamQos {
+        max_nodes: max_participants(config),
         max_publishers: config.replay.max_samplers,
         max_subscribers: 2,
         buffer: 64,
@@ -62,6 +65,7 @@ pub fn learner_qos(config: &Config) -> StreamQos {
 /// QoS of the batches stream.
 pub fn batches_qos(config: &Config) -> StreamQos {
     StreamQos {
+        max_nodes: max_participants(config),
         max_publishers: 1,
         max_subscribers: config.replay.max_samplers,
         buffer: 4,
@@ -311,15 +315,17 @@ impl Ports {
     fn open(config: &Config, names: &ServiceNames) -> Result<Self, ServiceError> {
         let node = ipc::node(&config.ipc, "opg-replay")?;
         let transitions_sub = ipc::subscriber(&node, &names.transitions, transitions_qos(config))?;
-        let transitions_listener = ipc::listener(&node, &names.transitions_ready)?;
+        let transitions_listener =
+            ipc::listener(&node, &names.transitions_ready, EventQos::for_run(config))?;
         let requests_sub = ipc::subscriber(&node, &names.sample_requests, learner_qos(config))?;
         let priorities_sub = ipc::subscriber(&node, &names.priorities, learner_qos(config))?;
-        let learner_listener = ipc::listener(&node, &names.learner_ready)?;
+        let learner_listener =
+            ipc::listener(&node, &names.learner_ready, EventQos::for_run(config))?;
         let batches = ipc::open_stream(&node, &names.batches, batches_qos(config))?;
         // A learner that stopped reading must not stall the actors' replay.
         let batch_pub =
             bounded_publisher(&batches, 1 << 20, BATCH_SEND_TIMEOUT, "batches publisher")?;
-        let batch_notifier = ipc::notifier(&node, &names.batches_ready)?;
+        let batch_notifier = ipc::notifier(&node, &names.batches_ready, EventQos::for_run(config))?;
         // Attach to writers that already exist, so their back-pressure holds from the first sample.
         ipc_try!(
             transitions_sub.update_connections(),

@@ -44,7 +44,9 @@ pub struct ReplayConfig {
     pub block_inserts: bool,
     /// Seconds between snapshots into the run directory; 0 turns periodic snapshots off.
     pub snapshot_interval_s: u64,
-    /// Most actor processes publishing transitions (iceoryx2 `max_publishers`).
+    /// Most actor processes a run may have: the transitions stream's `max_publishers`, and what
+    /// every service's node, notifier and listener limits follow (`opg_ipc::services`);
+    /// `opg-launch` refuses more actors.
     pub max_publishers: usize,
     /// Most learner processes sampling.
     pub max_samplers: usize,
@@ -70,7 +72,7 @@ impl Default for ReplayConfig {
             error_buffer: 1024.0,
             block_inserts: false,
             snapshot_interval_s: 60,
-            max_publishers: 16,
+            max_publishers: 64,
             max_samplers: 2,
             max_message_bytes: 4 << 20,
             metrics_addr: "127.0.0.1:0".into(),
