@@ -258,6 +258,10 @@ impl ActionReport {
             other => return Err(r.err(&format!("primitive code {other}"))),
         };
         let next_best_grasp_q = r.f32()?;
+        // T_g follows it: one NaN would stay in T_g for good.
+        if !next_best_grasp_q.is_finite() {
+            return Err(r.err("next_best_grasp_q is not finite"));
+        }
         r.finish()?;
         Ok(ActionReport {
             actor_id,
@@ -332,5 +336,13 @@ mod tests {
         assert_eq!(bytes.len(), ACTION_REPORT_LEN);
         assert_eq!(ActionReport::decode(&bytes).unwrap(), a);
         assert!(ActionReport::decode(&bytes[..bytes.len() - 2]).is_err());
+        let nan = ActionReport {
+            next_best_grasp_q: f32::NAN,
+            ..a
+        };
+        assert!(ActionReport::decode(&nan.encode())
+            .unwrap_err()
+            .detail
+            .contains("not finite"));
     }
 }

@@ -154,6 +154,10 @@ impl SampleRequest {
         if batch_size == 0 || batch_size as usize > MAX_ITEMS {
             return Err(r.err(&format!("batch size {batch_size} outside 1..={MAX_ITEMS}")));
         }
+        let max_hold = opg_common::config::MAX_SAMPLE_HOLD_MS;
+        if u64::from(timeout_ms) > max_hold {
+            return Err(r.err(&format!("timeout {timeout_ms} ms over {max_hold}")));
+        }
         r.finish()?;
         Ok(SampleRequest {
             sampler_id,
@@ -391,6 +395,20 @@ mod tests {
         .encode();
         zero[18..22].copy_from_slice(&0u32.to_le_bytes());
         assert!(SampleRequest::decode(&zero).is_err(), "batch size 0");
+        let held = |timeout_ms| {
+            SampleRequest::decode(
+                &SampleRequest {
+                    sampler_id: 1,
+                    request_id: 1,
+                    batch_size: 1,
+                    primitive: None,
+                    timeout_ms,
+                }
+                .encode(),
+            )
+        };
+        assert!(held(60_000).is_ok());
+        assert!(held(60_001).unwrap_err().detail.contains("over 60000"));
         let mut huge = PriorityUpdate { updates: vec![] }.encode();
         huge[6..10].copy_from_slice(&u32::MAX.to_le_bytes());
         assert!(PriorityUpdate::decode(&huge)

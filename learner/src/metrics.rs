@@ -34,6 +34,8 @@ pub struct LearnerMetrics {
     pub bad_reports: IntCounter,
     /// Batches from replay that did not decode (skipped).
     pub bad_batches: IntCounter,
+    /// Priority updates replay did not take in time (hung); dropped.
+    pub dropped_priority_updates: IntCounter,
     /// Periodic checkpoints that failed (training went on).
     pub checkpoint_failures: IntCounter,
     /// Checkpoints written.
@@ -133,6 +135,13 @@ impl LearnerMetrics {
                 IntCounter::new(
                     "opg_learner_bad_batches_total",
                     "Batches from replay that did not decode (skipped)",
+                ),
+            ),
+            dropped_priority_updates: register(
+                &registry,
+                IntCounter::new(
+                    "opg_learner_dropped_priority_updates_total",
+                    "Priority updates replay did not take in time (dropped)",
                 ),
             ),
             checkpoints: register(

@@ -16,6 +16,27 @@ use opg_common::rewards::GraspThreshold;
 
 pub use opg_policy::checkpoint::ActorCursor;
 
+/// Most actions one report may add: a larger gap since an actor's last seen report (a
+/// million actions at the ~2 actions/s of an actor is days of lost reports) is a corrupt or
+/// forged sequence number, refused so that it cannot move the iteration count the schedule,
+/// the checkpoints and the stop condition read.
+pub const MAX_ACTIONS_PER_REPORT: u64 = 1_000_000;
+
+/// A report [`Progress::apply`] refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "action report of actor {actor_id} (incarnation {incarnation}) jumps {gap} actions \
+     (at most {MAX_ACTIONS_PER_REPORT}); left out"
+)]
+pub struct ImplausibleReport {
+    /// The actor.
+    pub actor_id: u32,
+    /// Its incarnation.
+    pub incarnation: u64,
+    /// Actions the report would have added.
+    pub gap: u64,
+}
+
 /// Global iteration, per-actor cursors and T_g.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Progress {
@@ -63,18 +84,26 @@ impl Progress {
         &self.actors
     }
 
-    /// Applies one report; returns how many actions it added to the global count.
-    pub fn apply(&mut self, r: &ActionReport) -> u64 {
+    /// Applies one report; returns how many actions it added to the global count. A report
+    /// that would add more than [`MAX_ACTIONS_PER_REPORT`] changes nothing.
+    pub fn apply(&mut self, r: &ActionReport) -> Result<u64, ImplausibleReport> {
         let added = match self.actors.get(&r.actor_id) {
             Some(c) if c.incarnation == r.incarnation => {
                 if r.sequence <= c.sequence {
-                    return 0; // repeated or reordered: counted already
+                    return Ok(0); // repeated or reordered: counted already
                 }
                 r.sequence - c.sequence
             }
             // A new actor, or a restarted one: every action of this incarnation so far.
             _ => r.sequence,
         };
+        if added > MAX_ACTIONS_PER_REPORT {
+            return Err(ImplausibleReport {
+                actor_id: r.actor_id,
+                incarnation: r.incarnation,
+                gap: added,
+            });
+        }
         self.actors.insert(
             r.actor_id,
             ActorCursor {
@@ -86,7 +115,7 @@ impl Progress {
         if r.primitive == Primitive::Push {
             self.t_g.update_after_push(r.next_best_grasp_q);
         }
-        added
+        Ok(added)
     }
 }
 
@@ -108,24 +137,59 @@ mod tests {
         }
     }
 
+    impl Progress {
+        fn apply_ok(&mut self, r: &ActionReport) -> u64 {
+            self.apply(r).unwrap()
+        }
+    }
+
+    #[test]
+    fn a_sequence_number_jumping_too_far_is_refused_and_changes_nothing() {
+        let m = MethodConfig::default();
+        let mut p = Progress::new(&m);
+        assert_eq!(p.apply_ok(&report(0, 7, 5, None)), 5);
+        let before = p.clone();
+        for forged in [
+            report(0, 7, u64::MAX, Some(1.0)), // the same incarnation, far ahead
+            report(0, 8, 5 + MAX_ACTIONS_PER_REPORT + 1, None), // a "restart" far ahead
+            report(3, 1, u64::MAX, None),      // a new actor
+        ] {
+            let e = p.apply(&forged).unwrap_err();
+            assert_eq!(
+                (e.actor_id, e.incarnation),
+                (forged.actor_id, forged.incarnation)
+            );
+        }
+        assert_eq!(p, before, "neither the count, the cursors nor T_g moved");
+        // The largest allowed jump still counts, and the actor goes on from there.
+        assert_eq!(
+            p.apply_ok(&report(0, 7, 5 + MAX_ACTIONS_PER_REPORT, None)),
+            MAX_ACTIONS_PER_REPORT
+        );
+        assert_eq!(
+            p.apply_ok(&report(0, 7, 6 + MAX_ACTIONS_PER_REPORT, None)),
+            1
+        );
+    }
+
     #[test]
     fn counts_each_action_once_across_loss_repeats_and_restarts() {
         let m = MethodConfig::default();
         let mut p = Progress::new(&m);
-        assert_eq!(p.apply(&report(0, 7, 1, None)), 1);
-        assert_eq!(p.apply(&report(1, 9, 1, None)), 1);
+        assert_eq!(p.apply_ok(&report(0, 7, 1, None)), 1);
+        assert_eq!(p.apply_ok(&report(1, 9, 1, None)), 1);
         assert_eq!(
-            p.apply(&report(0, 7, 1, None)),
+            p.apply_ok(&report(0, 7, 1, None)),
             0,
             "a repeat counts nothing"
         );
         assert_eq!(
-            p.apply(&report(0, 7, 4, None)),
+            p.apply_ok(&report(0, 7, 4, None)),
             3,
             "reports 2 and 3 were lost"
         );
         assert_eq!(
-            p.apply(&report(0, 8, 2, None)),
+            p.apply_ok(&report(0, 8, 2, None)),
             2,
             "restarted actor: its first two"
         );
@@ -136,13 +200,13 @@ mod tests {
     fn t_g_moves_after_pushes_only() {
         let m = MethodConfig::default();
         let mut p = Progress::new(&m);
-        p.apply(&report(0, 1, 1, Some(1.0)));
+        p.apply_ok(&report(0, 1, 1, Some(1.0)));
         assert!((p.t_g() - 0.525).abs() < 1e-6);
-        p.apply(&report(0, 1, 2, None)); // a grasp with Q 0.9: T_g stays
+        p.apply_ok(&report(0, 1, 2, None)); // a grasp with Q 0.9: T_g stays
         assert!((p.t_g() - 0.525).abs() < 1e-6);
-        p.apply(&report(0, 1, 3, Some(0.0)));
+        p.apply_ok(&report(0, 1, 3, Some(0.0)));
         assert!((p.t_g() - 0.49875).abs() < 1e-6);
-        p.apply(&report(0, 1, 3, Some(1.0))); // repeat: no second update
+        p.apply_ok(&report(0, 1, 3, Some(1.0))); // repeat: no second update
         assert!((p.t_g() - 0.49875).abs() < 1e-6);
     }
 }

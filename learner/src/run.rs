@@ -135,7 +135,10 @@ pub fn run(
         for report in reports.drain()? {
             match report {
                 Ok(r) => {
-                    progress.apply(&r);
+                    if let Err(e) = progress.apply(&r) {
+                        metrics.bad_reports.inc();
+                        tracing::warn!("{e}");
+                    }
                 }
                 Err(e) => {
                     metrics.bad_reports.inc();
@@ -172,9 +175,13 @@ pub fn run(
             counters.coordinator_examples,
         );
         let report = trainer.step(&items, progress.t_g());
-        sampler
-            .update_priorities(&report.priorities)
-            .context("sending priorities")?;
+        match sampler.update_priorities(&report.priorities) {
+            Err(ClientError::ReplayUnavailable(after)) => {
+                metrics.dropped_priority_updates.inc();
+                tracing::warn!("replay took no priorities within {after:?}; these are dropped");
+            }
+            other => other.context("sending priorities")?,
+        }
         counters.updates += 1;
         counters.coordinator_positives += report.coordinator_positives;
         counters.coordinator_examples += report.coordinator_examples;

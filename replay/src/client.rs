@@ -165,24 +165,13 @@ impl ReplaySampler {
     pub fn connect(config: &Config, sampler_id: u32) -> Result<Self, ClientError> {
         let names = ServiceNames::new(config.ipc.namespace());
         let node = ipc::node(&config.ipc, &format!("opg-sampler-{sampler_id}"))?;
+        // A replay that stops reading (hung, or stopped with SIGSTOP) fills these streams'
+        // buffers; a send then fails after SEND_BLOCK instead of holding the learner forever.
         let req_stream = ipc::open_stream(&node, &names.sample_requests, learner_qos(config))?;
-        let requests = ipc_try!(
-            req_stream
-                .publisher_builder()
-                .initial_max_slice_len(256)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .create(),
-            "requests publisher"
-        );
+        let requests = bounded_publisher(&req_stream, 256, SEND_BLOCK, "requests publisher")?;
         let pri_stream = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
-        let priorities = ipc_try!(
-            pri_stream
-                .publisher_builder()
-                .initial_max_slice_len(16 << 10)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .create(),
-            "priorities publisher"
-        );
+        let priorities =
+            bounded_publisher(&pri_stream, 16 << 10, SEND_BLOCK, "priorities publisher")?;
         let learner_notifier =
             ipc::notifier(&node, &names.learner_ready, EventQos::for_run(config))?;
         let batches = ipc::subscriber(&node, &names.batches, batches_qos(config))?;
@@ -223,7 +212,8 @@ impl ReplaySampler {
         let _ = self.batches.update_connections();
         // Until replay's subscriber is attached a request reaches nobody: resend until it lands.
         loop {
-            if publish(&self.requests, &request)? > 0 {
+            // An error is a send that replay's full buffer refused for SEND_BLOCK.
+            if publish(&self.requests, &request).is_ok_and(|n| n > 0) {
                 let _ = self.learner_notifier.notify();
                 break;
             }
@@ -268,14 +258,17 @@ impl ReplaySampler {
         self.bad_batches
     }
 
-    /// Sends new priorities (|δ| per key).
+    /// Sends new priorities (|δ| per key). A replay that does not take them within
+    /// [`SEND_BLOCK`] (hung; its buffer full) gives [`ClientError::ReplayUnavailable`], and
+    /// the rest of `updates` is not sent: priorities are refreshed by later updates anyway.
     pub fn update_priorities(&mut self, updates: &[(u64, f64)]) -> Result<(), ClientError> {
         for chunk in updates.chunks(opg_ipc::replay_protocol::MAX_ITEMS) {
             let bytes = PriorityUpdate {
                 updates: chunk.to_vec(),
             }
             .encode();
-            publish(&self.priorities, &bytes)?;
+            publish(&self.priorities, &bytes)
+                .map_err(|_| ClientError::ReplayUnavailable(SEND_BLOCK))?;
         }
         let _ = self.learner_notifier.notify();
         Ok(())

@@ -138,6 +138,7 @@ impl ReplayMetrics {
             m.rejects.with_label_values(&[r.label()]);
         }
         m.rejects.with_label_values(&["protocol"]);
+        m.rejects.with_label_values(&["queue_full"]);
         for o in ["applied", "stale"] {
             m.priority_updates.with_label_values(&[o]);
         }

@@ -101,6 +101,11 @@ fn now_ns() -> u64 {
         .unwrap_or(0)
 }
 
+/// Sample requests replay holds at once, per sampler the configuration allows: a learner has
+/// one outstanding (two around a timeout), so more are repeats or a misbehaving client, and
+/// the newest beyond the cap is refused (counted) rather than queued.
+const PENDING_PER_SAMPLER: usize = 4;
+
 /// A request waiting for the rate limiter.
 struct Pending {
     request: SampleRequest,
@@ -221,6 +226,7 @@ pub fn run(
         metrics,
         rng: ChaCha8Rng::seed_from_u64(config.run.seed ^ r.seed ^ 0x5265_706c_6179),
         pending: VecDeque::new(),
+        max_pending: PENDING_PER_SAMPLER * config.replay.max_samplers,
         batch_buf: Vec::new(),
         insert_waiting: false,
         latencies: LatencyRecorder::default(),
@@ -383,6 +389,8 @@ struct Replay {
     metrics: ReplayMetrics,
     rng: ChaCha8Rng,
     pending: VecDeque<Pending>,
+    /// Most requests `pending` holds.
+    max_pending: usize,
     batch_buf: Vec<u8>,
     /// The limiter is holding inserts (counted once per wait).
     insert_waiting: bool,
@@ -419,6 +427,18 @@ impl Replay {
     fn queue_requests(&mut self, sub: &Subscriber) -> Result<(), ServiceError> {
         while let Some(sample) = ipc_try!(sub.receive(), "receiving requests") {
             match SampleRequest::decode(sample.payload()) {
+                Ok(request) if self.pending.len() >= self.max_pending => {
+                    tracing::warn!(
+                        "sample request {} of sampler {} refused: {} requests already wait",
+                        request.request_id,
+                        request.sampler_id,
+                        self.pending.len()
+                    );
+                    self.metrics
+                        .rejects
+                        .with_label_values(&["queue_full"])
+                        .inc();
+                }
                 Ok(request) => {
                     let received = Instant::now();
                     let deadline = received + Duration::from_millis(request.timeout_ms as u64);

@@ -95,6 +95,13 @@ impl Replay {
             .unwrap_or(f64::NAN)
     }
 
+    fn signal(&mut self, sig: &str) {
+        Command::new("kill")
+            .args([sig, &self.child.id().to_string()])
+            .status()
+            .unwrap();
+    }
+
     /// SIGTERM, then the summary line.
     fn stop(mut self) -> Value {
         Command::new("kill")
@@ -205,6 +212,83 @@ fn serves_batches_takes_priorities_and_counts_rejects() {
         dir.path().join("run/replay.snapshot").exists(),
         "final snapshot at shutdown"
     );
+}
+
+#[test]
+fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
+    let dir = tempfile::tempdir().unwrap();
+    let (config, _shm, mut replay, _adder) = serve(dir.path(), "flood", "");
+    // An empty store holds every request for its full timeout: a flood of them fills the
+    // queue (4 per sampler of replay.max_samplers = 2), and the rest are refused, counted.
+    let names = opg_ipc::services::ServiceNames::new(config.ipc.namespace());
+    let node = opg_ipc::services::node(&config.ipc, "flooder").unwrap();
+    let qos = opg_replay::service::learner_qos(&config);
+    let stream = opg_ipc::services::open_stream(&node, &names.sample_requests, qos).unwrap();
+    let publisher = stream
+        .publisher_builder()
+        .initial_max_slice_len(256)
+        .create()
+        .unwrap();
+    let ready = opg_ipc::services::notifier(
+        &node,
+        &names.learner_ready,
+        opg_ipc::services::EventQos::for_run(&config),
+    )
+    .unwrap();
+    wait_for("replay subscribed", Duration::from_secs(10), || {
+        let _ = opg_ipc::services::update_connections(&publisher);
+        let probe = opg_ipc::replay_protocol::SampleRequest {
+            sampler_id: 9,
+            request_id: 0,
+            batch_size: 1,
+            primitive: None,
+            timeout_ms: 60_000,
+        };
+        opg_ipc::services::publish(&publisher, &probe.encode()).unwrap() > 0
+    });
+    for request_id in 1..20 {
+        let request = opg_ipc::replay_protocol::SampleRequest {
+            sampler_id: 9,
+            request_id,
+            batch_size: 1,
+            primitive: None,
+            timeout_ms: 60_000,
+        };
+        opg_ipc::services::publish(&publisher, &request.encode()).unwrap();
+    }
+    let _ = ready.notify();
+    wait_for("12 of 20 requests refused", Duration::from_secs(10), || {
+        replay.metric("opg_replay_rejects_total{reason=\"queue_full\"}") == 12.0
+    });
+
+    // Replay stops reading (SIGSTOP): priority updates fill its buffer, and then a send fails
+    // within a second instead of blocking the learner for good.
+    // (iceoryx2 ports stay on the thread that made them: the sampler lives on its own.)
+    let (done, waited) = std::sync::mpsc::channel();
+    let (go, stopped) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        let mut sampler = ReplaySampler::connect(&config, 1).unwrap();
+        let _ = done.send(None);
+        let _ = stopped.recv();
+        let outcome = (0..200).find_map(|key| sampler.update_priorities(&[(key, 1.0)]).err());
+        let _ = done.send(Some(outcome.map(|e| e.to_string())));
+    });
+    assert_eq!(
+        waited.recv_timeout(Duration::from_secs(30)),
+        Ok(None),
+        "connected"
+    );
+    replay.signal("-STOP");
+    go.send(()).unwrap();
+    let outcome = waited
+        .recv_timeout(Duration::from_secs(60))
+        .map(|o| o.unwrap());
+    replay.signal("-CONT");
+    let error = outcome
+        .expect("update_priorities blocked on a stopped replay")
+        .expect("200 updates taken by a stopped replay");
+    assert!(error.contains("did not take"), "{error}");
+    replay.stop();
 }
 
 #[test]

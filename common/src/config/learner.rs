@@ -4,6 +4,10 @@ use serde::{Deserialize, Serialize};
 
 use super::Validator;
 
+/// Longest a sample request may ask replay to hold it, ms (replay refuses longer ones, so a
+/// forged request cannot pin a queue slot for days).
+pub const MAX_SAMPLE_HOLD_MS: u64 = 60_000;
+
 /// The learner's optimiser.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -110,7 +114,8 @@ pub struct LearnerConfig {
     pub checkpoint_every: u64,
     /// Checkpoints kept in the run directory (oldest removed).
     pub keep_checkpoints: usize,
-    /// How long replay may hold a sample request (rate limiter), ms.
+    /// How long replay may hold a sample request (rate limiter), ms; at most
+    /// [`MAX_SAMPLE_HOLD_MS`].
     pub sample_hold_ms: u64,
     /// libtorch intra-op threads; 0: libtorch's default.
     pub threads: usize,
@@ -152,6 +157,12 @@ impl Default for LearnerConfig {
 impl LearnerConfig {
     /// Checks this section's rules that serde cannot express, each broken one into `v`.
     pub(crate) fn validate(&self, v: &mut Validator) {
+        if self.sample_hold_ms > MAX_SAMPLE_HOLD_MS {
+            v.fail(
+                "learner.sample_hold_ms",
+                &format!("must be at most {MAX_SAMPLE_HOLD_MS}"),
+            );
+        }
         let l = self;
         v.device("learner.device", &l.device);
         if l.batch_size == 0 || l.batch_size > 4096 {

@@ -27,7 +27,7 @@ mod sim;
 pub use actor::{ActorConfig, TeacherChoice};
 pub use eval::EvalConfig;
 pub use ipc::{namespace_for_run_dir, IpcConfig, STANDALONE_NAMESPACE};
-pub use learner::{LearnerConfig, NextQSource, OptimizerKind};
+pub use learner::{LearnerConfig, NextQSource, OptimizerKind, MAX_SAMPLE_HOLD_MS};
 pub use method::{ActionTypeRule, AmodalMode, MethodConfig};
 pub use network::{NetworkConfig, Normalisation, TrunkKind};
 pub use planner::PlannerConfig;
