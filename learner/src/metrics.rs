@@ -54,11 +54,9 @@ impl LearnerMetrics {
     /// Creates and registers every metric.
     pub fn new() -> Self {
         let registry = Registry::new();
+        let counter = |name: &str, help: &str| register(&registry, IntCounter::new(name, help));
         LearnerMetrics {
-            updates: register(
-                &registry,
-                IntCounter::new("opg_learner_updates_total", "Updates done"),
-            ),
+            updates: counter("opg_learner_updates_total", "Updates done"),
             global_iteration: register(
                 &registry,
                 IntGauge::new(
@@ -112,42 +110,24 @@ impl LearnerMetrics {
                     &["reason"],
                 ),
             ),
-            rejected_items: register(
-                &registry,
-                IntCounter::new("opg_learner_rejected_items_total", "Batch items left out"),
+            rejected_items: counter("opg_learner_rejected_items_total", "Batch items left out"),
+            bad_reports: counter(
+                "opg_learner_bad_action_reports_total",
+                "Action reports that did not decode",
             ),
-            bad_reports: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_bad_action_reports_total",
-                    "Action reports that did not decode",
-                ),
+            checkpoint_failures: counter(
+                "opg_learner_checkpoint_failures_total",
+                "Periodic checkpoints that failed to write (training went on)",
             ),
-            checkpoint_failures: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_checkpoint_failures_total",
-                    "Periodic checkpoints that failed to write (training went on)",
-                ),
+            bad_batches: counter(
+                "opg_learner_bad_batches_total",
+                "Batches from replay that did not decode (skipped)",
             ),
-            bad_batches: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_bad_batches_total",
-                    "Batches from replay that did not decode (skipped)",
-                ),
+            dropped_priority_updates: counter(
+                "opg_learner_dropped_priority_updates_total",
+                "Priority updates replay did not take in time (dropped)",
             ),
-            dropped_priority_updates: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_dropped_priority_updates_total",
-                    "Priority updates replay did not take in time (dropped)",
-                ),
-            ),
-            checkpoints: register(
-                &registry,
-                IntCounter::new("opg_learner_checkpoints_total", "Checkpoints written"),
-            ),
+            checkpoints: counter("opg_learner_checkpoints_total", "Checkpoints written"),
             demonstrations: counter_by_label(
                 &registry,
                 (
@@ -157,19 +137,13 @@ impl LearnerMetrics {
                 "teacher",
                 &["planner", "heuristic"],
             ),
-            counterfactual_rows: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_counterfactual_rows_total",
-                    "Batch rows that are grasps tried on clones of a scene",
-                ),
+            counterfactual_rows: counter(
+                "opg_learner_counterfactual_rows_total",
+                "Batch rows that are grasps tried on clones of a scene",
             ),
-            margin_rows: register(
-                &registry,
-                IntCounter::new(
-                    "opg_learner_margin_rows_total",
-                    "Rewarded demonstrations ranked above the student's own argmax (DQfD margin)",
-                ),
+            margin_rows: counter(
+                "opg_learner_margin_rows_total",
+                "Rewarded demonstrations ranked above the student's own argmax (DQfD margin)",
             ),
             margin_loss: register(
                 &registry,

@@ -131,21 +131,7 @@ pub fn run(
         if options.max_updates.is_some_and(|m| counters.updates >= m) {
             break;
         }
-        // Action reports: global iteration and T_g.
-        for report in reports.drain()? {
-            match report {
-                Ok(r) => {
-                    if let Err(e) = progress.apply(&r) {
-                        metrics.bad_reports.inc();
-                        tracing::warn!("{e}");
-                    }
-                }
-                Err(e) => {
-                    metrics.bad_reports.inc();
-                    tracing::warn!("bad action report: {e}");
-                }
-            }
-        }
+        apply_reports(&mut reports, &mut progress, &metrics)?;
         let control = control_record(config, &progress, &counters);
         if last_control != Some(control) {
             broadcaster.publish_control(&control)?;
@@ -175,13 +161,7 @@ pub fn run(
             counters.coordinator_examples,
         );
         let report = trainer.step(&items, progress.t_g());
-        match sampler.update_priorities(&report.priorities) {
-            Err(ClientError::ReplayUnavailable(after)) => {
-                metrics.dropped_priority_updates.inc();
-                tracing::warn!("replay took no priorities within {after:?}; these are dropped");
-            }
-            other => other.context("sending priorities")?,
-        }
+        send_priorities(&mut sampler, &report.priorities, &metrics)?;
         counters.updates += 1;
         counters.coordinator_positives += report.coordinator_positives;
         counters.coordinator_examples += report.coordinator_examples;
@@ -294,6 +274,41 @@ fn start(
         "resumed"
     );
     Ok((trainer, progress, counters))
+}
+
+/// Action reports since the last look into the global iteration and T_g; bad or implausible
+/// ones counted and left out.
+fn apply_reports(
+    reports: &mut ActionReportReceiver,
+    progress: &mut Progress,
+    metrics: &LearnerMetrics,
+) -> anyhow::Result<()> {
+    for report in reports.drain()? {
+        let applied = report
+            .map_err(|e| format!("bad action report: {e}"))
+            .and_then(|r| progress.apply(&r).map_err(|e| e.to_string()));
+        if let Err(e) = applied {
+            metrics.bad_reports.inc();
+            tracing::warn!("{e}");
+        }
+    }
+    Ok(())
+}
+
+/// The update's priorities to replay; a replay that takes none in time costs only them.
+fn send_priorities(
+    sampler: &mut ReplaySampler,
+    priorities: &[(u64, f64)],
+    metrics: &LearnerMetrics,
+) -> anyhow::Result<()> {
+    match sampler.update_priorities(priorities) {
+        Err(ClientError::ReplayUnavailable(after)) => {
+            metrics.dropped_priority_updates.inc();
+            tracing::warn!("replay took no priorities within {after:?}; these are dropped");
+            Ok(())
+        }
+        other => other.context("sending priorities"),
+    }
 }
 
 /// One batch from replay, or `None` (counted) when replay has none ready or did not answer.

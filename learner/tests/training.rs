@@ -213,8 +213,8 @@ fn resume_continues_counters_t_g_and_training_exactly() {
 
     let mut original = trainer(&config, 6);
     let mut progress = Progress::new(&config.method);
-    progress.apply(&report(1, 0.9));
-    progress.apply(&report(2, 0.1));
+    progress.apply(&report(1, 0.9)).unwrap();
+    progress.apply(&report(2, 0.1)).unwrap();
     original.step(&batch_a, progress.t_g());
     let counters = Counters {
         updates: 1,
@@ -247,7 +247,7 @@ fn resume_continues_counters_t_g_and_training_exactly() {
     }
     // A report the checkpoint had counted is not counted twice.
     let mut p3 = p2.clone();
-    assert_eq!(p3.apply(&report(2, 0.1)), 0);
+    assert_eq!(p3.apply(&report(2, 0.1)), Ok(0));
 }
 
 /// Loads `checkpoint` into a fresh trainer for `config`; the error it must give.
@@ -357,7 +357,7 @@ fn a_second_save_at_one_update_count_never_removes_what_latest_names() {
     let mut progress = Progress::new(&config.method);
     let first = checkpoint::save(dir.path(), &t, &progress, at(5), 0, 3).unwrap();
     // More action reports counted, no update: the final checkpoint after a periodic one.
-    progress.apply(&report(1, 0.9));
+    progress.apply(&report(1, 0.9)).unwrap();
     let second = checkpoint::save(dir.path(), &t, &progress, at(5), 0, 3).unwrap();
     assert!(first.ends_with("ckpt-0000000005") && second.ends_with("ckpt-0000000005.1"));
     assert!(

@@ -236,7 +236,7 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
     )
     .unwrap();
     wait_for("replay subscribed", Duration::from_secs(10), || {
-        let _ = opg_ipc::services::update_connections(&publisher);
+        opg_ipc::services::update_connections(&publisher);
         let probe = opg_ipc::replay_protocol::SampleRequest {
             sampler_id: 9,
             request_id: 0,
