@@ -66,12 +66,23 @@ pub fn save(
     let name = free_name(&root, counters.updates);
     let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
     let latest_tmp = root.join(format!(".{LATEST_FILE}.tmp-{}", std::process::id()));
+    // The `fail` points mark each step for the crash matrix (learner/tests/crash_matrix.rs);
+    // they are empty outside test builds.
     let written = write_into(&tmp, trainer, progress, counters, seed).and_then(|()| {
         let dest = root.join(&name);
+        fail::fail_point!("checkpoint::rename_folder", |_| Err(
+            opg_policy::checkpoint::injected(&dest)
+        ));
         std::fs::rename(&tmp, &dest).map_err(|e| err(&dest, e.to_string()))?;
         write_synced(&latest_tmp, name.as_bytes())?;
-        std::fs::rename(&latest_tmp, root.join(LATEST_FILE))
-            .map_err(|e| err(&root.join(LATEST_FILE), e.to_string()))?;
+        let latest = root.join(LATEST_FILE);
+        fail::fail_point!("checkpoint::rename_latest", |_| Err(
+            opg_policy::checkpoint::injected(&latest)
+        ));
+        std::fs::rename(&latest_tmp, &latest).map_err(|e| err(&latest, e.to_string()))?;
+        fail::fail_point!("checkpoint::sync_root", |_| Err(
+            opg_policy::checkpoint::injected(&root)
+        ));
         sync_dir(&root);
         Ok(dest)
     });
@@ -80,6 +91,7 @@ pub fn save(
         let _ = std::fs::remove_dir_all(&tmp);
         let _ = std::fs::remove_file(&latest_tmp);
     } else {
+        fail::fail_point!("checkpoint::prune");
         prune(&root, keep, &name);
     }
     written

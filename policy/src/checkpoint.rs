@@ -109,13 +109,22 @@ pub struct CheckpointState {
 
 /// Writes `bytes` to `path` and syncs it; returns its size and CRC-32.
 pub fn write_synced(path: &Path, bytes: &[u8]) -> Result<FileRecord, CheckpointError> {
+    // Fault injection (learner/tests/crash_matrix.rs): an error or a crash before the file
+    // is created, and between its write and its sync.
+    fail::fail_point!("checkpoint::create_file", |_| Err(injected(path)));
     let mut f = std::fs::File::create(path).map_err(|e| err(path, e.to_string()))?;
     f.write_all(bytes).map_err(|e| err(path, e.to_string()))?;
+    fail::fail_point!("checkpoint::sync_file", |_| Err(injected(path)));
     f.sync_all().map_err(|e| err(path, e.to_string()))?;
     Ok(FileRecord {
         bytes: bytes.len() as u64,
         crc32: crc32fast::hash(bytes),
     })
+}
+
+/// The error an injected fault returns (`fail` points; only test builds have them).
+pub fn injected(path: &Path) -> CheckpointError {
+    err(path, "injected fault".to_string())
 }
 
 /// Syncs a folder (so a rename into it is durable); best effort.

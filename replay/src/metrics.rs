@@ -40,6 +40,8 @@ pub struct ReplayMetrics {
     pub rate_limiter_waits: IntCounterVec,
     /// Snapshots written.
     pub snapshots: IntCounter,
+    /// Periodic snapshots that failed (a full disk); the service went on.
+    pub snapshot_failures: IntCounter,
     /// Seconds the last snapshot took to write.
     pub snapshot_seconds: prometheus::Gauge,
 }
@@ -130,6 +132,10 @@ impl ReplayMetrics {
                 "side",
             ),
             snapshots: c("opg_replay_snapshots_total", "Snapshots written"),
+            snapshot_failures: c(
+                "opg_replay_snapshot_failures_total",
+                "Periodic snapshots that failed to write (the service went on)",
+            ),
             snapshot_seconds,
             registry,
         };

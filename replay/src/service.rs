@@ -652,8 +652,14 @@ impl Snapshotter {
                     metrics.snapshot_seconds.set(secs);
                     tracing::info!(bytes, secs, "replay snapshot written");
                 }
-                Ok(Err(e)) => tracing::error!("replay snapshot failed: {e}"),
-                Err(_) => tracing::error!("replay snapshot writer panicked"),
+                Ok(Err(e)) => {
+                    metrics.snapshot_failures.inc();
+                    tracing::error!("replay snapshot failed: {e}");
+                }
+                Err(_) => {
+                    metrics.snapshot_failures.inc();
+                    tracing::error!("replay snapshot writer panicked");
+                }
             }
         }
         let Some(interval) = self.interval else {

@@ -2,7 +2,8 @@
 //!
 //! A snapshot is written to `<dir>/replay.snapshot.tmp`, synced, renamed over
 //! `<dir>/replay.snapshot` and the directory synced: a crash at any moment leaves either the old
-//! snapshot or the new one, never a torn file. On start the snapshot is read back with every
+//! snapshot or the new one, never a torn file; a failed write (a full disk) removes its
+//! temporary file, and restore removes one a crash left. On start the snapshot is read back with every
 //! length bounded and the CRC-32 over the whole file checked, and each message is re-validated
 //! by the wire codec. A snapshot that fails any check is renamed aside
 //! (`replay.snapshot.corrupt-<unix seconds>`), reported, and the service starts empty.
@@ -117,7 +118,11 @@ pub fn capture(store: &ReplayStore) -> SnapshotItems {
         .collect()
 }
 
-/// Writes a snapshot atomically into `dir`; returns the bytes written.
+/// Name of the snapshot being written, beside the live one.
+const TEMPORARY_FILE: &str = "replay.snapshot.tmp";
+
+/// Writes a snapshot atomically into `dir`; returns the bytes written. A failed write (a full
+/// disk) removes its temporary file and leaves the previous snapshot as it was.
 pub fn write(
     dir: &Path,
     items: &SnapshotItems,
@@ -125,9 +130,43 @@ pub fn write(
     samples: u64,
 ) -> Result<u64, SnapshotError> {
     fs::create_dir_all(dir).map_err(io_err(dir))?;
-    let tmp = dir.join(format!("{SNAPSHOT_FILE}.tmp"));
-    let live = dir.join(SNAPSHOT_FILE);
-    let file = File::create(&tmp).map_err(io_err(&tmp))?;
+    let tmp = dir.join(TEMPORARY_FILE);
+    let written = write_temporary(&tmp, items, inserts, samples).and_then(|bytes| {
+        let live = dir.join(SNAPSHOT_FILE);
+        fail::fail_point!("snapshot::rename", |_| Err(injected(&live)));
+        fs::rename(&tmp, &live).map_err(io_err(&live))?;
+        // Make the rename itself durable.
+        fail::fail_point!("snapshot::sync_dir", |_| Err(injected(dir)));
+        File::open(dir)
+            .and_then(|d| d.sync_all())
+            .map_err(io_err(dir))?;
+        Ok(bytes)
+    });
+    if written.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    written
+}
+
+/// The error an injected fault returns (`fail` points, in test builds only: the crash matrix
+/// in replay/tests/crash_matrix.rs).
+#[allow(dead_code)] // only the fail points call it, and only test builds keep them
+fn injected(path: &Path) -> SnapshotError {
+    SnapshotError::Io {
+        path: path.display().to_string(),
+        source: std::io::Error::other("injected fault"),
+    }
+}
+
+/// Writes and syncs the whole snapshot into `tmp`; returns its size.
+fn write_temporary(
+    tmp: &Path,
+    items: &SnapshotItems,
+    inserts: u64,
+    samples: u64,
+) -> Result<u64, SnapshotError> {
+    fail::fail_point!("snapshot::create", |_| Err(injected(tmp)));
+    let file = File::create(tmp).map_err(io_err(tmp))?;
     let mut w = CrcWriter {
         inner: BufWriter::with_capacity(1 << 20, file),
         crc: crc32fast::Hasher::new(),
@@ -139,35 +178,40 @@ pub fn write(
     header.extend_from_slice(&(items.len() as u64).to_le_bytes());
     header.extend_from_slice(&inserts.to_le_bytes());
     header.extend_from_slice(&samples.to_le_bytes());
-    w.write_all(&header).map_err(io_err(&tmp))?;
+    w.write_all(&header).map_err(io_err(tmp))?;
     let mut written = HEADER_LEN as u64;
-    for (key, priority, message) in items {
-        w.write_all(&key.to_le_bytes()).map_err(io_err(&tmp))?;
-        w.write_all(&priority.to_le_bytes()).map_err(io_err(&tmp))?;
+    for (i, (key, priority, message)) in items.iter().enumerate() {
+        if i == items.len() / 2 {
+            // Halfway through the items: a torn file if a crash comes here.
+            w.flush().map_err(io_err(tmp))?;
+            fail::fail_point!("snapshot::write_items", |_| Err(injected(tmp)));
+        }
+        w.write_all(&key.to_le_bytes()).map_err(io_err(tmp))?;
+        w.write_all(&priority.to_le_bytes()).map_err(io_err(tmp))?;
         w.write_all(&(message.len() as u32).to_le_bytes())
-            .map_err(io_err(&tmp))?;
-        w.write_all(message).map_err(io_err(&tmp))?;
+            .map_err(io_err(tmp))?;
+        w.write_all(message).map_err(io_err(tmp))?;
         written += 20 + message.len() as u64;
     }
     let crc = w.crc.clone().finalize();
     let mut inner = w.inner;
-    inner.write_all(&crc.to_le_bytes()).map_err(io_err(&tmp))?;
+    inner.write_all(&crc.to_le_bytes()).map_err(io_err(tmp))?;
     let file = inner
         .into_inner()
-        .map_err(|e| io_err(&tmp)(e.into_error()))?;
-    file.sync_all().map_err(io_err(&tmp))?;
-    drop(file);
-    fs::rename(&tmp, &live).map_err(io_err(&live))?;
-    // Make the rename itself durable.
-    File::open(dir)
-        .and_then(|d| d.sync_all())
-        .map_err(io_err(dir))?;
+        .map_err(|e| io_err(tmp)(e.into_error()))?;
+    fail::fail_point!("snapshot::sync", |_| Err(injected(tmp)));
+    file.sync_all().map_err(io_err(tmp))?;
     Ok(written + 4)
 }
 
 /// Reads the snapshot in `dir` (if any) into `store`, which must be empty. A corrupt snapshot
 /// is set aside and reported; it never stops the service.
 pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOutcome {
+    // A write that a crash interrupted: never the live snapshot, so nothing to read.
+    let tmp = dir.join(TEMPORARY_FILE);
+    if fs::remove_file(&tmp).is_ok() {
+        tracing::info!("removed {}, left by an interrupted snapshot", tmp.display());
+    }
     let live = dir.join(SNAPSHOT_FILE);
     if !live.exists() {
         return RestoreOutcome::Missing;

@@ -7,6 +7,7 @@
 //! # Layout
 //! - [`binary`]: locating a built binary.
 //! - [`spawn_logged`], [`kill_if_running`]: a binary run as a child process of the test.
+//! - [`SmallDisk`]: a tiny tmpfs, for what a full disk does to a run.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -49,5 +50,41 @@ pub fn kill_if_running(child: &mut Child) {
     if let Ok(None) = child.try_wait() {
         let _ = child.kill();
         let _ = child.wait();
+    }
+}
+
+/// A tmpfs of a few KiB mounted on a fresh folder for the test's life: a disk that fills.
+/// Mounting needs root, which the tests have where CI runs them (this project's machine);
+/// elsewhere the mount fails, and the test says why.
+#[derive(Debug)]
+pub struct SmallDisk {
+    dir: tempfile::TempDir,
+}
+
+impl SmallDisk {
+    /// Mounts a tmpfs of `kib` KiB.
+    pub fn mount(kib: u32) -> SmallDisk {
+        let dir = tempfile::tempdir().expect("a folder to mount on");
+        let status = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={kib}k"), "tmpfs"])
+            .arg(dir.path())
+            .status()
+            .expect("mount runs");
+        assert!(
+            status.success(),
+            "mounting a {kib} KiB tmpfs failed: the full-disk tests need root"
+        );
+        SmallDisk { dir }
+    }
+
+    /// Where it is mounted.
+    pub fn path(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(self.dir.path()).status();
     }
 }

@@ -12,7 +12,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use opg_common::config::Config;
-use opg_integration_tests::{binary, kill_if_running, spawn_logged};
+use opg_integration_tests::{binary, kill_if_running, spawn_logged, SmallDisk};
 use opg_ipc::metrics::http_get;
 use opg_ipc::wire::{self, fixtures};
 use opg_replay::client::{ReplayAdder, ReplaySampler, SampleResult};
@@ -426,6 +426,102 @@ fn a_corrupt_snapshot_is_set_aside_and_the_service_starts_empty() {
         replay.metric("opg_replay_inserts_total") == 1.0
     });
     assert_eq!(replay.stop()["items"], 1);
+}
+
+/// The `.tmp` files and folders under `dir` (what an interrupted write leaves).
+fn temporaries(dir: &Path) -> Vec<String> {
+    std::fs::read_dir(dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok()?.file_name().into_string().ok())
+                .filter(|n| n.contains(".tmp"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn on_full_disks_snapshots_and_checkpoints_fail_counted_and_training_goes_on() {
+    // Replay's run folder holds about 40 transitions; a checkpoint (1.2 MB) never fits the
+    // learner's.
+    let (replay_disk, learner_disk) = (SmallDisk::mount(128), SmallDisk::mount(512));
+    let dir = tempfile::tempdir().unwrap();
+    let (config, path) = isolated_config(
+        dir.path(),
+        "full",
+        "snapshot_interval_s = 1\n[learner]\nbatch_size = 4\ncheckpoint_every = 2\nsample_hold_ms = 200\n",
+    );
+    let _cleanup = ShmCleanup(config.ipc.clone());
+    let replay = Replay::start(&path, replay_disk.path());
+    let mut adder = ReplayAdder::connect(&config, "test-writer", Duration::from_secs(10)).unwrap();
+    for seed in 0..200 {
+        adder
+            .add(&fixtures::transition(224, seed, seed % 4 == 3))
+            .unwrap();
+    }
+    wait_for("a failed snapshot", Duration::from_secs(30), || {
+        replay.metric("opg_replay_snapshot_failures_total") >= 1.0
+    });
+    let (learner, ready) = Learner::start(&path, learner_disk.path(), &[]);
+    let learner_metric = |name: &str| {
+        let addr = ready["metrics_addr"].as_str().unwrap().parse().unwrap();
+        let text = http_get(addr, "/metrics").unwrap_or_default();
+        text.lines()
+            .find(|l| l.starts_with(name) && l[name.len()..].starts_with(' '))
+            .and_then(|l| l.split_whitespace().last()?.parse::<f64>().ok())
+            .unwrap_or(f64::NAN)
+    };
+    wait_for("two failed checkpoints", Duration::from_secs(120), || {
+        learner_metric("opg_learner_checkpoint_failures_total") >= 2.0
+    });
+    let updates = learner_metric("opg_learner_updates_total");
+    wait_for(
+        "updates after the failures",
+        Duration::from_secs(60),
+        || learner_metric("opg_learner_updates_total") >= updates + 3.0,
+    );
+    // Both went on: more inserts after the failed snapshots, and nothing half-written left.
+    let inserts = replay.metric("opg_replay_inserts_total");
+    for seed in 200..210 {
+        adder.add(&fixtures::transition(224, seed, false)).unwrap();
+    }
+    wait_for(
+        "inserts after the failures",
+        Duration::from_secs(30),
+        || replay.metric("opg_replay_inserts_total") >= inserts + 10.0,
+    );
+    assert_eq!(temporaries(replay_disk.path()), Vec::<String>::new());
+    let checkpoints = learner_disk.path().join("checkpoints");
+    assert_eq!(temporaries(&checkpoints), Vec::<String>::new());
+    drop(learner);
+    drop(replay);
+}
+
+#[test]
+fn a_snapshot_too_large_for_the_disk_fails_and_leaves_the_old_one_and_no_temporary_file() {
+    use opg_replay::snapshot::{self, RestoreOutcome, SnapshotItems};
+    let disk = SmallDisk::mount(64);
+    let items = |count: u64| -> SnapshotItems {
+        (0..count)
+            .map(|k| {
+                let bytes = wire::encode_transition(&fixtures::transition(16, k, false)).unwrap();
+                (k, 1.0, Arc::from(bytes))
+            })
+            .collect()
+    };
+    snapshot::write(disk.path(), &items(4), 4, 0).unwrap();
+    // Incompressible messages of twice the disk: the write runs out of space part way.
+    let large: SnapshotItems = (0..40)
+        .map(|k| (k, 1.0, Arc::from(vec![7u8; 4096])))
+        .collect();
+    let e = snapshot::write(disk.path(), &large, 44, 0).unwrap_err();
+    assert!(e.to_string().contains("No space left"), "{e}");
+    assert_eq!(temporaries(disk.path()), Vec::<String>::new());
+    let mut store = opg_replay::store::ReplayStore::new(&Default::default());
+    match snapshot::restore(disk.path(), &mut store, 1 << 20) {
+        RestoreOutcome::Restored(counts) => assert_eq!((store.len(), counts.inserts), (4, 4)),
+        other => panic!("{other:?}"),
+    }
 }
 
 /// Runs `opg-learner train` until it exits; returns its ready line, its summary line and
