@@ -113,13 +113,17 @@ pub fn writer(
     )
 }
 
-/// The sampler process: requests batches as fast as replay answers, decodes every item.
+/// The sampler process: requests batches as fast as replay answers, decodes every item; for
+/// `seconds`, or until SIGTERM (the bench sends it once the writers are done).
 pub fn sampler(config: &Config, seconds: f64, batch: u32) -> Result<Value> {
+    let stop = opg_ipc::shutdown::shutdown_on_signals();
     let mut s = ReplaySampler::connect(config, 1)?;
     let start = Instant::now();
     let cpu0 = cpu_seconds();
     let (mut batches, mut items, mut not_ready, mut decode_s) = (0u64, 0u64, 0u64, 0.0f64);
-    while start.elapsed().as_secs_f64() < seconds {
+    while start.elapsed().as_secs_f64() < seconds
+        && !stop.load(std::sync::atomic::Ordering::Relaxed)
+    {
         match s.sample(batch, None, Duration::from_millis(200))? {
             SampleResult::Batch(b) => {
                 let d = Instant::now();
@@ -191,6 +195,73 @@ pub struct BenchPlan {
     pub insert_rate: f64,
     /// Real transitions to publish (from `opg-actor export-wire`), or synthetic ones.
     pub messages: Option<std::path::PathBuf>,
+    /// Every this many seconds, the service's inserts, items, stored bytes and resident memory
+    /// into the report's `trace` (and a line on stderr): the soak's evidence that memory and
+    /// item counts stay bounded at capacity.
+    pub trace_every: Option<f64>,
+}
+
+/// One look at the service during a bench: what it holds and how much memory that takes.
+fn trace_point(metrics_addr: std::net::SocketAddr, pid: &str, since: Instant) -> Value {
+    let scrape = opg_ipc::metrics::http_get(metrics_addr, "/metrics").unwrap_or_default();
+    let metric = |name: &str| {
+        scrape
+            .lines()
+            .find(|l| l.starts_with(name) && l[name.len()..].starts_with(' '))
+            .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    json!({
+        "s": since.elapsed().as_secs_f64(),
+        "inserts": metric("opg_replay_inserts_total"),
+        "items": metric("opg_replay_items"),
+        "stored_bytes": metric("opg_replay_stored_bytes"),
+        "batches": metric("opg_replay_batches_total"),
+        "rss_mb": opg_common::memory::rss_mb_of(pid),
+    })
+}
+
+/// What a trace says about boundedness: the most items held, and the service's memory when
+/// it first held that many (the store full) against its largest afterwards, while evictions
+/// and sampling went on.
+fn bounded_summary(trace: &[Value]) -> Value {
+    let f = |p: &Value, k: &str| p[k].as_f64().unwrap_or(0.0);
+    let most = trace.iter().map(|p| f(p, "items")).fold(0.0, f64::max);
+    let full_at = trace.iter().position(|p| f(p, "items") >= most);
+    let after = full_at.map_or(&trace[..0], |i| &trace[i..]);
+    json!({
+        "items_max": most,
+        "inserts": trace.last().map(|p| f(p, "inserts")),
+        "rss_mb_when_full": full_at.map(|i| f(&trace[i], "rss_mb")),
+        "rss_mb_max_after_full": after.iter().map(|p| f(p, "rss_mb")).fold(0.0, f64::max),
+        "rss_mb_end": trace.last().map(|p| f(p, "rss_mb")),
+        "stored_bytes_max": trace.iter().map(|p| f(p, "stored_bytes")).fold(0.0, f64::max),
+    })
+}
+
+/// Samples [`trace_point`] every `every` seconds on a thread of its own until `stop`.
+fn trace_service(
+    metrics_addr: std::net::SocketAddr,
+    pid: String,
+    every: f64,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<Vec<Value>> {
+    std::thread::spawn(move || {
+        let start = Instant::now();
+        let mut points = Vec::new();
+        let mut next = Duration::ZERO;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            if start.elapsed() >= next {
+                let point = trace_point(metrics_addr, &pid, start);
+                eprintln!("opg-replay bench: {point}");
+                points.push(point);
+                next += Duration::from_secs_f64(every);
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        points.push(trace_point(metrics_addr, &pid, start));
+        points
+    })
 }
 
 /// Runs the whole benchmark; `config_path` is a file the children can read.
@@ -227,6 +298,15 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         .context("metrics address")?
         .parse()?;
     let secs = seconds.to_string();
+    let tracing_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let tracer = plan.trace_every.map(|every| {
+        trace_service(
+            metrics_addr,
+            replay_pid.clone(),
+            every,
+            tracing_stop.clone(),
+        )
+    });
     let writers = spawn_writers(&exe, &cfg, plan, &secs)?;
     let sampler = spawn(
         &exe,
@@ -242,7 +322,13 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         .into_iter()
         .map(last_json_line)
         .collect::<Result<_>>()?;
+    // The writers are done (their time or their items): so is the sampler.
+    let _ = Command::new("kill")
+        .args(["-TERM", &sampler.id().to_string()])
+        .status();
     let sampler_report = last_json_line(sampler)?;
+    tracing_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let trace = tracer.map(|t| t.join().unwrap_or_default());
     let scrape = opg_ipc::metrics::http_get(metrics_addr, "/metrics")?;
     let replay_rss = opg_common::memory::peak_rss_mb_of(&replay_pid);
     let replay_cpu = proc_cpu_seconds(&replay_pid);
@@ -308,6 +394,8 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         },
         "sampler": sampler_report,
         "service_summary": summary,
+        "bounded": trace.as_deref().map(bounded_summary),
+        "trace": trace,
     }))
 }
 

@@ -34,6 +34,10 @@ enum Command {
         /// Publish these real transitions (`opg-actor export-wire --out FILE`) instead of synthetic.
         #[arg(long)]
         messages: Option<PathBuf>,
+        /// Record the service's items, bytes and memory every this many seconds (the soak,
+        /// scripts/soak.sh).
+        #[arg(long)]
+        trace_every: Option<f64>,
     },
     #[command(hide = true)]
     BenchWriter {
@@ -68,6 +72,7 @@ fn main() {
             items,
             insert_rate,
             messages,
+            trace_every,
         } => bench(
             &config,
             opg_replay::bench::BenchPlan {
@@ -75,6 +80,7 @@ fn main() {
                 items,
                 insert_rate,
                 messages,
+                trace_every,
             },
         ),
         Command::BenchWriter {
