@@ -344,6 +344,27 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         }
     }
     replay.wait()?;
+    Ok(report(
+        plan,
+        &scrape,
+        &writer_reports,
+        &sampler_report,
+        summary,
+        (replay_rss, replay_cpu),
+        trace,
+    ))
+}
+
+/// The bench's JSON report from what its processes said and the service's last scrape.
+fn report(
+    plan: &BenchPlan,
+    scrape: &str,
+    writer_reports: &[Value],
+    sampler_report: &Value,
+    summary: Value,
+    (replay_rss, replay_cpu): (Option<f64>, Option<f64>),
+    trace: Option<Vec<Value>>,
+) -> Value {
     let metric = |name: &str| -> f64 {
         scrape
             .lines()
@@ -368,7 +389,7 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
     let raw = metric("opg_replay_raw_bytes");
     let stored_items = metric("opg_replay_items");
     let sampler_wall = sampler_report["wall_s"].as_f64().unwrap_or(1.0);
-    Ok(json!({
+    json!({
         "writers": 2,
         "insert_rate_target": plan.insert_rate,
         "data": if plan.messages.is_some() { "simulator (opg-actor export-wire)" } else { "synthetic" },
@@ -396,7 +417,7 @@ pub fn run(config_path: &Path, run_dir: &Path, plan: &BenchPlan) -> Result<Value
         "service_summary": summary,
         "bounded": trace.as_deref().map(bounded_summary),
         "trace": trace,
-    }))
+    })
 }
 
 /// The two writer processes, each with half the items and half the insert rate.

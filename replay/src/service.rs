@@ -355,6 +355,12 @@ impl Ports {
     }
 }
 
+/// The largest snapshot a store of this configuration writes, bytes: the bound its restore
+/// reads up to.
+pub fn max_snapshot_bytes(r: &opg_common::config::ReplayConfig) -> u64 {
+    r.capacity_bytes + r.capacity_items as u64 * 64 + (1 << 20)
+}
+
 /// Restores the snapshot in `dir`, if any, into the store and the limiter's counts; returns
 /// the items restored. A snapshot that does not read is set aside, and the service starts empty.
 fn restore(
@@ -363,8 +369,7 @@ fn restore(
     store: &mut ReplayStore,
     limiter: &mut RateLimiter,
 ) -> u64 {
-    let max_snapshot = r.capacity_bytes + r.capacity_items as u64 * 64 + (1 << 20);
-    match snapshot::restore(dir, store, max_snapshot) {
+    match snapshot::restore(dir, store, max_snapshot_bytes(r)) {
         RestoreOutcome::Missing => 0,
         RestoreOutcome::Restored(c) => {
             // The limiter continues where it stopped, as Reverb restores it with a checkpoint.

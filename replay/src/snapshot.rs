@@ -204,6 +204,16 @@ fn write_temporary(
     Ok(written + 4)
 }
 
+/// Reads the snapshot in `dir` back and checks it whole (lengths, CRC, every message) without
+/// changing anything; `None` when there is none.
+pub fn inspect(dir: &Path, max_bytes: u64) -> Result<Option<RestoredCounts>, SnapshotError> {
+    let live = dir.join(SNAPSHOT_FILE);
+    if !live.exists() {
+        return Ok(None);
+    }
+    read(&live, max_bytes).map(|(counts, _)| Some(counts))
+}
+
 /// Reads the snapshot in `dir` (if any) into `store`, which must be empty. A corrupt snapshot
 /// is set aside and reported; it never stops the service.
 pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOutcome {

@@ -353,6 +353,41 @@ fn ctrl_c_stops_in_order(launch: Launch, run_dir: &Path, actor_pattern: &str) ->
         "{summary}"
     );
     assert!(run_dir.join("replay/replay.snapshot").is_file());
+    // What an operator runs after a crash: both read back whole, and say what they hold.
+    let check = |bin: &str, dir: &str| {
+        let o = Command::new(binary(bin))
+            .arg("--config")
+            .arg(run_dir.join("config.toml"))
+            .args(["check", "--run-dir"])
+            .arg(run_dir.join(dir))
+            .output()
+            .unwrap();
+        let report: Value = serde_json::from_slice(&o.stdout).unwrap_or(Value::Null);
+        (o.status.success(), report)
+    };
+    let (ok, learner) = check("opg-learner", "learner");
+    assert!(
+        ok && learner["unreadable"] == serde_json::json!([]),
+        "{learner}"
+    );
+    assert_eq!(
+        learner["latest"],
+        summary["learner"]["checkpoint"]
+            .as_str()
+            .unwrap()
+            .rsplit('/')
+            .next()
+            .unwrap()
+    );
+    let (ok, replay) = check("opg-replay", "replay");
+    assert!(
+        ok && replay["items"] == summary["replay"]["items"],
+        "{replay} vs {summary}"
+    );
+    assert!(
+        !check("opg-learner", "nothing-here").0,
+        "no checkpoints is a failed check"
+    );
     summary
 }
 

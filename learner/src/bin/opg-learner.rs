@@ -39,6 +39,13 @@ enum Command {
     },
     /// Print the linked libtorch runtime (devices, threads) as JSON after one real computation.
     Info,
+    /// Read back every checkpoint of a run (sizes, CRCs, state) and what `latest` names; print
+    /// one JSON object; exit 1 if any is unreadable. Changes nothing.
+    Check {
+        /// Run directory (or its checkpoints/).
+        #[arg(long, default_value = "runs/learner")]
+        run_dir: PathBuf,
+    },
 }
 
 fn main() {
@@ -68,6 +75,7 @@ fn main() {
             resume,
             max_updates,
         } => train(&config, run_dir, resume, max_updates),
+        Command::Check { run_dir } => check(&run_dir),
     };
     if let Err(e) = result {
         eprintln!("opg-learner: {e:#}");
@@ -95,6 +103,46 @@ fn train(
     })?;
     let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string(&summary)?);
     Ok(())
+}
+
+/// `opg-learner check`: every `ckpt-*` folder verified, and `latest`.
+fn check(run_dir: &std::path::Path) -> anyhow::Result<()> {
+    use opg_learner::checkpoint::{checkpoints_dir, read_state, resolve, verify};
+    let root = [checkpoints_dir(run_dir), run_dir.to_path_buf()]
+        .into_iter()
+        .find(|r| r.join("latest").is_file())
+        .ok_or_else(|| anyhow::anyhow!("{}: no checkpoints (no latest)", run_dir.display()))?;
+    let mut names: Vec<String> = std::fs::read_dir(&root)?
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.starts_with("ckpt-"))
+        .collect();
+    names.sort();
+    let mut bad = Vec::new();
+    let mut checkpoints = Vec::new();
+    for name in &names {
+        let dir = root.join(name);
+        match verify(&dir).and_then(|()| read_state(&dir)) {
+            Ok(state) => checkpoints.push(serde_json::json!({"name": name,
+                "updates": state.updates, "global_iteration": state.global_iteration})),
+            Err(e) => bad.push(e.to_string()),
+        }
+    }
+    let latest = resolve(&root).and_then(|dir| verify(&dir).map(|()| dir));
+    if let Err(e) = &latest {
+        bad.push(format!("latest: {e}"));
+    }
+    let latest = latest
+        .ok()
+        .and_then(|d| Some(d.file_name()?.to_str()?.to_string()));
+    println!(
+        "{}",
+        serde_json::json!({"checkpoints": checkpoints, "latest": latest, "unreadable": bad})
+    );
+    if bad.is_empty() {
+        Ok(())
+    } else {
+        anyhow::bail!("{} unreadable: {}", bad.len(), bad.join("; "))
+    }
 }
 
 /// 2 for bad input (a checkpoint or parameter file that does not fit), 1 otherwise.

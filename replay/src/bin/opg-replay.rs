@@ -39,6 +39,13 @@ enum Command {
         #[arg(long)]
         trace_every: Option<f64>,
     },
+    /// Read back the run's snapshot whole (lengths, CRC, every message) and print its counts
+    /// as JSON; exit 1 if it is unreadable. Changes nothing.
+    Check {
+        /// Run directory holding replay.snapshot.
+        #[arg(long, default_value = "runs/replay")]
+        run_dir: PathBuf,
+    },
     #[command(hide = true)]
     BenchWriter {
         #[arg(long)]
@@ -91,6 +98,7 @@ fn main() {
             messages,
         } => opg_replay::bench::writer(&config, id, seconds, items, rate, messages.as_deref())
             .map(|v| println!("{v}")),
+        Command::Check { run_dir } => check(&config, &run_dir),
         Command::BenchSampler { seconds } => {
             opg_replay::bench::sampler(&config, seconds, 16).map(|v| println!("{v}"))
         }
@@ -112,6 +120,18 @@ fn serve(config: &opg_common::Config, run_dir: PathBuf) -> anyhow::Result<()> {
         let _ = std::io::stdout().flush();
     })?;
     let _ = writeln!(std::io::stdout(), "{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+fn check(config: &opg_common::Config, run_dir: &std::path::Path) -> anyhow::Result<()> {
+    let max = opg_replay::service::max_snapshot_bytes(&config.replay);
+    let counts = opg_replay::snapshot::inspect(run_dir, max)?;
+    let line = match counts {
+        Some(c) => serde_json::json!({"snapshot": true, "items": c.items, "inserts": c.inserts,
+                                      "samples": c.samples}),
+        None => serde_json::json!({"snapshot": false}),
+    };
+    println!("{line}");
     Ok(())
 }
 
