@@ -5,10 +5,13 @@
 //! what a resume picks read back whole, and are the old checkpoint or the new one. An error
 //! leaves no temporary file; after a crash the next save goes through and removes them.
 
+mod support;
+use support::at;
+
 use std::path::Path;
 
 use opg_common::config::Config;
-use opg_learner::checkpoint::{self, Counters};
+use opg_learner::checkpoint;
 use opg_learner::progress::Progress;
 use opg_learner::trainer::Trainer;
 use tch::Device;
@@ -22,15 +25,6 @@ const STEPS: [(&str, usize); 6] = [
     ("checkpoint::sync_root", 1),
     ("checkpoint::prune", 1),
 ];
-
-fn at(updates: u64) -> Counters {
-    Counters {
-        updates,
-        weights_version: updates,
-        coordinator_positives: 0,
-        coordinator_examples: 0,
-    }
-}
 
 /// The update count of what `latest` names and of what a resume would pick, each verified.
 fn saved_updates(run: &Path) -> (u64, u64) {

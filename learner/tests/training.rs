@@ -2,6 +2,9 @@
 //! targets, terminal masking, the configured learning rate, overfitting a fixed batch, and
 //! checkpoints that resume exactly.
 
+mod support;
+use support::at;
+
 use std::path::Path;
 
 use opg_common::action::Primitive;
@@ -324,15 +327,6 @@ fn only_the_newest_checkpoints_are_kept() {
         checkpoint_names(dir.path()),
         ["ckpt-0000000003", "ckpt-0000000004", "latest"]
     );
-}
-
-fn at(updates: u64) -> Counters {
-    Counters {
-        updates,
-        weights_version: updates,
-        coordinator_positives: 0,
-        coordinator_examples: 0,
-    }
 }
 
 /// The entries of a run's checkpoints folder, sorted.
