@@ -214,7 +214,8 @@ pub struct ActionReport {
     pub sequence: u64,
     /// What was done.
     pub primitive: Primitive,
-    /// Best grasp Q at the next state (T_g follows it after pushes).
+    /// Best grasp Q at the next state (T_g follows it after pushes); NaN after a terminal
+    /// action, which has no next state (T_g skips non-finite values).
     pub next_best_grasp_q: f32,
 }
 
@@ -258,10 +259,6 @@ impl ActionReport {
             other => return Err(r.err(&format!("primitive code {other}"))),
         };
         let next_best_grasp_q = r.f32()?;
-        // T_g follows it: one NaN would stay in T_g for good.
-        if !next_best_grasp_q.is_finite() {
-            return Err(r.err("next_best_grasp_q is not finite"));
-        }
         r.finish()?;
         Ok(ActionReport {
             actor_id,
@@ -336,13 +333,12 @@ mod tests {
         assert_eq!(bytes.len(), ACTION_REPORT_LEN);
         assert_eq!(ActionReport::decode(&bytes).unwrap(), a);
         assert!(ActionReport::decode(&bytes[..bytes.len() - 2]).is_err());
-        let nan = ActionReport {
+        // NaN is how a terminal action says it has no next state (T_g skips it): it travels.
+        let terminal = ActionReport {
             next_best_grasp_q: f32::NAN,
             ..a
         };
-        assert!(ActionReport::decode(&nan.encode())
-            .unwrap_err()
-            .detail
-            .contains("not finite"));
+        let back = ActionReport::decode(&terminal.encode()).unwrap();
+        assert!(back.next_best_grasp_q.is_nan());
     }
 }
