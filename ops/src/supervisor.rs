@@ -815,6 +815,11 @@ mod tests {
         }
     }
 
+    /// The tests that write scripts and start them hold this: a script written while another
+    /// thread forks is open in that child until it execs, and running it then fails with
+    /// "Text file busy".
+    static SCRIPTS: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
     /// Writes an executable shell script `name` into `dir`.
     fn script(dir: &Path, name: &str, body: &str) {
         use std::os::unix::fs::PermissionsExt;
@@ -852,6 +857,7 @@ mod tests {
 
     #[tokio::test]
     async fn a_child_that_never_reports_ready_is_killed_at_the_ready_timeout() {
+        let _scripts = SCRIPTS.lock().await;
         let dir = tempfile::tempdir().unwrap();
         let pid_file = dir.path().join("pid");
         script(
@@ -883,6 +889,7 @@ mod tests {
 
     #[tokio::test]
     async fn restarts_go_on_while_another_process_is_slow_to_start() {
+        let _scripts = SCRIPTS.lock().await;
         let dir = tempfile::tempdir().unwrap();
         let starts = dir.path().join("actor-starts");
         for name in ["opg-replay", "opg-learner"] {

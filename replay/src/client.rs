@@ -172,6 +172,9 @@ impl ReplaySampler {
         let pri_stream = ipc::open_stream(&node, &names.priorities, learner_qos(config))?;
         let priorities =
             bounded_publisher(&pri_stream, 16 << 10, SEND_BLOCK, "priorities publisher")?;
+        // Connected now, so that the first sends reach a replay that is already there.
+        let _ = requests.update_connections();
+        let _ = priorities.update_connections();
         let learner_notifier =
             ipc::notifier(&node, &names.learner_ready, EventQos::for_run(config))?;
         let batches = ipc::subscriber(&node, &names.batches, batches_qos(config))?;

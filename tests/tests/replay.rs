@@ -270,7 +270,7 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
         let mut sampler = ReplaySampler::connect(&config, 1).unwrap();
         let _ = done.send(None);
         let _ = stopped.recv();
-        let outcome = (0..200).find_map(|key| sampler.update_priorities(&[(key, 1.0)]).err());
+        let outcome = (0..1000).find_map(|key| sampler.update_priorities(&[(key, 1.0)]).err());
         let _ = done.send(Some(outcome.map(|e| e.to_string())));
     });
     assert_eq!(
@@ -279,6 +279,13 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
         "connected"
     );
     replay.signal("-STOP");
+    let state = || {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", replay.child.id())).unwrap();
+        stat[stat.rfind(')').unwrap() + 2..].chars().next()
+    };
+    wait_for("replay stopped", Duration::from_secs(10), || {
+        state() == Some('T')
+    });
     go.send(()).unwrap();
     let outcome = waited
         .recv_timeout(Duration::from_secs(60))
@@ -286,7 +293,7 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
     replay.signal("-CONT");
     let error = outcome
         .expect("update_priorities blocked on a stopped replay")
-        .expect("200 updates taken by a stopped replay");
+        .expect("1000 updates taken by a stopped replay");
     assert!(error.contains("did not take"), "{error}");
     replay.stop();
 }
