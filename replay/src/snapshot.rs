@@ -202,9 +202,10 @@ pub fn restore(dir: &Path, store: &mut ReplayStore, max_bytes: u64) -> RestoreOu
     }
 }
 
-type ReadItems = Vec<(u64, f64, TransitionMeta, Arc<[u8]>)>;
+/// The items a snapshot held, as read back: (key, priority, metadata, message), oldest first.
+pub type RestoredItems = Vec<(u64, f64, TransitionMeta, Arc<[u8]>)>;
 
-fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), SnapshotError> {
+fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, RestoredItems), SnapshotError> {
     let corrupt = |reason: String| SnapshotError::Corrupt {
         path: path.display().to_string(),
         reason,
@@ -214,25 +215,31 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
         Err(BoundedReadError::Io(e)) => return Err(io_err(path)(e)),
         Err(e @ BoundedReadError::TooLarge { .. }) => return Err(corrupt(e.to_string())),
     };
+    decode(&bytes).map_err(corrupt)
+}
+
+/// Decodes the bytes of a snapshot file: every length bounded, the CRC checked, every message
+/// re-validated by the wire codec. The error says what is wrong (the caller names the file).
+pub fn decode(bytes: &[u8]) -> Result<(RestoredCounts, RestoredItems), String> {
     if bytes.len() < HEADER_LEN + 4 {
-        return Err(corrupt(format!(
+        return Err(format!(
             "{} bytes is shorter than a snapshot header",
             bytes.len()
-        )));
+        ));
     }
     let (body, tail) = bytes.split_at(bytes.len() - 4);
     let crc = u32::from_le_bytes(tail.try_into().expect("4 bytes"));
     if crc32fast::hash(body) != crc {
-        return Err(corrupt("CRC-32 mismatch (truncated or damaged)".into()));
+        return Err("CRC-32 mismatch (truncated or damaged)".into());
     }
     if body[0..4] != MAGIC {
-        return Err(corrupt("not a snapshot (bad magic)".into()));
+        return Err("not a snapshot (bad magic)".into());
     }
     let version = u16::from_le_bytes([body[4], body[5]]);
     if version != VERSION {
-        return Err(corrupt(format!(
+        return Err(format!(
             "snapshot version {version}, this build reads {VERSION}"
-        )));
+        ));
     }
     let u64_at = |at: usize| u64::from_le_bytes(body[at..at + 8].try_into().expect("8 bytes"));
     let counts = RestoredCounts {
@@ -241,41 +248,60 @@ fn read(path: &Path, max_bytes: u64) -> Result<(RestoredCounts, ReadItems), Snap
         samples: u64_at(24),
     };
     let mut at = HEADER_LEN;
-    let mut items: ReadItems = Vec::new();
+    let mut items: RestoredItems = Vec::new();
     for i in 0..counts.items {
         if body.len() < at + 20 {
-            return Err(corrupt(format!("item {i} header runs past the end")));
+            return Err(format!("item {i} header runs past the end"));
         }
         let key = u64_at(at);
         let priority = f64::from_le_bytes(body[at + 8..at + 16].try_into().expect("8 bytes"));
         let n = u32::from_le_bytes(body[at + 16..at + 20].try_into().expect("4 bytes")) as usize;
         at += 20;
         if let Some((first, ..)) = items.first() {
-            if key != first + i {
-                return Err(corrupt(format!(
-                    "item {i} has key {key}, expected {}",
-                    first + i
-                )));
+            // Checked: a first key near u64::MAX has no successor to compare with.
+            let expected = first.checked_add(i);
+            if expected != Some(key) {
+                return Err(match expected {
+                    Some(e) => format!("item {i} has key {key}, expected {e}"),
+                    None => format!("item {i} follows key {first}, which has no successor"),
+                });
             }
         }
         if body.len() < at + n {
-            return Err(corrupt(format!("item {i} claims {n} bytes past the end")));
+            return Err(format!("item {i} claims {n} bytes past the end"));
         }
         if !(priority.is_finite() && priority > 0.0) {
-            return Err(corrupt(format!("item {i} has priority {priority}")));
+            return Err(format!("item {i} has priority {priority}"));
         }
         let message = &body[at..at + n];
-        let (_, meta) = decode_meta(message).map_err(|e| corrupt(format!("item {i}: {e}")))?;
+        let (_, meta) = decode_meta(message).map_err(|e| format!("item {i}: {e}"))?;
         items.push((key, priority, meta, Arc::from(message)));
         at += n;
     }
     if at != body.len() {
-        return Err(corrupt(format!(
-            "{} bytes after the last item",
-            body.len() - at
-        )));
+        return Err(format!("{} bytes after the last item", body.len() - at));
     }
     Ok((counts, items))
+}
+
+/// Encodes a snapshot file's bytes in memory, as [`write`] writes them (tests and fuzzing).
+pub fn encode(items: &SnapshotItems, inserts: u64, samples: u64) -> Vec<u8> {
+    let mut out = Vec::new();
+    out.extend_from_slice(&MAGIC);
+    out.extend_from_slice(&VERSION.to_le_bytes());
+    out.extend_from_slice(&0u16.to_le_bytes());
+    out.extend_from_slice(&(items.len() as u64).to_le_bytes());
+    out.extend_from_slice(&inserts.to_le_bytes());
+    out.extend_from_slice(&samples.to_le_bytes());
+    for (key, priority, message) in items {
+        out.extend_from_slice(&key.to_le_bytes());
+        out.extend_from_slice(&priority.to_le_bytes());
+        out.extend_from_slice(&(message.len() as u32).to_le_bytes());
+        out.extend_from_slice(message);
+    }
+    let crc = crc32fast::hash(&out);
+    out.extend_from_slice(&crc.to_le_bytes());
+    out
 }
 
 #[cfg(test)]
@@ -361,6 +387,30 @@ mod tests {
             back.insert(t.meta, encode_transition(&t).unwrap().into()),
             10
         );
+    }
+
+    #[test]
+    fn the_in_memory_encoding_is_what_write_writes() {
+        let dir = tempfile::tempdir().unwrap();
+        let items = capture(&filled(4));
+        write(dir.path(), &items, 4, 9).unwrap();
+        let on_disk = fs::read(dir.path().join(SNAPSHOT_FILE)).unwrap();
+        assert_eq!(encode(&items, 4, 9), on_disk);
+        let (counts, back) = decode(&on_disk).unwrap();
+        assert_eq!((counts.items, counts.inserts, counts.samples), (4, 4, 9));
+        assert_eq!(back.len(), 4);
+    }
+
+    #[test]
+    fn a_first_key_without_successor_is_corrupt_not_an_overflow() {
+        // Found by fuzzing (opg-fuzz snapshot): `first + i` overflowed for a first key of
+        // u64::MAX followed by a second item.
+        let message: Arc<[u8]> = encode_transition(&fixtures::transition(16, 1, false))
+            .unwrap()
+            .into();
+        let items = vec![(u64::MAX, 1.0, message.clone()), (0, 1.0, message)];
+        let e = decode(&encode(&items, 2, 0)).unwrap_err();
+        assert!(e.contains("has no successor"), "{e}");
     }
 
     #[test]
