@@ -31,7 +31,7 @@ pub const SCENES_DIR: &str = "scenes";
 /// Depth is stored as integers of this many metres (0.1 mm; u16 reaches 6.5 m).
 pub const DEPTH_UNIT_M: f32 = 1e-4;
 /// Largest manifest read, bytes: a bad path must not load a huge file.
-const MAX_MANIFEST_BYTES: u64 = 256 << 20;
+pub const MAX_MANIFEST_BYTES: u64 = 256 << 20;
 /// zstd level of the scene files (flat-shaded renders compress well even at low levels).
 const ZSTD_LEVEL: i32 = 6;
 
@@ -287,35 +287,7 @@ impl Dataset {
             path: path.clone(),
             source,
         })?;
-        let manifest: Manifest = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
-        if manifest.format != FORMAT {
-            return Err(bad(format!(
-                "format {} (this build reads format {FORMAT})",
-                manifest.format
-            )));
-        }
-        if manifest.width == 0 || manifest.height == 0 || manifest.width * manifest.height > 1 << 24
-        {
-            return Err(bad(format!(
-                "frame {} × {} is empty or larger than 16 M pixels",
-                manifest.width, manifest.height
-            )));
-        }
-        if manifest.depth_unit_m != DEPTH_UNIT_M {
-            return Err(bad(format!(
-                "depth_unit_m {} (this build stores {DEPTH_UNIT_M})",
-                manifest.depth_unit_m
-            )));
-        }
-        for (i, s) in manifest.scenes.iter().enumerate() {
-            if s.file != scene_file_name(i) {
-                return Err(bad(format!(
-                    "scene {i} is `{}`, expected `{}`",
-                    s.file,
-                    scene_file_name(i)
-                )));
-            }
-        }
+        let manifest = Manifest::parse(&text).map_err(bad)?;
         Ok(Dataset {
             dir: dir.to_path_buf(),
             manifest,
@@ -353,69 +325,173 @@ impl Dataset {
                 ),
             })?;
         let path = self.dir.join(&entry.file);
-        let bad = |reason: String| AmodalError::Format {
-            path: path.clone(),
-            reason,
-        };
         let meta = fs::metadata(&path).map_err(|source| AmodalError::Io {
             path: path.clone(),
             source,
         })?;
+        // The size is checked before reading, so a wrong file is never loaded whole.
         if meta.len() != entry.bytes {
-            return Err(bad(format!(
-                "{} bytes, the manifest says {}",
-                meta.len(),
-                entry.bytes
-            )));
+            return Err(AmodalError::Format {
+                path,
+                reason: format!("{} bytes, the manifest says {}", meta.len(), entry.bytes),
+            });
         }
         let bytes = fs::read(&path).map_err(|source| AmodalError::Io {
             path: path.clone(),
             source,
         })?;
-        let crc = crc32fast::hash(&bytes);
-        if crc != entry.crc32 {
-            return Err(bad(format!(
-                "CRC-32 {crc:08x}, the manifest says {:08x}",
-                entry.crc32
-            )));
+        decode_scene(&bytes, entry, self.manifest.width, self.manifest.height)
+            .map_err(|reason| AmodalError::Format { path, reason })
+    }
+}
+
+impl Manifest {
+    /// Parses and checks the text of a `manifest.json`: its format, frame size, depth unit and
+    /// scene file names. The error says what is wrong (the caller names the file).
+    pub fn parse(text: &str) -> Result<Manifest, String> {
+        let manifest: Manifest = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        if manifest.format != FORMAT {
+            return Err(format!(
+                "format {} (this build reads format {FORMAT})",
+                manifest.format
+            ));
         }
-        let n = (self.manifest.width * self.manifest.height) as usize;
-        // Frame planes plus two packed masks per target, with room for bincode's lengths.
-        let limit = 5 * n + entry.targets.len() * (2 * n.div_ceil(8) + 64) + 4096;
-        let raw = zstd::bulk::decompress(&bytes, limit)
-            .map_err(|e| bad(format!("zstd: {e} (at most {limit} bytes expected)")))?;
-        let (record, used): (SceneRecord, usize) =
-            bincode::serde::decode_from_slice(&raw, bincode_config().with_limit::<{ 1 << 30 }>())
-                .map_err(|e| bad(format!("bincode: {e}")))?;
-        if used != raw.len() {
-            return Err(bad(format!(
-                "{} trailing bytes after the record",
-                raw.len() - used
-            )));
+        // In u64: a width and height near u32::MAX must be refused, not overflow.
+        let pixels = u64::from(manifest.width) * u64::from(manifest.height);
+        if pixels == 0 || pixels > 1 << 24 {
+            return Err(format!(
+                "frame {} × {} is empty or larger than 16 M pixels",
+                manifest.width, manifest.height
+            ));
         }
-        if (record.width, record.height) != (self.manifest.width, self.manifest.height) {
-            return Err(bad(format!(
-                "frame {} × {}, the manifest says {} × {}",
-                record.width, record.height, self.manifest.width, self.manifest.height
-            )));
+        if manifest.depth_unit_m != DEPTH_UNIT_M {
+            return Err(format!(
+                "depth_unit_m {} (this build stores {DEPTH_UNIT_M})",
+                manifest.depth_unit_m
+            ));
         }
-        record.check().map_err(bad)?;
-        if record.targets.len() != entry.targets.len()
-            || record
+        // JSON has no infinity: 1e39 reads as an f32 infinity, which would be written back as
+        // null and split and band nothing sensibly.
+        if !manifest.max_occlusion.is_finite() {
+            return Err(format!(
+                "max_occlusion {} is not finite",
+                manifest.max_occlusion
+            ));
+        }
+        for (i, s) in manifest.scenes.iter().enumerate() {
+            if s.file != scene_file_name(i) {
+                return Err(format!(
+                    "scene {i} is `{}`, expected `{}`",
+                    s.file,
+                    scene_file_name(i)
+                ));
+            }
+            if let Some(t) = s
                 .targets
                 .iter()
-                .zip(&entry.targets)
-                .any(|(r, e)| r.object != e.object || r.occlusion != e.occlusion)
-        {
-            return Err(bad("its targets differ from the manifest's".into()));
+                .find(|t| !(0.0..=1.0).contains(&t.occlusion))
+            {
+                return Err(format!(
+                    "scene {i}: target object {} has occlusion {}, outside [0, 1]",
+                    t.object, t.occlusion
+                ));
+            }
         }
-        Ok(record)
+        Ok(manifest)
     }
+}
+
+/// Decodes and checks the bytes of a scene file against its manifest entry and the dataset's
+/// frame size (a manifest [`Manifest::parse`] accepted): size and CRC first, then zstd into a
+/// buffer bounded by what the frame and the entry's targets need, then bincode, then every
+/// length and the targets against the entry. The error says what is wrong.
+pub fn decode_scene(
+    bytes: &[u8],
+    entry: &SceneEntry,
+    width: u32,
+    height: u32,
+) -> Result<SceneRecord, String> {
+    if bytes.len() as u64 != entry.bytes {
+        return Err(format!(
+            "{} bytes, the manifest says {}",
+            bytes.len(),
+            entry.bytes
+        ));
+    }
+    let crc = crc32fast::hash(bytes);
+    if crc != entry.crc32 {
+        return Err(format!(
+            "CRC-32 {crc:08x}, the manifest says {:08x}",
+            entry.crc32
+        ));
+    }
+    let n = (width * height) as usize;
+    // Frame planes plus two packed masks per target, with room for bincode's lengths.
+    let limit = 5 * n + entry.targets.len() * (2 * n.div_ceil(8) + 64) + 4096;
+    let raw = zstd::bulk::decompress(bytes, limit)
+        .map_err(|e| format!("zstd: {e} (at most {limit} bytes expected)"))?;
+    let (record, used): (SceneRecord, usize) =
+        bincode::serde::decode_from_slice(&raw, bincode_config().with_limit::<{ 1 << 30 }>())
+            .map_err(|e| format!("bincode: {e}"))?;
+    if used != raw.len() {
+        return Err(format!(
+            "{} trailing bytes after the record",
+            raw.len() - used
+        ));
+    }
+    if (record.width, record.height) != (width, height) {
+        return Err(format!(
+            "frame {} × {}, the manifest says {width} × {height}",
+            record.width, record.height
+        ));
+    }
+    record.check()?;
+    if record.targets.len() != entry.targets.len()
+        || record
+            .targets
+            .iter()
+            .zip(&entry.targets)
+            .any(|(r, e)| r.object != e.object || r.occlusion != e.occlusion)
+    {
+        return Err("its targets differ from the manifest's".into());
+    }
+    Ok(record)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn manifest_json(width: u64, height: u64, max_occlusion: &str, occlusion: &str) -> String {
+        format!(
+            r#"{{"format":1,"seed":1,"objects":[4,12],"max_occlusion":{max_occlusion},
+            "width":{width},"height":{height},"depth_unit_m":0.0001,"scenes":[{{
+            "file":"scenes/scene-000000.bin.zst","seed":5,"palette":"vpg","objects":4,
+            "bytes":10,"crc32":0,"targets":[{{"object":1,"occlusion":{occlusion},
+            "visible_pixels":3,"amodal_pixels":4}}]}}]}}"#
+        )
+    }
+
+    #[test]
+    fn a_manifest_whose_frame_size_overflows_u32_is_refused_not_a_panic() {
+        // Found by fuzzing (opg-fuzz amodal-manifest): width × height overflowed in u32.
+        let e = Manifest::parse(&manifest_json(2147483647, 12, "0.9", "0.5")).unwrap_err();
+        assert!(e.contains("larger than 16 M pixels"), "{e}");
+        let e = Manifest::parse(&manifest_json(65536, 65536, "0.9", "0.5")).unwrap_err();
+        assert!(e.contains("larger than 16 M pixels"), "{e}");
+        assert!(Manifest::parse(&manifest_json(640, 480, "0.9", "0.5")).is_ok());
+    }
+
+    #[test]
+    fn a_manifest_with_an_infinite_or_out_of_range_occlusion_is_refused() {
+        // Found by fuzzing: 1e39 reads as an f32 infinity, which serde_json writes as null.
+        let e = Manifest::parse(&manifest_json(64, 48, "1e39", "0.5")).unwrap_err();
+        assert!(e.contains("max_occlusion inf is not finite"), "{e}");
+        let e = Manifest::parse(&manifest_json(64, 48, "0.9", "1e39")).unwrap_err();
+        assert!(e.contains("occlusion inf, outside [0, 1]"), "{e}");
+        let e = Manifest::parse(&manifest_json(64, 48, "0.9", "1.5")).unwrap_err();
+        assert!(e.contains("outside [0, 1]"), "{e}");
+    }
 
     #[test]
     fn bits_round_trip_and_lengths_are_checked() {
