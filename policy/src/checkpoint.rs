@@ -268,16 +268,59 @@ pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, Check
 pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join(STATE_FILE);
     let text = read_bounded(&path, MAX_STATE_BYTES).map_err(|e| err(&path, e.to_string()))?;
+    parse_state(&text).map_err(|detail| err(&path, detail))
+}
+
+/// Parses the bytes of a `state.json` and checks its format. The error says what is wrong
+/// (the caller names the file).
+pub fn parse_state(bytes: &[u8]) -> Result<CheckpointState, String> {
     let state: CheckpointState =
-        serde_json::from_slice(&text).map_err(|e| err(&path, format!("unreadable: {e}")))?;
+        serde_json::from_slice(bytes).map_err(|e| format!("unreadable: {e}"))?;
     if state.format != CHECKPOINT_FORMAT {
-        return Err(err(
-            &path,
-            format!(
-                "format {}, this build reads {CHECKPOINT_FORMAT}",
-                state.format
-            ),
+        return Err(format!(
+            "format {}, this build reads {CHECKPOINT_FORMAT}",
+            state.format
         ));
     }
+    // JSON has no infinity: 1e39 reads as an f32 infinity, which a later save would write as
+    // null, and a T_g or a depth scale that is not finite is no state to resume from.
+    for (name, value) in [
+        ("t_g", state.t_g),
+        (
+            "architecture.depth_scale_m",
+            state.architecture.depth_scale_m,
+        ),
+    ] {
+        if !value.is_finite() {
+            return Err(format!("{name} {value} is not finite"));
+        }
+    }
     Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STATE: &str = r#"{"format":1,"updates":5,"global_iteration":40,"weights_version":2,
+        "t_g":0.5,"actors":{"0":{"incarnation":7,"sequence":40}},"optimizer":"sgd",
+        "dqn_optimizer_steps":5,"coordinator_optimizer_steps":1,"seed":3,
+        "architecture":{"trunk":"light","light_channels":[8,16,32,64],"head_channels":64,
+        "coordinator_hidden":64,"rotations":16,"side":224,"depth_scale_m":0.1},
+        "files":{"policy.safetensors":{"bytes":10,"crc32":1}}}"#;
+
+    #[test]
+    fn a_state_with_an_infinite_t_g_is_refused() {
+        // Found by fuzzing (opg-fuzz checkpoint-state): 1e39 read as an f32 infinity.
+        assert_eq!(parse_state(STATE.as_bytes()).unwrap().t_g, 0.5);
+        let e = parse_state(STATE.replace("0.5", "1e39").as_bytes()).unwrap_err();
+        assert!(e.contains("t_g inf is not finite"), "{e}");
+        let e = parse_state(STATE.replace("0.1}", "-1e39}").as_bytes()).unwrap_err();
+        assert!(
+            e.contains("architecture.depth_scale_m -inf is not finite"),
+            "{e}"
+        );
+        let e = parse_state(STATE.replace("\"format\":1", "\"format\":2").as_bytes()).unwrap_err();
+        assert!(e.contains("format 2"), "{e}");
+    }
 }
