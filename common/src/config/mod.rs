@@ -307,10 +307,16 @@ impl Numbers<'_> {
 fn shortest_f32_floats(value: &mut toml::Value) {
     match value {
         toml::Value::Float(x) => {
-            *x = (*x as f32)
-                .to_string()
-                .parse()
-                .expect("an f32 prints as a parseable decimal");
+            // Only a value that is exactly an f32 (an f32 field, widened) is printed as that
+            // f32's shortest decimal. An f64 field keeps its own: narrowed, 1e53 became inf
+            // and a printed config no longer read back (found by fuzzing, opg-fuzz config).
+            let narrow = *x as f32;
+            if narrow.is_finite() && f64::from(narrow) == *x {
+                *x = narrow
+                    .to_string()
+                    .parse()
+                    .expect("an f32 prints as a parseable decimal");
+            }
         }
         toml::Value::Array(items) => items.iter_mut().for_each(shortest_f32_floats),
         toml::Value::Table(table) => table.iter_mut().for_each(|(_, v)| shortest_f32_floats(v)),
@@ -326,6 +332,18 @@ mod tests {
     fn embedded_default_mirrors_the_code_defaults() {
         let parsed = Config::from_toml_str(DEFAULT_CONFIG_TOML, "default.toml").unwrap();
         assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn printed_f64_fields_keep_their_value_beyond_f32_range_and_precision() {
+        // Found by fuzzing: every float was printed through f32, so 1e53 came back as inf.
+        let text = "[learner]\ncoordinator_learning_rate = 1e53\nlearning_rate = 1.000000001e-4\n";
+        let c = Config::from_toml_str(text, "f64.toml").unwrap();
+        let printed = c.to_toml_string();
+        let again = Config::from_toml_str(&printed, "printed").unwrap();
+        assert_eq!(again.learner.coordinator_learning_rate, 1e53);
+        assert_eq!(again.learner.learning_rate, 1.000000001e-4);
+        assert_eq!(again.to_toml_string(), printed);
     }
 
     #[test]
