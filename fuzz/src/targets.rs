@@ -193,11 +193,13 @@ const SNAPSHOT_GRAMMAR: Grammar = Grammar {
     dictionary: BINARY,
 };
 
+#[cfg(feature = "full")]
 const SCENE_GRAMMAR: Grammar = Grammar {
     limits: &[192, 576, 24, 1 << 24, 1 << 30],
     dictionary: BINARY,
 };
 
+#[cfg(feature = "full")]
 const JSON_GRAMMAR: Grammar = Grammar {
     limits: &[],
     dictionary: &[
@@ -262,6 +264,7 @@ const TOML_GRAMMAR: Grammar = Grammar {
     ],
 };
 
+#[cfg(feature = "full")]
 const CASE_GRAMMAR: Grammar = Grammar {
     limits: &[],
     dictionary: &[
@@ -356,6 +359,7 @@ pub fn resign_wire(m: &mut [u8]) {
     }
 }
 
+#[cfg(feature = "full")]
 /// Re-signs each item message of a batch where the item lengths lead.
 fn resign_batch_items(b: &mut [u8]) {
     let mut at = BATCH_ITEMS_AT;
