@@ -19,7 +19,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use opg_common::config::OptimizerKind;
-use opg_common::files::read_bounded;
+use opg_common::files::{read_bounded, BoundedReadError};
 use serde::{Deserialize, Serialize};
 
 use crate::policy::Architecture;
@@ -237,16 +237,23 @@ pub fn read_checked(
     record: &FileRecord,
 ) -> Result<Vec<u8>, CheckpointError> {
     let path = dir.join(name);
-    let bytes = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
-    if bytes.len() as u64 != record.bytes {
-        return Err(err(
+    let wrong_size = |len: u64| {
+        err(
             &path,
             format!(
-                "{} bytes, state.json records {} (truncated or replaced)",
-                bytes.len(),
+                "{len} bytes, state.json records {} (truncated or replaced)",
                 record.bytes
             ),
-        ));
+        )
+    };
+    // Bounded by the recorded size: a file replaced by a larger one is refused before it is read.
+    let bytes = match read_bounded(&path, record.bytes) {
+        Ok(bytes) => bytes,
+        Err(BoundedReadError::TooLarge { len, .. }) => return Err(wrong_size(len)),
+        Err(BoundedReadError::Io(e)) => return Err(err(&path, e.to_string())),
+    };
+    if bytes.len() as u64 != record.bytes {
+        return Err(wrong_size(bytes.len() as u64));
     }
     if crc32fast::hash(&bytes) != record.crc32 {
         return Err(err(&path, "checksum does not match state.json (corrupted)"));
@@ -308,6 +315,28 @@ mod tests {
         "architecture":{"trunk":"light","light_channels":[8,16,32,64],"head_channels":64,
         "coordinator_hidden":64,"rotations":16,"side":224,"depth_scale_m":0.1},
         "files":{"policy.safetensors":{"bytes":10,"crc32":1}}}"#;
+
+    #[test]
+    fn a_listed_file_is_read_no_further_than_its_recorded_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let record = write_synced(&dir.path().join("a.bin"), &[7u8; 100]).unwrap();
+        assert_eq!(
+            read_checked(dir.path(), "a.bin", &record).unwrap().len(),
+            100
+        );
+        std::fs::write(dir.path().join("a.bin"), vec![7u8; 5000]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(
+            e.detail.contains("5000 bytes, state.json records 100"),
+            "{e}"
+        );
+        std::fs::write(dir.path().join("a.bin"), [7u8; 99]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(e.detail.contains("99 bytes, state.json records 100"), "{e}");
+        std::fs::write(dir.path().join("a.bin"), [8u8; 100]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(e.detail.contains("checksum"), "{e}");
+    }
 
     #[test]
     fn a_state_with_an_infinite_t_g_is_refused() {
