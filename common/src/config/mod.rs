@@ -39,6 +39,10 @@ pub use sim::{
     SettleConfig, SimConfig, WorkspaceConfig,
 };
 
+/// Largest config file read, bytes: the shipped profiles are about 12 KB, and a wrong path
+/// must not load a huge file.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+
 /// The embedded default profile (`configs/default.toml`).
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../../configs/default.toml");
 
@@ -144,12 +148,21 @@ impl Config {
         Ok(config)
     }
 
-    /// Reads, parses and validates a TOML file.
+    /// Reads, parses and validates a TOML file (at most [`MAX_CONFIG_BYTES`]).
     pub fn from_file(path: &std::path::Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let read_err = |source| ConfigError::Read {
             path: path.display().to_string(),
             source,
+        };
+        let bytes = crate::files::read_bounded(path, MAX_CONFIG_BYTES).map_err(|e| match e {
+            crate::files::BoundedReadError::Io(e) => read_err(e),
+            too_large => read_err(std::io::Error::new(
+                std::io::ErrorKind::InvalidData,
+                format!("{too_large}: not a config file"),
+            )),
         })?;
+        let text = String::from_utf8(bytes)
+            .map_err(|e| read_err(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -332,6 +345,17 @@ mod tests {
     fn embedded_default_mirrors_the_code_defaults() {
         let parsed = Config::from_toml_str(DEFAULT_CONFIG_TOML, "default.toml").unwrap();
         assert_eq!(parsed, Config::default());
+    }
+
+    #[test]
+    fn a_config_file_past_the_size_limit_is_refused_before_it_is_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("big.toml");
+        std::fs::write(&path, vec![b'#'; MAX_CONFIG_BYTES as usize + 1]).unwrap();
+        let e = Config::from_file(&path).unwrap_err().to_string();
+        assert!(e.contains("more than the 1048576-byte limit"), "{e}");
+        std::fs::write(&path, "[run]\nseed = 7\n").unwrap();
+        assert_eq!(Config::from_file(&path).unwrap().run.seed, 7);
     }
 
     #[test]
