@@ -19,7 +19,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use opg_common::config::OptimizerKind;
-use opg_common::files::read_bounded;
+use opg_common::files::{read_bounded, BoundedReadError};
 use serde::{Deserialize, Serialize};
 
 use crate::policy::Architecture;
@@ -246,16 +246,23 @@ pub fn read_checked(
     record: &FileRecord,
 ) -> Result<Vec<u8>, CheckpointError> {
     let path = dir.join(name);
-    let bytes = std::fs::read(&path).map_err(|e| err(&path, e.to_string()))?;
-    if bytes.len() as u64 != record.bytes {
-        return Err(err(
+    let wrong_size = |len: u64| {
+        err(
             &path,
             format!(
-                "{} bytes, state.json records {} (truncated or replaced)",
-                bytes.len(),
+                "{len} bytes, state.json records {} (truncated or replaced)",
                 record.bytes
             ),
-        ));
+        )
+    };
+    // Bounded by the recorded size: a file replaced by a larger one is refused before it is read.
+    let bytes = match read_bounded(&path, record.bytes) {
+        Ok(bytes) => bytes,
+        Err(BoundedReadError::TooLarge { len, .. }) => return Err(wrong_size(len)),
+        Err(BoundedReadError::Io(e)) => return Err(err(&path, e.to_string())),
+    };
+    if bytes.len() as u64 != record.bytes {
+        return Err(wrong_size(bytes.len() as u64));
     }
     if crc32fast::hash(&bytes) != record.crc32 {
         return Err(err(&path, "checksum does not match state.json (corrupted)"));
@@ -277,16 +284,81 @@ pub fn read_policy(dir: &Path, state: &CheckpointState) -> Result<Vec<u8>, Check
 pub fn read_state(dir: &Path) -> Result<CheckpointState, CheckpointError> {
     let path = dir.join(STATE_FILE);
     let text = read_bounded(&path, MAX_STATE_BYTES).map_err(|e| err(&path, e.to_string()))?;
+    parse_state(&text).map_err(|detail| err(&path, detail))
+}
+
+/// Parses the bytes of a `state.json` and checks its format. The error says what is wrong
+/// (the caller names the file).
+pub fn parse_state(bytes: &[u8]) -> Result<CheckpointState, String> {
     let state: CheckpointState =
-        serde_json::from_slice(&text).map_err(|e| err(&path, format!("unreadable: {e}")))?;
+        serde_json::from_slice(bytes).map_err(|e| format!("unreadable: {e}"))?;
     if state.format != CHECKPOINT_FORMAT {
-        return Err(err(
-            &path,
-            format!(
-                "format {}, this build reads {CHECKPOINT_FORMAT}",
-                state.format
-            ),
+        return Err(format!(
+            "format {}, this build reads {CHECKPOINT_FORMAT}",
+            state.format
         ));
     }
+    // JSON has no infinity: 1e39 reads as an f32 infinity, which a later save would write as
+    // null, and a T_g or a depth scale that is not finite is no state to resume from.
+    for (name, value) in [
+        ("t_g", state.t_g),
+        (
+            "architecture.depth_scale_m",
+            state.architecture.depth_scale_m,
+        ),
+    ] {
+        if !value.is_finite() {
+            return Err(format!("{name} {value} is not finite"));
+        }
+    }
     Ok(state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const STATE: &str = r#"{"format":1,"updates":5,"global_iteration":40,"weights_version":2,
+        "t_g":0.5,"actors":{"0":{"incarnation":7,"sequence":40}},"optimizer":"sgd",
+        "dqn_optimizer_steps":5,"coordinator_optimizer_steps":1,"seed":3,
+        "architecture":{"trunk":"light","light_channels":[8,16,32,64],"head_channels":64,
+        "coordinator_hidden":64,"rotations":16,"side":224,"depth_scale_m":0.1},
+        "files":{"policy.safetensors":{"bytes":10,"crc32":1}}}"#;
+
+    #[test]
+    fn a_listed_file_is_read_no_further_than_its_recorded_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let record = write_synced(&dir.path().join("a.bin"), &[7u8; 100]).unwrap();
+        assert_eq!(
+            read_checked(dir.path(), "a.bin", &record).unwrap().len(),
+            100
+        );
+        std::fs::write(dir.path().join("a.bin"), vec![7u8; 5000]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(
+            e.detail.contains("5000 bytes, state.json records 100"),
+            "{e}"
+        );
+        std::fs::write(dir.path().join("a.bin"), [7u8; 99]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(e.detail.contains("99 bytes, state.json records 100"), "{e}");
+        std::fs::write(dir.path().join("a.bin"), [8u8; 100]).unwrap();
+        let e = read_checked(dir.path(), "a.bin", &record).unwrap_err();
+        assert!(e.detail.contains("checksum"), "{e}");
+    }
+
+    #[test]
+    fn a_state_with_an_infinite_t_g_is_refused() {
+        // Found by fuzzing (opg-fuzz checkpoint-state): 1e39 read as an f32 infinity.
+        assert_eq!(parse_state(STATE.as_bytes()).unwrap().t_g, 0.5);
+        let e = parse_state(STATE.replace("0.5", "1e39").as_bytes()).unwrap_err();
+        assert!(e.contains("t_g inf is not finite"), "{e}");
+        let e = parse_state(STATE.replace("0.1}", "-1e39}").as_bytes()).unwrap_err();
+        assert!(
+            e.contains("architecture.depth_scale_m -inf is not finite"),
+            "{e}"
+        );
+        let e = parse_state(STATE.replace("\"format\":1", "\"format\":2").as_bytes()).unwrap_err();
+        assert!(e.contains("format 2"), "{e}");
+    }
 }
