@@ -263,21 +263,24 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
 
     // Replay stops reading (SIGSTOP): priority updates fill its buffer, and then a send fails
     // within a second instead of blocking the learner for good.
-    // (iceoryx2 ports stay on the thread that made them: the sampler lives on its own.)
+    // (iceoryx2 ports stay on the thread that made them: the sampler lives on its own.) Until
+    // replay has taken one of its updates, the sampler's publisher may not yet be connected
+    // (a send then reaches nobody and never blocks): it sends a probe until told to stop.
     let (done, waited) = std::sync::mpsc::channel();
     let (go, stopped) = std::sync::mpsc::channel::<()>();
     std::thread::spawn(move || {
         let mut sampler = ReplaySampler::connect(&config, 1).unwrap();
-        let _ = done.send(None);
+        while stopped.recv_timeout(Duration::from_millis(100)).is_err() {
+            sampler.update_priorities(&[(u64::MAX - 1, 1.0)]).unwrap();
+        }
         let _ = stopped.recv();
         let outcome = (0..1000).find_map(|key| sampler.update_priorities(&[(key, 1.0)]).err());
-        let _ = done.send(Some(outcome.map(|e| e.to_string())));
+        let _ = done.send(outcome.map(|e| e.to_string()));
     });
-    assert_eq!(
-        waited.recv_timeout(Duration::from_secs(30)),
-        Ok(None),
-        "connected"
-    );
+    wait_for("replay to take the probe", Duration::from_secs(30), || {
+        replay.metric("opg_replay_priority_updates_total{outcome=\"stale\"}") >= 1.0
+    });
+    go.send(()).unwrap(); // the probes stop
     replay.signal("-STOP");
     let state = || {
         let stat = std::fs::read_to_string(format!("/proc/{}/stat", replay.child.id())).unwrap();
@@ -286,10 +289,8 @@ fn held_requests_are_capped_and_a_hung_replay_does_not_hold_the_learner() {
     wait_for("replay stopped", Duration::from_secs(10), || {
         state() == Some('T')
     });
-    go.send(()).unwrap();
-    let outcome = waited
-        .recv_timeout(Duration::from_secs(60))
-        .map(|o| o.unwrap());
+    go.send(()).unwrap(); // the updates begin
+    let outcome = waited.recv_timeout(Duration::from_secs(60));
     replay.signal("-CONT");
     let error = outcome
         .expect("update_priorities blocked on a stopped replay")
