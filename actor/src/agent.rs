@@ -38,19 +38,23 @@ use opg_play::teacher;
 /// How long an actor ahead of the learner waits before it looks again.
 const PACE_WAIT: Duration = Duration::from_millis(20);
 
-/// Whether the run's actions are ahead of what the learner has consumed at
+/// Whether the run's actions are ahead of what the learner has sampled at
 /// `replay.samples_per_insert` samples per action, beyond the error buffer and the minimum
-/// size (`actor.pace_to_learner`). On a machine where actors and learner share the cores this
-/// keeps the learner's share of the CPU: measured on 2 cores without it, 2 actors ran at 6
-/// actions/s and starved the learner to 1.2 updates/s (0.25 updates per action).
+/// size (`actor.pace_to_learner`): replay's own insert-side admission, on the counts replay
+/// last reported (the learner forwards them in the control record). On a machine where actors
+/// and learner share the cores this keeps the learner's share of the CPU: measured on 2 cores
+/// without it, 2 actors ran at 6 actions/s and starved the learner to 1.2 updates/s (0.25
+/// updates per action). Replay's counts, not the learner's updates: a learner resumed from
+/// its checkpoint has fewer updates than replay has served, and pacing on them once left the
+/// actors waiting for updates while the learner waited for inserts.
 pub fn ahead_of_learner(config: &Config, control: &ControlRecord) -> bool {
     let r = &config.replay;
     if !config.actor.pace_to_learner || r.samples_per_insert <= 0.0 {
         return false;
     }
-    let consumed = control.updates as f64 * config.learner.batch_size as f64;
-    let allowed = (consumed + r.error_buffer) / r.samples_per_insert + r.min_size_to_sample as f64;
-    control.global_iteration as f64 >= allowed
+    let mut limiter = opg_replay::rate_limiter::RateLimiter::for_replay(r);
+    limiter.set_counts(control.replay.inserts, control.replay.samples);
+    limiter.can_insert() == opg_replay::rate_limiter::Admission::WaitForRatio
 }
 
 /// What the process was asked to do.
@@ -718,7 +722,30 @@ mod tests {
             target_selection: TargetSelection::Random,
             t_g: 0.5,
             coordinator_ready: false,
+            replay: Default::default(),
         }
+    }
+
+    #[test]
+    fn actors_pace_on_replays_counts_not_on_the_learners_updates() {
+        let config = Config::from_toml_str(
+            "[replay]\nmin_size_to_sample = 8\nsamples_per_insert = 4.0\nerror_buffer = 64.0\n",
+            "test",
+        )
+        .unwrap();
+        let at = |inserts, samples, updates| {
+            let mut c = control();
+            c.replay = opg_ipc::replay_protocol::ReplayCounts { inserts, samples };
+            c.updates = updates;
+            ahead_of_learner(&config, &c)
+        };
+        // While one more action keeps at most 4 × 8 + 64 of its samples owed, actors go on.
+        assert!(!at(23, 0, 0));
+        assert!(at(24, 0, 0));
+        assert!(!at(24, 4, 0));
+        // A learner resumed 30 updates back changes nothing: replay's counts decide.
+        assert_eq!(at(24, 0, 0), at(24, 0, 1_000));
+        assert_eq!(at(200, 700, 150), at(200, 700, 120));
     }
 
     /// The grasps tried on clones, under `grasp_gamma`, at the first state of actor 0's first

@@ -130,13 +130,25 @@ pub fn batches() -> Vec<Seed> {
             1,
             7,
             status,
+            opg_ipc::replay_protocol::ReplayCounts {
+                inserts: 900,
+                samples: 3600,
+            },
             items
                 .iter()
                 .enumerate()
                 .map(|(k, m)| (k as u64 + 100, 0.25, 0.75, m.as_slice())),
         );
-        let mut fields = vec![f(4, 2), f(6, 4), f(10, 8), f(18, 1), f(19, 4)];
-        let mut at = 23;
+        let mut fields = vec![
+            f(4, 2),
+            f(6, 4),
+            f(10, 8),
+            f(18, 1),
+            f(19, 8),
+            f(27, 8),
+            f(35, 4),
+        ];
+        let mut at = 39;
         for m in items {
             fields.extend([f(at, 8), f(at + 8, 8), f(at + 16, 4), f(at + 20, 4)]);
             fields.extend(wire_fields(at + 24));
@@ -177,6 +189,8 @@ pub fn controls() -> Vec<Seed> {
         (43, 1),
         (44, 4),
         (48, 1),
+        (49, 8),
+        (57, 8),
     ]
     .into_iter()
     .map(|(a, w)| f(a, w))
@@ -198,6 +212,10 @@ pub fn controls() -> Vec<Seed> {
             target_selection,
             t_g: 0.61,
             coordinator_ready,
+            replay: opg_ipc::replay_protocol::ReplayCounts {
+                inserts: 2990,
+                samples: 47_000,
+            },
         }
         .encode(),
         fields: fields.clone(),

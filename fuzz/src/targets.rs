@@ -328,7 +328,7 @@ fn wire_heap(message: &[u8]) -> usize {
 }
 
 /// Offset of the first item of a batch.
-const BATCH_ITEMS_AT: usize = 4 + 2 + 4 + 8 + 1 + 4;
+const BATCH_ITEMS_AT: usize = 4 + 2 + 4 + 8 + 1 + 8 + 8 + 4;
 
 /// Heap of the batch's item vector: the count it declares, at most [`MAX_ITEMS`], of items.
 fn batch_heap(b: &[u8]) -> usize {
@@ -413,6 +413,7 @@ fn batch(b: &[u8]) -> bool {
                 batch.sampler_id,
                 batch.request_id,
                 batch.status,
+                batch.counts,
                 batch
                     .items
                     .iter()

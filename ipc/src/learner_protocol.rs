@@ -7,7 +7,7 @@
 //!
 //! Each message is a small little-endian header; every length is bounded before allocation.
 
-use crate::replay_protocol::{ProtocolError, Reader};
+use crate::replay_protocol::{ProtocolError, Reader, ReplayCounts};
 use opg_common::action::Primitive;
 use opg_common::schedule::{Stage, TargetSelection};
 
@@ -15,7 +15,7 @@ const WEIGHTS_MAGIC: [u8; 4] = *b"OPGN";
 const CONTROL_MAGIC: [u8; 4] = *b"OPGC";
 const ACTION_MAGIC: [u8; 4] = *b"OPGA";
 /// Version of these three layouts.
-pub const LEARNER_PROTOCOL_VERSION: u16 = 2;
+pub const LEARNER_PROTOCOL_VERSION: u16 = 3;
 /// Largest weights payload accepted, bytes (DenseNet-121 with heads is about 30 MB).
 pub const MAX_WEIGHTS_BYTES: usize = 256 << 20;
 /// Size of an encoded weights header, bytes.
@@ -124,10 +124,13 @@ pub struct ControlRecord {
     /// the coordinator stage compares the best push and grasp Q instead (a coordinator that only
     /// ever saw failures says "push" forever, and no grasp would teach it otherwise).
     pub coordinator_ready: bool,
+    /// Replay's limiter counts in the learner's latest answer from replay: what the actors
+    /// pace themselves on (`actor.pace_to_learner`).
+    pub replay: ReplayCounts,
 }
 
 /// Size of an encoded control record, bytes.
-pub const CONTROL_LEN: usize = 4 + 2 + 8 + 8 + 8 + 1 + 4 + 4 + 4 + 1 + 4 + 1;
+pub const CONTROL_LEN: usize = 4 + 2 + 8 + 8 + 8 + 1 + 4 + 4 + 4 + 1 + 4 + 1 + 8 + 8;
 
 impl ControlRecord {
     /// Encodes the record.
@@ -151,6 +154,8 @@ impl ControlRecord {
         });
         out.extend_from_slice(&self.t_g.to_le_bytes());
         out.push(self.coordinator_ready as u8);
+        out.extend_from_slice(&self.replay.inserts.to_le_bytes());
+        out.extend_from_slice(&self.replay.samples.to_le_bytes());
         out
     }
 
@@ -185,6 +190,10 @@ impl ControlRecord {
             1 => true,
             other => return Err(r.err(&format!("coordinator-ready code {other}"))),
         };
+        let replay = ReplayCounts {
+            inserts: r.u64()?,
+            samples: r.u64()?,
+        };
         r.finish()?;
         Ok(ControlRecord {
             global_iteration,
@@ -197,6 +206,7 @@ impl ControlRecord {
             target_selection,
             t_g,
             coordinator_ready,
+            replay,
         })
     }
 }
@@ -312,6 +322,10 @@ mod tests {
             target_selection: TargetSelection::MostOccluded,
             t_g: 0.61,
             coordinator_ready: true,
+            replay: ReplayCounts {
+                inserts: 2990,
+                samples: 47_000,
+            },
         };
         let bytes = c.encode();
         assert_eq!(bytes.len(), CONTROL_LEN);

@@ -8,7 +8,7 @@ const REQUEST_MAGIC: [u8; 4] = *b"OPGQ";
 const BATCH_MAGIC: [u8; 4] = *b"OPGB";
 const PRIORITY_MAGIC: [u8; 4] = *b"OPGP";
 /// Version of these three layouts.
-pub const PROTOCOL_VERSION: u16 = 1;
+pub const PROTOCOL_VERSION: u16 = 2;
 /// Most items in one batch or priority update.
 pub const MAX_ITEMS: usize = 4096;
 
@@ -182,6 +182,20 @@ pub enum BatchStatus {
     Empty,
 }
 
+/// Replay's rate-limiter counts when it answered: the actions it stored (transitions that are
+/// not counterfactual labels) and the items it has handed out. Every batch carries them, and
+/// the learner passes them on in its control record, so that the actors pace themselves on the
+/// very counts replay's limiter holds the learner with: no restart of any process can make the
+/// two disagree (a learner resumed from its checkpoint has fewer updates than replay has
+/// served, which once left actors waiting for updates while the learner waited for inserts).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct ReplayCounts {
+    /// Actions stored.
+    pub inserts: u64,
+    /// Items sampled.
+    pub samples: u64,
+}
+
 /// One sampled transition inside a batch.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BatchItem {
@@ -204,13 +218,15 @@ pub struct Batch {
     pub request_id: u64,
     /// Whether items follow.
     pub status: BatchStatus,
+    /// Replay's limiter counts at the answer.
+    pub counts: ReplayCounts,
     /// The items.
     pub items: Vec<BatchItem>,
 }
 
 /// Size of an encoded batch holding messages of these lengths.
 pub fn batch_len(message_lens: impl Iterator<Item = usize>) -> usize {
-    4 + 2 + 4 + 8 + 1 + 4 + message_lens.map(|n| 8 + 8 + 4 + 4 + n).sum::<usize>()
+    4 + 2 + 4 + 8 + 1 + 8 + 8 + 4 + message_lens.map(|n| 8 + 8 + 4 + 4 + n).sum::<usize>()
 }
 
 /// Encodes a batch into `out` (cleared first), item by item, so the caller can write it
@@ -220,6 +236,7 @@ pub fn encode_batch<'a>(
     sampler_id: u32,
     request_id: u64,
     status: BatchStatus,
+    counts: ReplayCounts,
     items: impl ExactSizeIterator<Item = (u64, f64, f32, &'a [u8])>,
 ) {
     out.clear();
@@ -233,6 +250,8 @@ pub fn encode_batch<'a>(
         BatchStatus::RateLimited => 2,
         BatchStatus::Empty => 3,
     });
+    out.extend_from_slice(&counts.inserts.to_le_bytes());
+    out.extend_from_slice(&counts.samples.to_le_bytes());
     out.extend_from_slice(&(items.len() as u32).to_le_bytes());
     for (key, probability, weight, message) in items {
         out.extend_from_slice(&key.to_le_bytes());
@@ -256,6 +275,10 @@ impl Batch {
             2 => BatchStatus::RateLimited,
             3 => BatchStatus::Empty,
             k => return Err(r.err(&format!("status code {k}"))),
+        };
+        let counts = ReplayCounts {
+            inserts: r.u64()?,
+            samples: r.u64()?,
         };
         let n = r.count()?;
         let mut items = Vec::with_capacity(n);
@@ -292,6 +315,7 @@ impl Batch {
             sampler_id,
             request_id,
             status,
+            counts,
             items,
         })
     }
@@ -356,6 +380,7 @@ mod tests {
             3,
             99,
             BatchStatus::Ok,
+            Default::default(),
             messages
                 .iter()
                 .enumerate()
@@ -421,6 +446,7 @@ mod tests {
             1,
             1,
             BatchStatus::Ok,
+            Default::default(),
             [(1u64, 0.5, 1.0f32, &[1u8, 2][..])].into_iter(),
         );
         // An item length pointing past the end.

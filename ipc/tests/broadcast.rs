@@ -138,6 +138,7 @@ fn malformed_broadcasts_are_skipped_counted_and_the_next_good_ones_arrive() {
         target_selection: TargetSelection::MostOccluded,
         t_g: 0.5,
         coordinator_ready: true,
+        replay: Default::default(),
     };
     broadcaster.publish_control(&record).unwrap();
     let got = until("good weights", &broadcaster, || {

@@ -95,6 +95,7 @@ pub fn run(config: &Config, iterations: usize, warmup: usize) -> anyhow::Result<
         sampler_id: 0,
         request_id: 0,
         status: BatchStatus::Ok,
+        counts: Default::default(),
         items,
     };
 

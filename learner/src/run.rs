@@ -14,6 +14,7 @@ use opg_common::schedule;
 use opg_common::transition::Teacher;
 use opg_ipc::broadcast::{ActionReportReceiver, Broadcaster};
 use opg_ipc::learner_protocol::{ControlRecord, WeightsMessage};
+use opg_ipc::replay_protocol::ReplayCounts;
 use opg_ipc::replay_protocol::{Batch, BatchStatus};
 use opg_replay::client::{ClientError, ReplaySampler, SampleResult};
 use serde::Serialize;
@@ -132,7 +133,7 @@ pub fn run(
             break;
         }
         apply_reports(&mut reports, &mut progress, &metrics)?;
-        let control = control_record(config, &progress, &counters);
+        let control = control_record(config, &progress, &counters, sampler.replay_counts());
         if last_control != Some(control) {
             broadcaster.publish_control(&control)?;
             last_control = Some(control);
@@ -222,8 +223,13 @@ fn save(
     Ok(dir)
 }
 
-/// The control record at the current progress.
-pub fn control_record(config: &Config, progress: &Progress, counters: &Counters) -> ControlRecord {
+/// The control record at the current progress, with replay's latest limiter counts.
+pub fn control_record(
+    config: &Config,
+    progress: &Progress,
+    counters: &Counters,
+    replay: ReplayCounts,
+) -> ControlRecord {
     let at = schedule::at(progress.global_iteration(), &config.schedule);
     ControlRecord {
         global_iteration: progress.global_iteration(),
@@ -237,6 +243,7 @@ pub fn control_record(config: &Config, progress: &Progress, counters: &Counters)
         t_g: progress.t_g(),
         coordinator_ready: counters.coordinator_positives
             >= config.learner.coordinator_min_positives,
+        replay,
     }
 }
 

@@ -15,7 +15,9 @@ use iceoryx2::prelude::*;
 use opg_common::action::Primitive;
 use opg_common::config::Config;
 use opg_common::transition::Transition;
-use opg_ipc::replay_protocol::{Batch, BatchStatus, PriorityUpdate, ProtocolError, SampleRequest};
+use opg_ipc::replay_protocol::{
+    Batch, BatchStatus, PriorityUpdate, ProtocolError, ReplayCounts, SampleRequest,
+};
 use opg_ipc::services::{
     self as ipc, EventQos, IpcError, Listener, Notifier, Publisher, ServiceNames, Subscriber,
 };
@@ -158,6 +160,7 @@ pub struct ReplaySampler {
     sampler_id: u32,
     next_request: u64,
     bad_batches: u64,
+    replay_counts: ReplayCounts,
 }
 
 impl ReplaySampler {
@@ -190,6 +193,7 @@ impl ReplaySampler {
             sampler_id,
             next_request: 0,
             bad_batches: 0,
+            replay_counts: ReplayCounts::default(),
         })
     }
 
@@ -241,6 +245,7 @@ impl ReplaySampler {
                 if batch.sampler_id != self.sampler_id || batch.request_id != self.next_request {
                     continue; // another learner's, or an answer to a request we gave up on
                 }
+                self.replay_counts = batch.counts;
                 return Ok(match batch.status {
                     BatchStatus::Ok => SampleResult::Batch(batch),
                     other => SampleResult::NotReady(other),
@@ -254,6 +259,11 @@ impl ReplaySampler {
                 .batch_listener
                 .timed_wait(|_| {}, left.min(Duration::from_millis(50)));
         }
+    }
+
+    /// Replay's limiter counts in its latest answer (zero before the first).
+    pub fn replay_counts(&self) -> ReplayCounts {
+        self.replay_counts
     }
 
     /// Batches received that did not decode, since connecting.
@@ -320,6 +330,7 @@ mod tests {
                 request.sampler_id,
                 request.request_id,
                 BatchStatus::NotEnoughData,
+                Default::default(),
                 std::iter::empty(),
             );
             publish(&batches, &answer).unwrap();

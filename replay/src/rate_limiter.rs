@@ -30,6 +30,11 @@ pub struct RateLimiter {
 impl RateLimiter {
     /// A limiter with minimum size `min_size`, target `ratio` samples per insert and tolerance
     /// `error_buffer` samples.
+    /// The limiter a run's configuration asks for: replay's, and the one the actors pace on.
+    pub fn for_replay(r: &opg_common::config::ReplayConfig) -> Self {
+        RateLimiter::new(r.min_size_to_sample, r.samples_per_insert, r.error_buffer)
+    }
+
     pub fn new(min_size: u64, ratio: f64, error_buffer: f64) -> Self {
         RateLimiter {
             min_size,
@@ -98,6 +103,34 @@ impl RateLimiter {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The actors pace on `can_insert` and the learner waits on `can_sample`, both on these
+    /// counts: for the shipped profiles no counts hold both at once, so no restart that moves
+    /// the counts can leave each waiting for the other.
+    #[test]
+    fn the_shipped_profiles_never_hold_inserts_and_samples_at_once() {
+        let text = |name: &str| {
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+            std::fs::read_to_string(dir.join(name)).unwrap()
+        };
+        for name in ["default.toml", "smoke.toml", "paper.toml"] {
+            let config = opg_common::Config::from_toml_str(&text(name), name).unwrap();
+            let mut limiter = RateLimiter::for_replay(&config.replay);
+            let batch = config.learner.batch_size as u64;
+            let step = (config.replay.samples_per_insert as u64).max(1);
+            for inserts in (0..2000).step_by(7) {
+                for samples in (0..inserts * step + 3000).step_by(step as usize * 3 + 1) {
+                    limiter.set_counts(inserts, samples);
+                    let both = limiter.can_insert() == Admission::WaitForRatio
+                        && limiter.can_sample(batch) != Admission::Go;
+                    assert!(
+                        !both,
+                        "{name}: {inserts} inserts, {samples} samples hold both"
+                    );
+                }
+            }
+        }
+    }
 
     #[test]
     fn sampling_waits_for_the_minimum_size() {

@@ -19,7 +19,9 @@ use rand_chacha::ChaCha8Rng;
 
 use opg_common::action::Primitive;
 use opg_common::config::Config;
-use opg_ipc::replay_protocol::{encode_batch, BatchStatus, PriorityUpdate, SampleRequest};
+use opg_ipc::replay_protocol::{
+    encode_batch, BatchStatus, PriorityUpdate, ReplayCounts, SampleRequest,
+};
 use opg_ipc::services::{
     self as ipc, max_participants, EventQos, IpcError, Listener, Notifier, Publisher, ServiceNames,
     StreamQos, Subscriber,
@@ -187,7 +189,7 @@ pub fn run(
     let ports = Ports::open(config, &names)?;
 
     let mut store = ReplayStore::new(r);
-    let mut limiter = RateLimiter::new(r.min_size_to_sample, r.samples_per_insert, r.error_buffer);
+    let mut limiter = RateLimiter::for_replay(r);
     let snapshot_dir = run_dir.to_path_buf();
     let restored = restore(r, &snapshot_dir, &mut store, &mut limiter);
     let metrics = ReplayMetrics::new();
@@ -373,7 +375,8 @@ fn restore(
         RestoreOutcome::Missing => 0,
         RestoreOutcome::Restored(c) => {
             // The limiter continues where it stopped, as Reverb restores it with a checkpoint.
-            limiter.set_counts(c.inserts.max(store.len() as u64), c.samples);
+            // Counts of actions, not items (counterfactual labels are items but no action).
+            limiter.set_counts(c.inserts, c.samples);
             tracing::info!(items = store.len(), "restored replay snapshot");
             store.len() as u64
         }
@@ -497,7 +500,12 @@ impl Replay {
                 Ok((_, meta)) => {
                     self.store.insert(meta, Arc::from(bytes));
                     drop(sample);
-                    self.limiter.inserted();
+                    // The ratio counts actions: a counterfactual label (a grasp tried on a
+                    // clone) is stored and sampled but was never taken, as the actors' pacing
+                    // and `replay.samples_per_insert` count it.
+                    if !meta.counterfactual {
+                        self.limiter.inserted();
+                    }
                     self.metrics.inserts.inc();
                     if meta.sent_at_ns > 0 {
                         let latency = now_ns().saturating_sub(meta.sent_at_ns) as f64 * 1e-9;
@@ -555,12 +563,17 @@ impl Replay {
     /// Encodes the answer to `request` into the batch buffer: `refusal`, or a sampled batch.
     fn encode_answer(&mut self, request: &SampleRequest, refusal: Option<BatchStatus>) {
         let (sampler, id) = (request.sampler_id, request.request_id);
+        let counts = |limiter: &RateLimiter| {
+            let (inserts, samples) = limiter.counts();
+            ReplayCounts { inserts, samples }
+        };
         match refusal {
             Some(refusal) => encode_batch(
                 &mut self.batch_buf,
                 sampler,
                 id,
                 refusal,
+                counts(&self.limiter),
                 std::iter::empty(),
             ),
             None => {
@@ -573,6 +586,7 @@ impl Replay {
                     sampler,
                     id,
                     BatchStatus::Ok,
+                    counts(&self.limiter),
                     items
                         .iter()
                         .map(|it| (it.key, it.probability, it.weight, &it.message[..])),
