@@ -23,7 +23,8 @@ pub struct ActorConfig {
     /// How long a transition may wait for replay before the actor gives up, s.
     pub replay_timeout_s: u64,
     /// Wait while the run's actions are ahead of the learner at `replay.samples_per_insert`
-    /// (beyond `replay.error_buffer`): the ratio kept fairly from the actors' side.
+    /// (beyond `replay.error_buffer`): the ratio kept fairly from the actors' side, on the
+    /// counts replay's own limiter holds (forwarded by the learner in its control record).
     pub pace_to_learner: bool,
     /// Training only: the probability that a grasp goes to a uniformly drawn cell of the
     /// target's amodal mask at a uniformly drawn rotation instead of the grasp head's argmax.
