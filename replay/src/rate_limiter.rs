@@ -2,9 +2,14 @@
 //! a target so the learner neither overfits a small buffer nor falls behind the actors.
 //!
 //! With ratio r, minimum size m and error buffer e, let diff = inserts · r − samples. Sampling
-//! waits until `inserts ≥ m` and while diff − n < r·m − e (the learner is ahead); inserting
-//! waits while diff + r > r·m + e (the actors are ahead). A ratio of 0 only enforces the
-//! minimum size.
+//! waits until the store holds m items and while diff − n < r·m − e (the learner is ahead);
+//! inserting waits while diff + r > r·m + e (the actors are ahead). A ratio of 0 only enforces
+//! the minimum size.
+//!
+//! Replay counts as inserts only the actions the actors executed (not counterfactual labels),
+//! since the actors pace on these counts; the minimum size is about what can be sampled, so it
+//! counts every stored item. Every stored action is an item, so an insert held for the ratio
+//! (which needs inserts ≥ m) never meets a sample held for the minimum size.
 
 /// Whether an operation may go ahead now.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -28,13 +33,13 @@ pub struct RateLimiter {
 }
 
 impl RateLimiter {
-    /// A limiter with minimum size `min_size`, target `ratio` samples per insert and tolerance
-    /// `error_buffer` samples.
     /// The limiter a run's configuration asks for: replay's, and the one the actors pace on.
     pub fn for_replay(r: &opg_common::config::ReplayConfig) -> Self {
         RateLimiter::new(r.min_size_to_sample, r.samples_per_insert, r.error_buffer)
     }
 
+    /// A limiter with minimum size `min_size`, target `ratio` samples per insert and tolerance
+    /// `error_buffer` samples.
     pub fn new(min_size: u64, ratio: f64, error_buffer: f64) -> Self {
         RateLimiter {
             min_size,
@@ -62,9 +67,9 @@ impl RateLimiter {
         }
     }
 
-    /// May `n` items be sampled now?
-    pub fn can_sample(&self, n: u64) -> Admission {
-        if self.inserts < self.min_size {
+    /// May `n` items be sampled now from a store of `stored` items?
+    pub fn can_sample(&self, n: u64, stored: u64) -> Admission {
+        if stored < self.min_size {
             return Admission::WaitForMinSize;
         }
         if self.ratio <= 0.0 {
@@ -121,8 +126,10 @@ mod tests {
             for inserts in (0..2000).step_by(7) {
                 for samples in (0..inserts * step + 3000).step_by(step as usize * 3 + 1) {
                     limiter.set_counts(inserts, samples);
+                    // The store holds at least the inserted actions: the fewest items is
+                    // the case most likely to hold samples.
                     let both = limiter.can_insert() == Admission::WaitForRatio
-                        && limiter.can_sample(batch) != Admission::Go;
+                        && limiter.can_sample(batch, inserts) != Admission::Go;
                     assert!(
                         !both,
                         "{name}: {inserts} inserts, {samples} samples hold both"
@@ -138,14 +145,18 @@ mod tests {
         for _ in 0..9 {
             r.inserted();
         }
-        assert_eq!(r.can_sample(1), Admission::WaitForMinSize);
+        assert_eq!(r.can_sample(1, r.counts().0), Admission::WaitForMinSize);
         r.inserted();
         assert_eq!(
-            r.can_sample(1000),
+            r.can_sample(1000, r.counts().0),
             Admission::Go,
             "ratio 0 only enforces the minimum"
         );
         assert_eq!(r.can_insert(), Admission::Go);
+        // Stored items count, inserted actions or not: labels fill the minimum too.
+        let r = RateLimiter::new(10, 4.0, 8.0);
+        assert_eq!(r.can_sample(1, 9), Admission::WaitForMinSize);
+        assert_ne!(r.can_sample(1, 10), Admission::WaitForMinSize);
     }
 
     #[test]
@@ -157,13 +168,13 @@ mod tests {
             r.inserted();
         }
         // diff = 40; min_diff = 32: a batch of 8 may go, the next may not.
-        assert_eq!(r.can_sample(8), Admission::Go);
+        assert_eq!(r.can_sample(8, r.counts().0), Admission::Go);
         r.sampled(8);
-        assert_eq!(r.can_sample(1), Admission::WaitForRatio);
+        assert_eq!(r.can_sample(1, r.counts().0), Admission::WaitForRatio);
         // One more insert lifts diff by 4: a batch of 4 may go.
         r.inserted();
-        assert_eq!(r.can_sample(4), Admission::Go);
-        assert_eq!(r.can_sample(5), Admission::WaitForRatio);
+        assert_eq!(r.can_sample(4, r.counts().0), Admission::Go);
+        assert_eq!(r.can_sample(5, r.counts().0), Admission::WaitForRatio);
         // Inserting far ahead of sampling blocks inserts: max_diff = 48.
         let mut r = RateLimiter::new(10, 4.0, 8.0);
         let mut inserted = 0;
@@ -181,7 +192,7 @@ mod tests {
         let mut r = RateLimiter::new(5, 2.0, 16.0);
         let (mut inserts, mut samples) = (0u64, 0u64);
         for _ in 0..10_000 {
-            if r.can_sample(4) == Admission::Go {
+            if r.can_sample(4, r.counts().0) == Admission::Go {
                 r.sampled(4);
                 samples += 4;
             } else if r.can_insert() == Admission::Go {

@@ -534,7 +534,7 @@ impl Replay {
                 .request
                 .primitive
                 .map_or(self.store.len(), |k| self.store.len_of(k));
-            let status = match self.limiter.can_sample(n) {
+            let status = match self.limiter.can_sample(n, self.store.len() as u64) {
                 Admission::Go if pool == 0 => Some(BatchStatus::Empty),
                 Admission::Go => None,
                 Admission::WaitForMinSize if now >= p.deadline => Some(BatchStatus::NotEnoughData),
