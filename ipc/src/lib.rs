@@ -16,6 +16,8 @@
 //! - [`learner_protocol`]: weights and control messages, action reports.
 //! - [`services`]: iceoryx2 service names, QoS, namespaces, stale-resource cleanup.
 //! - [`broadcast`]: weights and control out to the actors, action reports back.
+//! - [`bridge_protocol`]: what travels between hosts (data batches, credit, joins, weights
+//!   announcements, host metrics); `opg-bridge` carries it over Zenoh.
 //! - [`metrics`]: the `/metrics` endpoint.
 //! - [`shutdown`]: SIGINT, SIGTERM or a vanished supervisor → one flag.
 
@@ -52,6 +54,7 @@ where
         })
 }
 
+pub mod bridge_protocol;
 pub mod broadcast;
 pub mod learner_protocol;
 pub mod metrics;

@@ -51,6 +51,9 @@ impl Default for ServerLimits {
     }
 }
 
+/// A page served beside `/metrics`: its path and what makes its (text exposition) body.
+pub type ExtraPage = (&'static str, Arc<dyn Fn() -> String + Send + Sync>);
+
 /// Binds `addr` and serves `registry` until the process exits, within the default limits.
 pub fn serve(addr: &str, registry: Registry) -> std::io::Result<MetricsEndpoint> {
     serve_with(addr, registry, ServerLimits::default())
@@ -62,6 +65,17 @@ pub fn serve_with(
     registry: Registry,
     limits: ServerLimits,
 ) -> std::io::Result<MetricsEndpoint> {
+    serve_pages(addr, registry, limits, Vec::new())
+}
+
+/// [`serve_with`], and `pages` beside `/metrics` (the learner host's bridge serves the actor
+/// hosts' metrics at `/hosts/metrics`).
+pub fn serve_pages(
+    addr: &str,
+    registry: Registry,
+    limits: ServerLimits,
+    pages: Vec<ExtraPage>,
+) -> std::io::Result<MetricsEndpoint> {
     let std_listener = std::net::TcpListener::bind(addr)?;
     std_listener.set_nonblocking(true)?;
     let bound = std_listener.local_addr()?;
@@ -69,6 +83,7 @@ pub fn serve_with(
         tracing::warn!("{warning}");
     }
     let registry = Arc::new(registry);
+    let pages = Arc::new(pages);
     let thread = crate::spawn_on_own_runtime("metrics-http", move || async move {
         let listener = tokio::net::TcpListener::from_std(std_listener).expect("listener");
         let permits = Arc::new(tokio::sync::Semaphore::new(limits.max_connections));
@@ -82,10 +97,12 @@ pub fn serve_with(
                 continue;
             };
             let registry = registry.clone();
+            let pages = pages.clone();
             tokio::spawn(async move {
                 let service = hyper::service::service_fn(move |request| {
                     let registry = registry.clone();
-                    async move { Ok::<_, Infallible>(respond(&request, &registry)) }
+                    let pages = pages.clone();
+                    async move { Ok::<_, Infallible>(respond(&request, &registry, &pages)) }
                 });
                 let connection = hyper::server::conn::http1::Builder::new()
                     .timer(TokioTimer::new())
@@ -117,19 +134,32 @@ pub fn exposure_warning(addr: SocketAddr) -> Option<String> {
 /// hundred bytes, and a longer head is refused).
 const MAX_REQUEST_BUFFER: usize = 8192;
 
-fn respond(request: &Request<hyper::body::Incoming>, registry: &Registry) -> Response<Full<Bytes>> {
+fn respond(
+    request: &Request<hyper::body::Incoming>,
+    registry: &Registry,
+    pages: &[ExtraPage],
+) -> Response<Full<Bytes>> {
     let text = |status: StatusCode, body: &'static str| {
         let mut r = Response::new(Full::new(Bytes::from_static(body.as_bytes())));
         *r.status_mut() = status;
         r
     };
-    if request.uri().path() != "/metrics" {
+    let path = request.uri().path();
+    let page = pages.iter().find(|(p, _)| *p == path);
+    if path != "/metrics" && page.is_none() {
         return text(StatusCode::NOT_FOUND, "try /metrics\n");
     }
     if request.method() != Method::GET && request.method() != Method::HEAD {
         return text(StatusCode::METHOD_NOT_ALLOWED, "GET /metrics\n");
     }
     let encoder = TextEncoder::new();
+    if let Some((_, body)) = page {
+        let mut r = Response::new(Full::new(Bytes::from(body())));
+        if let Ok(v) = hyper::header::HeaderValue::from_str(encoder.format_type()) {
+            r.headers_mut().insert(hyper::header::CONTENT_TYPE, v);
+        }
+        return r;
+    }
     let mut body = Vec::new();
     if encoder.encode(&registry.gather(), &mut body).is_err() {
         return text(

@@ -13,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{ConfigError, Problem};
 
 mod actor;
+mod bridge;
 mod eval;
 mod ipc;
 mod learner;
@@ -25,6 +26,7 @@ mod schedule;
 mod sim;
 
 pub use actor::{ActorConfig, TeacherChoice};
+pub use bridge::{BridgeConfig, MAX_BRIDGE_BATCH_BYTES};
 pub use eval::EvalConfig;
 pub use ipc::{namespace_for_run_dir, IpcConfig, STANDALONE_NAMESPACE};
 pub use learner::{LearnerConfig, NextQSource, OptimizerKind, MAX_SAMPLE_HOLD_MS};
@@ -72,6 +74,8 @@ pub struct Config {
     pub ipc: IpcConfig,
     /// The replay service (ARCHITECTURE §2).
     pub replay: ReplayConfig,
+    /// The cross-host link (ARCHITECTURE §8).
+    pub bridge: BridgeConfig,
 }
 
 /// Reads one section's table into `slot`, or records why it cannot be read, naming the key
@@ -136,6 +140,7 @@ impl Config {
                 "planner" => read_section(&mut config.planner, &section, value, v),
                 "ipc" => read_section(&mut config.ipc, &section, value, v),
                 "replay" => read_section(&mut config.replay, &section, value, v),
+                "bridge" => read_section(&mut config.bridge, &section, value, v),
                 _ => v.fail(
                     &section,
                     &format!("is not a section; the sections are {}", SECTIONS.join(", ")),
@@ -193,6 +198,7 @@ impl Config {
         self.planner.validate(v);
         self.ipc.validate(v);
         self.replay.validate(v);
+        self.bridge.validate(v);
     }
 }
 
@@ -204,9 +210,9 @@ const MOVED_KEYS: [(&str, &str); 1] = [
 ];
 
 /// The sections of a configuration file, as `[section]` names them.
-const SECTIONS: [&str; 11] = [
+const SECTIONS: [&str; 12] = [
     "run", "sim", "method", "network", "schedule", "learner", "actor", "eval", "planner", "ipc",
-    "replay",
+    "replay", "bridge",
 ];
 
 /// Collects every broken rule (the first per field: a value that is not finite need not also

@@ -1,0 +1,154 @@
+//! `opg-bridge`: one host's end of the cross-host link (see the `opg_bridge` crate).
+//! `opg-launch --listen` and `opg-launch --role actors --connect` start it; it prints a ready
+//! JSON line (the actor host's with its `host_index`) and a summary line at exit.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::Subcommand;
+use opg_bridge::actor_host::{ActorHostError, ActorHostOptions};
+use opg_bridge::learner_host::LearnerHostOptions;
+use opg_bridge::link::{check_endpoint, TlsFiles, DEFAULT_LISTEN};
+use opg_common::cli::{init_tracing, EXIT_BAD_INPUT};
+use opg_ipc::shutdown::shutdown_on_signals;
+
+type Cli = opg_common::cli::Tool<Command>;
+
+const ABOUT: &str = "OPG cross-host bridge: an actor host's transitions to the learner host over Zenoh, weights and control back";
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// The learner host's end: listen for actor hosts, hand their data to replay and the learner.
+    Learner {
+        /// Endpoint to listen on (TLS only).
+        #[arg(long, default_value = DEFAULT_LISTEN)]
+        listen: String,
+        /// Folder with ca.pem, host.pem and host.key (ops/tls/make-certs.sh).
+        #[arg(long)]
+        tls_dir: PathBuf,
+        /// Run directory of the bridge (its host register).
+        #[arg(long)]
+        run_dir: PathBuf,
+    },
+    /// An actor host's end: join the learner host, send the local actors' data.
+    Actors {
+        /// The learner host's endpoint.
+        #[arg(long)]
+        connect: String,
+        /// Folder with ca.pem, host.pem and host.key.
+        #[arg(long)]
+        tls_dir: PathBuf,
+        /// This host's run directory.
+        #[arg(long)]
+        run_dir: PathBuf,
+        /// This host's name in the run (default: the machine's host name).
+        #[arg(long)]
+        host: Option<String>,
+        /// Actors this host runs.
+        #[arg(long)]
+        actors: u32,
+    },
+}
+
+fn main() {
+    let cli = Cli::parse_for("opg-bridge", ABOUT);
+    init_tracing();
+    let config = cli.config.load_or_exit("opg-bridge");
+    let Some(command) = cli.command else {
+        eprintln!("opg-bridge: say `learner` or `actors` (see --help)");
+        std::process::exit(EXIT_BAD_INPUT);
+    };
+    let bad_input = |message: String| -> ! {
+        eprintln!("opg-bridge: {message}");
+        std::process::exit(EXIT_BAD_INPUT)
+    };
+    let shutdown = shutdown_on_signals();
+    let say = |line: serde_json::Value| {
+        // Whoever started us may have gone; the bridge runs on regardless.
+        let _ = writeln!(std::io::stdout(), "{line}");
+        let _ = std::io::stdout().flush();
+    };
+    let result = match command {
+        Command::Learner {
+            listen,
+            tls_dir,
+            run_dir,
+        } => {
+            if let Err(e) = check_endpoint(&listen) {
+                bad_input(format!("--listen: {e:#}"));
+            }
+            let tls = TlsFiles::in_dir(&tls_dir).unwrap_or_else(|e| bad_input(format!("{e:#}")));
+            let options = LearnerHostOptions {
+                listen,
+                tls,
+                run_dir,
+            };
+            opg_bridge::learner_host::run(&config, &options, shutdown, |addr| {
+                say(serde_json::json!({"ready": true, "metrics_addr": addr.to_string()}))
+            })
+            .map(|s| say(serde_json::json!({"bridge": "learner", "summary": s})))
+        }
+        Command::Actors {
+            connect,
+            tls_dir,
+            run_dir,
+            host,
+            actors,
+        } => {
+            if let Err(e) = check_endpoint(&connect) {
+                bad_input(format!("--connect: {e:#}"));
+            }
+            let tls = TlsFiles::in_dir(&tls_dir).unwrap_or_else(|e| bad_input(format!("{e:#}")));
+            let host = host.unwrap_or_else(machine_name);
+            if !opg_ipc::bridge_protocol::valid_host_name(&host) {
+                bad_input(format!(
+                    "--host `{host}`: a host name is 1 to 63 letters, digits, `.`, `_` or `-`"
+                ));
+            }
+            let options = ActorHostOptions {
+                host,
+                connect,
+                tls,
+                run_dir,
+                actors,
+                drain_timeout: Duration::from_secs(20),
+            };
+            match opg_bridge::actor_host::run(&config, &options, shutdown, |index, addr| {
+                say(
+                    serde_json::json!({"ready": true, "metrics_addr": addr.to_string(),
+                                       "host_index": index}),
+                )
+            }) {
+                Ok(s) => {
+                    say(serde_json::json!({"bridge": "actors", "summary": s}));
+                    Ok(())
+                }
+                Err(ActorHostError::Refused(reason)) => {
+                    bad_input(format!("the learner host refused this host: {reason}"))
+                }
+                Err(ActorHostError::Failed(e)) => Err(e),
+            }
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("opg-bridge: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+/// The machine's host name, made fit for a host name in the run.
+fn machine_name() -> String {
+    let raw = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let name: String = raw
+        .trim()
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+        .take(63)
+        .collect();
+    if name.is_empty() {
+        "host".into()
+    } else {
+        name
+    }
+}

@@ -1,0 +1,283 @@
+//! The Zenoh link between hosts: the session's configuration (always TLS with both sides
+//! authenticated, no discovery beyond the named endpoint) and the key expressions of a run.
+//!
+//! The learner host's bridge is a Zenoh router listening on one endpoint; each actor host's
+//! bridge is a client of it. Multicast and gossip scouting are off, so a bridge meets only
+//! the peer it was told of, never another run's on the same network.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use anyhow::Context;
+
+/// The endpoint `opg-launch --listen` uses when given none: loopback only.
+pub const DEFAULT_LISTEN: &str = "tls/127.0.0.1:7447";
+
+/// How long a silent link lasts before Zenoh closes it (and the learner host sees the host's
+/// liveliness token go), ms.
+pub const LEASE_MS: u64 = 3000;
+
+/// The certificate files one host holds (`ops/tls/make-certs.sh` makes them): the run's CA,
+/// and this host's certificate and key, signed by it.
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    /// The CA both sides check the other's certificate against.
+    pub ca: PathBuf,
+    /// This host's certificate (PEM).
+    pub certificate: PathBuf,
+    /// Its private key (PEM).
+    pub private_key: PathBuf,
+}
+
+impl TlsFiles {
+    /// The files of folder `dir`: `ca.pem`, `host.pem`, `host.key`. Each must exist.
+    pub fn in_dir(dir: &Path) -> anyhow::Result<Self> {
+        let files = TlsFiles {
+            ca: dir.join("ca.pem"),
+            certificate: dir.join("host.pem"),
+            private_key: dir.join("host.key"),
+        };
+        for f in [&files.ca, &files.certificate, &files.private_key] {
+            anyhow::ensure!(
+                f.is_file(),
+                "--tls-dir {}: {} is missing (ops/tls/make-certs.sh makes the files a host needs)",
+                dir.display(),
+                f.file_name().and_then(|n| n.to_str()).unwrap_or("?")
+            );
+        }
+        Ok(files)
+    }
+}
+
+/// A checked endpoint: `tls/<host>:<port>`.
+pub fn check_endpoint(endpoint: &str) -> anyhow::Result<()> {
+    let rest = endpoint.strip_prefix("tls/").with_context(|| {
+        format!(
+            "endpoint `{endpoint}`: links between hosts are TLS only; write tls/<address>:<port>"
+        )
+    })?;
+    let (host, port) = rest
+        .rsplit_once(':')
+        .with_context(|| format!("endpoint `{endpoint}` has no :<port>"))?;
+    anyhow::ensure!(!host.is_empty(), "endpoint `{endpoint}` has no address");
+    port.parse::<u16>()
+        .with_context(|| format!("endpoint `{endpoint}`: `{port}` is not a port"))?;
+    Ok(())
+}
+
+/// Which end of the link this bridge is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum End {
+    /// The learner host: listens.
+    Listen,
+    /// An actor host: connects, and keeps trying while the learner host is away.
+    Connect,
+}
+
+fn json(s: &str) -> String {
+    serde_json::to_string(s).expect("a string serialises")
+}
+
+/// The Zenoh configuration of one end.
+pub fn zenoh_config(end: End, endpoint: &str, tls: &TlsFiles) -> anyhow::Result<zenoh::Config> {
+    check_endpoint(endpoint)?;
+    let mut c = zenoh::Config::default();
+    let path = |p: &Path| json(&p.display().to_string());
+    let mut set = |key: &str, value: String| {
+        c.insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("zenoh setting {key} = {value}: {e}"))
+    };
+    match end {
+        End::Listen => {
+            set("mode", json("router"))?;
+            set("listen/endpoints", format!("[{}]", json(endpoint)))?;
+            set("listen/exit_on_failure", "true".into())?;
+        }
+        End::Connect => {
+            set("mode", json("client"))?;
+            set("connect/endpoints", format!("[{}]", json(endpoint)))?;
+            // Start (and come back) while the learner host is away.
+            set("connect/exit_on_failure", "false".into())?;
+            set("connect/timeout_ms", "-1".into())?;
+            set(
+                "connect/retry",
+                "{period_init_ms: 200, period_max_ms: 2000, period_increase_factor: 2}".into(),
+            )?;
+        }
+    }
+    set("scouting/multicast/enabled", "false".into())?;
+    set("scouting/gossip/enabled", "false".into())?;
+    set("transport/link/tx/lease", LEASE_MS.to_string())?;
+    set("transport/link/tx/keep_alive", "4".into())?;
+    set("transport/link/tls/root_ca_certificate", path(&tls.ca))?;
+    set("transport/link/tls/enable_mtls", "true".into())?;
+    set("transport/link/tls/verify_name_on_connect", "true".into())?;
+    set(
+        "transport/link/tls/listen_certificate",
+        path(&tls.certificate),
+    )?;
+    set(
+        "transport/link/tls/listen_private_key",
+        path(&tls.private_key),
+    )?;
+    set(
+        "transport/link/tls/connect_certificate",
+        path(&tls.certificate),
+    )?;
+    set(
+        "transport/link/tls/connect_private_key",
+        path(&tls.private_key),
+    )?;
+    Ok(c)
+}
+
+/// Opens the session, within `timeout` (a learner host whose endpoint cannot be bound fails
+/// here; an actor host opens at once and connects when it can).
+pub fn open(config: zenoh::Config) -> anyhow::Result<zenoh::Session> {
+    use zenoh::Wait;
+    zenoh::open(config)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the Zenoh session: {e}"))
+}
+
+/// The key expressions of one run.
+#[derive(Debug, Clone)]
+pub struct Keys {
+    root: String,
+}
+
+impl Keys {
+    /// The keys of run `run_name` (characters Zenoh keys cannot hold become `_`).
+    pub fn new(run_name: &str) -> Self {
+        let chunk: String = run_name
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let chunk = if chunk.is_empty() {
+            "run".into()
+        } else {
+            chunk
+        };
+        Keys {
+            root: format!("opg/{chunk}"),
+        }
+    }
+
+    /// Actor host → learner host: data batches of `host`.
+    pub fn data(&self, host: &str) -> String {
+        format!("{}/data/{host}", self.root)
+    }
+    /// Every host's data batches.
+    pub fn all_data(&self) -> String {
+        format!("{}/data/*", self.root)
+    }
+    /// Learner host → actor host: credit for `host`.
+    pub fn credit(&self, host: &str) -> String {
+        format!("{}/credit/{host}", self.root)
+    }
+    /// The join queryable.
+    pub fn join(&self) -> String {
+        format!("{}/join", self.root)
+    }
+    /// New weights versions.
+    pub fn weights_announce(&self) -> String {
+        format!("{}/weights/announce", self.root)
+    }
+    /// The latest weights, for the asking.
+    pub fn weights_latest(&self) -> String {
+        format!("{}/weights/latest", self.root)
+    }
+    /// Control records, as published.
+    pub fn control(&self) -> String {
+        format!("{}/control", self.root)
+    }
+    /// The latest control record, for the asking.
+    pub fn control_latest(&self) -> String {
+        format!("{}/control/latest", self.root)
+    }
+    /// Liveliness token of `host`.
+    pub fn alive_host(&self, host: &str) -> String {
+        format!("{}/alive/{host}", self.root)
+    }
+    /// Liveliness token of actor `actor_id` on `host`.
+    pub fn alive_actor(&self, host: &str, actor_id: u32) -> String {
+        format!("{}/alive/{host}/actor/{actor_id}", self.root)
+    }
+    /// Every liveliness token of the run.
+    pub fn all_alive(&self) -> String {
+        format!("{}/alive/**", self.root)
+    }
+    /// The part of an `alive` key after `alive/`: `host` or `host/actor/id`.
+    pub fn alive_suffix<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(&self.root)?.strip_prefix("/alive/")
+    }
+    /// The host of a data key.
+    pub fn host_of_data<'k>(&self, key: &'k str) -> Option<&'k str> {
+        key.strip_prefix(&self.root)?.strip_prefix("/data/")
+    }
+    /// Actor host → learner host: the host's metrics.
+    pub fn metrics(&self, host: &str) -> String {
+        format!("{}/metrics/{host}", self.root)
+    }
+    /// Every host's metrics.
+    pub fn all_metrics(&self) -> String {
+        format!("{}/metrics/*", self.root)
+    }
+}
+
+/// How long an actor host waits between join attempts while the learner host is away.
+pub const JOIN_RETRY: Duration = Duration::from_millis(500);
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn endpoints_are_tls_with_an_address_and_a_port() {
+        assert!(check_endpoint("tls/127.0.0.1:7447").is_ok());
+        assert!(check_endpoint("tls/[::1]:7447").is_ok());
+        assert!(check_endpoint("tls/learner.cluster:7447").is_ok());
+        for (bad, says) in [
+            ("tcp/127.0.0.1:7447", "TLS only"),
+            ("tls/127.0.0.1", "no :<port>"),
+            ("tls/:7447", "no address"),
+            ("tls/host:http", "not a port"),
+        ] {
+            let e = check_endpoint(bad).unwrap_err().to_string();
+            assert!(e.contains(says), "{bad}: {e}");
+        }
+    }
+
+    #[test]
+    fn keys_of_a_run_and_their_parts() {
+        let k = Keys::new("my run/1");
+        assert_eq!(k.data("h1"), "opg/my_run_1/data/h1");
+        assert_eq!(k.host_of_data("opg/my_run_1/data/h1"), Some("h1"));
+        assert_eq!(
+            k.alive_suffix(&k.alive_actor("h1", 65536)),
+            Some("h1/actor/65536")
+        );
+        assert_eq!(k.host_of_data("opg/other/data/h1"), None);
+    }
+
+    #[test]
+    fn the_zenoh_configuration_takes_every_setting() {
+        let dir = tempfile::tempdir().unwrap();
+        let tls = TlsFiles {
+            ca: dir.path().join("ca.pem"),
+            certificate: dir.path().join("host.pem"),
+            private_key: dir.path().join("host.key"),
+        };
+        zenoh_config(End::Listen, DEFAULT_LISTEN, &tls).unwrap();
+        zenoh_config(End::Connect, "tls/10.0.0.1:7447", &tls).unwrap();
+        assert!(zenoh_config(End::Connect, "tcp/10.0.0.1:7447", &tls).is_err());
+        let e = TlsFiles::in_dir(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("ca.pem is missing"), "{e}");
+    }
+}
