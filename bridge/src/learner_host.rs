@@ -52,6 +52,23 @@ pub struct LearnerHostSummary {
     pub repeats: u64,
     /// Hosts that joined during this bridge's life.
     pub hosts_joined: u64,
+    /// What each host's batches brought, by host name.
+    pub per_host: BTreeMap<String, HostCounts>,
+    /// Transitions handed to replay, by actor id.
+    pub per_actor: BTreeMap<u32, u64>,
+}
+
+/// What one host's batches brought.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct HostCounts {
+    /// Batches handed on.
+    pub batches: u64,
+    /// Transitions handed to replay.
+    pub transitions: u64,
+    /// Action reports handed to the learner.
+    pub action_reports: u64,
+    /// Batches received again and only acknowledged.
+    pub repeats: u64,
 }
 
 /// One actor host as the learner host sees it.
@@ -400,6 +417,7 @@ fn receive_batch(
         Arrival::Repeat => {
             refused("repeat");
             summary.repeats += 1;
+            summary.per_host.entry(host.to_string()).or_default().repeats += 1;
         }
         Arrival::Gap => refused("gap"),
         Arrival::HandOn => {
@@ -413,6 +431,7 @@ fn receive_batch(
                 return None;
             }
             summary.batches += 1;
+            summary.per_host.entry(host.to_string()).or_default().batches += 1;
             hosts
                 .lock()
                 .expect("hosts")
@@ -462,6 +481,8 @@ fn hand_on(
                 }
             }
             summary.transitions += 1;
+            summary.per_host.entry(host.to_string()).or_default().transitions += 1;
+            *summary.per_actor.entry(actor).or_default() += 1;
             metrics.items.with_label_values(&[host, "transition"]).inc();
         }
         ItemKind::ActionReport => {
@@ -476,6 +497,7 @@ fn hand_on(
                 tracing::warn!("an action report did not reach the learner: {e}");
             }
             summary.action_reports += 1;
+            summary.per_host.entry(host.to_string()).or_default().action_reports += 1;
             metrics
                 .items
                 .with_label_values(&[host, "action_report"])

@@ -575,3 +575,111 @@ mod tests {
         );
     }
 }
+
+/// Bridge data batches: empty, one of each item kind, and real transitions.
+pub fn bridge_data() -> Vec<Seed> {
+    use opg_ipc::bridge_protocol::{BatchNumber, DataBatchBuilder, ItemKind};
+    let header = vec![f(4, 2), f(6, 8), f(14, 8), f(22, 8), f(30, 8), f(38, 4)];
+    let number = BatchNumber {
+        epoch: 0x0123_4567_89ab_cdef,
+        seq: 12,
+        first_unacked: 10,
+    };
+    let report = ActionReport {
+        actor_id: (1 << 16) | 2,
+        incarnation: 7,
+        sequence: 3,
+        primitive: Primitive::Grasp,
+        next_best_grasp_q: 0.5,
+    }
+    .encode();
+    let transition = wire::encode_transition(&fixtures::transition(16, 3, false)).unwrap();
+    let mut seeds = Vec::new();
+    for items in [
+        vec![],
+        vec![(ItemKind::ActionReport, report.clone())],
+        vec![
+            (ItemKind::ActionReport, report),
+            (ItemKind::Transition, transition),
+        ],
+    ] {
+        let mut b = DataBatchBuilder::new();
+        let mut fields = header.clone();
+        let mut at = opg_ipc::bridge_protocol::DATA_HEADER_LEN;
+        for (kind, bytes) in &items {
+            fields.push(f(at, 1));
+            fields.push(f(at + 1, 4));
+            at += 5 + bytes.len();
+            b.push(*kind, bytes);
+        }
+        seeds.push(Seed {
+            bytes: b.finish(number, 41),
+            fields,
+        });
+    }
+    seeds
+}
+
+/// Credit, join requests and replies, weights announcements.
+pub fn bridge_small() -> Vec<Seed> {
+    use opg_ipc::bridge_protocol::{Credit, JoinReply, JoinRequest, WeightsAnnounce};
+    let versioned = |rest: &[(usize, u8)]| {
+        let mut v = vec![f(4, 2)];
+        v.extend(rest.iter().map(|&(a, w)| f(a, w)));
+        v
+    };
+    vec![
+        Seed {
+            bytes: Credit {
+                epoch: 5,
+                delivered: 10,
+                granted: 18,
+            }
+            .encode(),
+            fields: versioned(&[(6, 8), (14, 8), (22, 8)]),
+        },
+        Seed {
+            bytes: JoinRequest {
+                host: "node-1".into(),
+                config_fingerprint: 0xfeed,
+                actors: 4,
+            }
+            .encode(),
+            fields: versioned(&[(6, 4), (16, 8), (24, 4)]),
+        },
+        Seed {
+            bytes: JoinReply::Accepted { host_index: 3 }.encode(),
+            fields: versioned(&[(6, 1), (7, 2)]),
+        },
+        Seed {
+            bytes: JoinReply::Refused {
+                reason: "another configuration".into(),
+            }
+            .encode(),
+            fields: versioned(&[(6, 1), (7, 4)]),
+        },
+        Seed {
+            bytes: WeightsAnnounce {
+                version: 9,
+                bytes: 1 << 20,
+            }
+            .encode(),
+            fields: versioned(&[(6, 8), (14, 8)]),
+        },
+    ]
+}
+
+/// An actor host's metrics.
+pub fn bridge_metrics() -> Vec<Seed> {
+    let m = opg_ipc::bridge_protocol::HostMetrics {
+        host: "h1".into(),
+        processes: vec![
+            ("bridge".into(), "# TYPE opg_bridge_up gauge\nopg_bridge_up 1\n".into()),
+            ("actor-0".into(), "opg_actor_actions_total 3\n".into()),
+        ],
+    };
+    vec![Seed {
+        bytes: m.encode(),
+        fields: vec![f(4, 2), f(6, 4), f(12, 4), f(16, 4)],
+    }]
+}

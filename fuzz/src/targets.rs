@@ -150,7 +150,94 @@ pub const CORE: &[Target] = &[
         grammar: TOML_GRAMMAR,
         max_len: 1 << 16,
     },
+    Target {
+        name: "bridge-data",
+        decoder: "opg_ipc::bridge_protocol::DataBatch::decode (learner host's bridge)",
+        run: bridge_data,
+        // The item list: at most one 24-byte entry per 5 input bytes; then the re-encoding.
+        bound: |b| SLACK + 5 * b.len() + 2 * b.len(),
+        seeds: seeds::bridge_data,
+        grammar: BRIDGE_GRAMMAR,
+        max_len: 1 << 16,
+    },
+    Target {
+        name: "bridge-small",
+        decoder: "opg_ipc::bridge_protocol::{Credit, JoinRequest, JoinReply, WeightsAnnounce}::decode (both bridges)",
+        run: bridge_small,
+        bound: |b| SLACK + 4 * b.len(),
+        seeds: seeds::bridge_small,
+        grammar: BRIDGE_GRAMMAR,
+        max_len: 4096,
+    },
+    Target {
+        name: "bridge-metrics",
+        decoder: "opg_ipc::bridge_protocol::HostMetrics::decode (learner host's bridge)",
+        run: bridge_metrics,
+        // Names and texts copied out, their list (48 bytes a process, one per 8 input bytes
+        // at most), and the re-encoding.
+        bound: |b| SLACK + 2 * b.len() + 6 * b.len() + b.len(),
+        seeds: seeds::bridge_metrics,
+        grammar: BRIDGE_GRAMMAR,
+        max_len: 1 << 16,
+    },
 ];
+
+const BRIDGE_GRAMMAR: Grammar = Grammar {
+    limits: &[
+        opg_ipc::bridge_protocol::MAX_BATCH_ITEMS as u64,
+        opg_ipc::bridge_protocol::MAX_ITEM_BYTES as u64,
+        opg_ipc::bridge_protocol::MAX_METRICS_BYTES as u64,
+        63,
+        64,
+        0,
+        1,
+        2,
+    ],
+    dictionary: BINARY,
+};
+
+fn bridge_data(b: &[u8]) -> bool {
+    use opg_ipc::bridge_protocol::{BatchNumber, DataBatch, DataBatchBuilder};
+    match DataBatch::decode(b) {
+        Ok(batch) => {
+            let mut again = DataBatchBuilder::new();
+            for item in &batch.items {
+                assert!(again.push(item.kind, item.bytes), "an accepted item is accepted again");
+            }
+            let number = BatchNumber {
+                epoch: batch.epoch,
+                seq: batch.seq,
+                first_unacked: batch.first_unacked,
+            };
+            assert!(
+                again.finish(number, batch.weights_version) == b,
+                "a data batch re-encodes to its bytes"
+            );
+            true
+        }
+        Err(_) => false,
+    }
+}
+
+fn bridge_small(b: &[u8]) -> bool {
+    use opg_ipc::bridge_protocol::{Credit, JoinReply, JoinRequest, WeightsAnnounce};
+    let credit = Credit::decode(b).inspect(|c| assert!(c.encode() == b, "credit re-encodes"));
+    let join = JoinRequest::decode(b).inspect(|j| assert!(j.encode() == b, "a join re-encodes"));
+    let reply = JoinReply::decode(b).inspect(|r| assert!(r.encode() == b, "a reply re-encodes"));
+    let announce =
+        WeightsAnnounce::decode(b).inspect(|a| assert!(a.encode() == b, "an announce re-encodes"));
+    credit.is_ok() || join.is_ok() || reply.is_ok() || announce.is_ok()
+}
+
+fn bridge_metrics(b: &[u8]) -> bool {
+    match opg_ipc::bridge_protocol::HostMetrics::decode(b) {
+        Ok(m) => {
+            assert!(m.encode() == b, "host metrics re-encode to their bytes");
+            true
+        }
+        Err(_) => false,
+    }
+}
 
 /// The target called `name`.
 pub fn find(name: &str) -> Option<&'static Target> {

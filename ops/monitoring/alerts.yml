@@ -36,3 +36,28 @@ groups:
           description: >-
             No actor is delivering transitions: actors down, waiting for the learner's weights, or
             blocked. Check opg_actor_actions_total and the actor logs.
+
+      - alert: OpgActorHostLost
+        expr: opg_bridge_host_up{job="opg-bridge"} == 0
+        for: 30s
+        labels:
+          severity: critical
+        annotations:
+          summary: "Actor host {{ $labels.host }} of run {{ $labels.run }} is gone"
+          description: >-
+            Its link to the learner host closed or timed out (its liveliness token went away).
+            Training goes on with the other hosts; when the host comes back under the same
+            name (`opg-launch --role actors --host {{ $labels.host }}`) it rejoins with its actor
+            ids and the current weights. See logs/bridge.log on both hosts.
+
+      - alert: OpgActorHostLagging
+        expr: opg_bridge_policy_lag_versions{job="opg-bridge"} > 20
+        for: 5m
+        labels:
+          severity: warning
+        annotations:
+          summary: "Actor host {{ $labels.host }} acts on weights 20 or more versions old"
+          description: >-
+            Its bridge fetches each announced version once; a long lag means the link is slow
+            or the fetches fail. Check opg_bridge_weights_fetch_seconds on that host (the
+            opg-hosts job) and its bridge log.

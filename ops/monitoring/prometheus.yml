@@ -20,3 +20,17 @@ scrape_configs:
         refresh_interval: 5s
     # The targets file sets job (opg-replay, opg-learner, opg-actor), process and run labels.
     honor_labels: true
+
+  # Learner host of a multi-host run (opg-launch --listen): the actor hosts' processes, as the
+  # learner host's bridge serves them at /hosts/metrics after they crossed the TLS link. Every
+  # sample carries its host and process labels; no actor host opens a port beyond loopback.
+  - job_name: opg-hosts
+    metrics_path: /hosts/metrics
+    file_sd_configs:
+      - files: [prometheus-targets.json]
+        refresh_interval: 5s
+    relabel_configs:
+      - source_labels: [process]
+        regex: bridge
+        action: keep
+    honor_labels: true

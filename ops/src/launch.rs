@@ -8,7 +8,7 @@ use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
 use opg_common::config::Config;
 use opg_ipc::shutdown::shutdown_on_signals;
 
-use crate::supervisor::{supervise, Limits, Plan};
+use crate::supervisor::{supervise, HostPlan, Limits, Plan};
 
 /// The Prometheus scrape configuration written into each run directory.
 pub const PROMETHEUS_YML: &str = include_str!("../monitoring/prometheus.yml");
@@ -26,9 +26,29 @@ pub struct LaunchArgs {
     /// Configuration flags shared by every binary.
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// Number of actor processes.
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(1..=256))]
+    /// Number of actor processes on this host (0 only on a learner host with --listen).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u32).range(0..=256))]
     pub actors: u32,
+    /// This host's part: `learner` (replay, learner, evaluator and the actors; the default)
+    /// or `actors` (only actors, sending to the learner host given by --connect).
+    #[arg(long, value_enum, default_value_t = HostRole::Learner)]
+    pub role: HostRole,
+    /// Learner host: also accept actor hosts on this endpoint (TLS; loopback unless told
+    /// otherwise: `--listen tls/0.0.0.0:7447` for every interface).
+    #[arg(long, value_name = "ENDPOINT", num_args = 0..=1,
+          default_missing_value = opg_bridge_default_listen())]
+    pub listen: Option<String>,
+    /// Actor host: the learner host's endpoint, e.g. `tls/10.0.0.1:7447`.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Option<String>,
+    /// Folder with this host's certificate files for the link between hosts (`ca.pem`,
+    /// `host.pem`, `host.key`; ops/tls/make-certs.sh makes them).
+    #[arg(long, value_name = "DIR")]
+    pub tls_dir: Option<PathBuf>,
+    /// Actor host: its name in the run (default: the machine's host name). A host that comes
+    /// back under the same name keeps its actor ids.
+    #[arg(long)]
+    pub host: Option<String>,
     /// Run directory (logs, checkpoints, snapshots, curves). Default: runs/<run name>.
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
@@ -48,15 +68,140 @@ pub struct LaunchArgs {
     pub max_restarts: u32,
 }
 
+/// A host's part in the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HostRole {
+    /// Replay, the learner, the evaluator and actors (and, with --listen, a bridge).
+    Learner,
+    /// Actors and a bridge to the learner host.
+    Actors,
+}
+
+/// The endpoint a bare `--listen` means: loopback only.
+const fn opg_bridge_default_listen() -> &'static str {
+    "tls/127.0.0.1:7447"
+}
+
+/// The host plan the flags ask for, or why they do not make one.
+fn host_plan(args: &LaunchArgs) -> Result<HostPlan, String> {
+    let tls = |flag: &str| -> Result<PathBuf, String> {
+        let dir = args
+            .tls_dir
+            .clone()
+            .ok_or_else(|| format!("{flag} needs --tls-dir (links between hosts are TLS)"))?;
+        for f in ["ca.pem", "host.pem", "host.key"] {
+            if !dir.join(f).is_file() {
+                return Err(format!(
+                    "--tls-dir {}: {f} is missing (ops/tls/make-certs.sh makes a host's files)",
+                    dir.display()
+                ));
+            }
+        }
+        std::path::absolute(&dir).map_err(|e| format!("--tls-dir {}: {e}", dir.display()))
+    };
+    let endpoint = |flag: &str, e: &str| -> Result<(), String> {
+        let ok = e.strip_prefix("tls/").and_then(|r| r.rsplit_once(':')).is_some_and(
+            |(host, port)| !host.is_empty() && port.parse::<u16>().is_ok(),
+        );
+        if ok {
+            Ok(())
+        } else {
+            Err(format!("{flag} `{e}`: write tls/<address>:<port> (links between hosts are TLS only)"))
+        }
+    };
+    match args.role {
+        HostRole::Learner => {
+            if args.connect.is_some() || args.host.is_some() {
+                return Err("--connect and --host are for --role actors".into());
+            }
+            match &args.listen {
+                None => {
+                    if args.actors == 0 {
+                        return Err("--actors 0: a run without --listen needs local actors".into());
+                    }
+                    if args.tls_dir.is_some() {
+                        return Err("--tls-dir is for --listen or --role actors".into());
+                    }
+                    Ok(HostPlan::Single)
+                }
+                Some(listen) => {
+                    endpoint("--listen", listen)?;
+                    Ok(HostPlan::Learner {
+                        listen: listen.clone(),
+                        tls_dir: tls("--listen")?,
+                    })
+                }
+            }
+        }
+        HostRole::Actors => {
+            if args.listen.is_some() || args.resume || args.max_iterations.is_some() {
+                return Err(
+                    "--role actors takes neither --listen, --resume nor --max-iterations (the learner host keeps the run's state and counts; stop an actor host with Ctrl-C or --max-duration)"
+                        .into(),
+                );
+            }
+            if args.actors == 0 {
+                return Err("--role actors needs --actors 1 or more".into());
+            }
+            let connect = args
+                .connect
+                .clone()
+                .ok_or("--role actors needs --connect <learner host endpoint>")?;
+            endpoint("--connect", &connect)?;
+            let host = args.host.clone().unwrap_or_else(machine_name);
+            let valid = !host.is_empty()
+                && host.len() <= 63
+                && !host.starts_with(['.', '-'])
+                && host
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+            if !valid {
+                return Err(format!(
+                    "--host `{host}`: a host name is 1 to 63 letters, digits, `.`, `_` or `-`"
+                ));
+            }
+            Ok(HostPlan::Actors {
+                connect,
+                tls_dir: tls("--role actors")?,
+                host,
+            })
+        }
+    }
+}
+
+/// The machine's host name, fit for a host name in the run.
+fn machine_name() -> String {
+    let raw = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+    let name: String = raw
+        .trim()
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
+        .take(63)
+        .collect();
+    if name.is_empty() {
+        "host".into()
+    } else {
+        name
+    }
+}
+
 /// Runs the launch; returns the exit code (0 after an orderly stop, 2 for bad input, 1 when a
 /// process kept failing or the launch could not start).
 pub fn run(args: &LaunchArgs) -> i32 {
     // The run directory comes from the flag or the run name of the given (or embedded) config.
     let given = args.config.load_or_exit("opg-launch");
+    let hosts = match host_plan(args) {
+        Ok(h) => h,
+        Err(e) => return bad_input(&e),
+    };
+    let default_dir = match &hosts {
+        HostPlan::Actors { host, .. } => format!("{}-actors-{host}", given.run.name),
+        _ => given.run.name.clone(),
+    };
     let run_dir = args
         .run_dir
         .clone()
-        .unwrap_or_else(|| PathBuf::from("runs").join(&given.run.name));
+        .unwrap_or_else(|| PathBuf::from("runs").join(default_dir));
     let saved_config = run_dir.join("config.toml");
     let learner_latest = run_dir.join("learner").join("checkpoints").join("latest");
     // A resumed run keeps its own config unless --config says otherwise.
@@ -68,13 +213,14 @@ pub fn run(args: &LaunchArgs) -> i32 {
     } else {
         given
     };
+    let actor_host = matches!(hosts, HostPlan::Actors { .. });
     if args.resume && !learner_latest.is_file() {
         return bad_input(&format!(
             "--resume: {} holds no learner checkpoint to continue",
             run_dir.display()
         ));
     }
-    if !args.resume && learner_latest.is_file() {
+    if !actor_host && !args.resume && learner_latest.is_file() {
         return bad_input(&format!(
             "{} already holds a run; continue it with --resume or choose another --run-dir",
             run_dir.display()
@@ -122,7 +268,7 @@ pub fn run(args: &LaunchArgs) -> i32 {
             }
         }
     }
-    match launch(args, &config, &run_dir) {
+    match launch(args, &config, &run_dir, hosts) {
         Ok(code) => code,
         Err(e) => {
             eprintln!("opg-launch: {e:#}");
@@ -168,7 +314,12 @@ fn bad_input(message: &str) -> i32 {
     EXIT_BAD_INPUT
 }
 
-fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyhow::Result<i32> {
+fn launch(
+    args: &LaunchArgs,
+    config: &Config,
+    run_dir: &std::path::Path,
+    hosts: HostPlan,
+) -> anyhow::Result<i32> {
     use anyhow::Context;
     std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     let config_file = run_dir.join("config.toml");
@@ -202,14 +353,25 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
             max_restarts: args.max_restarts,
             ..Limits::default()
         },
+        hosts: hosts.clone(),
+        actor_id_base: 0,
+    };
+    let layout = match &hosts {
+        HostPlan::Single => format!("1 replay, 1 learner, {} actor(s)", args.actors),
+        HostPlan::Learner { listen, .. } => format!(
+            "1 replay, 1 learner, {} local actor(s), actor hosts on {listen}",
+            args.actors
+        ),
+        HostPlan::Actors { connect, host, .. } => {
+            format!("actor host {host}: {} actor(s) for the learner host at {connect}", args.actors)
+        }
     };
     eprintln!(
-        "opg-launch: run `{}` (seed {}) in {}, namespace {}: 1 replay, 1 learner, {} actor(s){}{}{}",
+        "opg-launch: run `{}` (seed {}) in {}, namespace {}: {layout}{}{}{}",
         config.run.name,
         config.run.seed,
         run_dir.display(),
         config.ipc.namespace(),
-        args.actors,
         if args.resume { ", resuming" } else { "" },
         args.max_iterations
             .map(|k| format!(", until iteration {k}"))
@@ -238,6 +400,7 @@ fn launch(args: &LaunchArgs, config: &Config, run_dir: &std::path::Path) -> anyh
         "attempts_failed": outcome.progress.failed,
         "learner": outcome.learner_summary,
         "replay": outcome.replay_summary,
+        "bridge": outcome.bridge_summary,
         "restarts": outcome.restarts.iter().map(|(n, r)| (n.clone(), *r)).collect::<std::collections::BTreeMap<_, _>>(),
     });
     println!("{summary}");

@@ -1,8 +1,12 @@
 //! The launcher's supervision (ARCHITECTURE §2): replay, learner and N actors as child processes with
 //! per-process logs, restarts with back-off up to a limit, children reaped (tokio waits on each,
 //! which is waitpid — iceoryx2 cannot see an unreaped zombie as dead), a live progress line,
-//! and an orderly stop: actors first, then the learner (final checkpoint), then replay
-//! (snapshot).
+//! and an orderly stop: actors first, then the bridge, then the learner (final checkpoint),
+//! then replay (snapshot).
+//!
+//! Across hosts ([`HostPlan`], ARCHITECTURE §8) the learner host adds a bridge listening for
+//! actor hosts, and an actor host runs only a bridge and its actors, whose ids carry the host
+//! index the bridge was given on joining.
 //!
 //! Each child leads a process group of its own, so a terminal's Ctrl-C reaches the launcher
 //! alone and the stop order holds; each asks the kernel to SIGTERM it should the launcher die
@@ -73,6 +77,8 @@ pub enum Role {
     Actor(u32),
     /// `opg-actor --evaluator`: the learning curve.
     Evaluator,
+    /// `opg-bridge`: this host's end of the link between hosts.
+    Bridge,
 }
 
 impl Role {
@@ -83,6 +89,19 @@ impl Role {
             Role::Learner => "learner".into(),
             Role::Actor(i) => format!("actor-{i}"),
             Role::Evaluator => "evaluator".into(),
+            Role::Bridge => "bridge".into(),
+        }
+    }
+
+    /// Where the process stands in the stop order: the actors and the evaluator first (they
+    /// produce), then the bridge (it hands on what they produced), then the learner (its
+    /// final checkpoint), then replay (its snapshot then holds all the learner trained on).
+    fn stop_stage(self) -> u8 {
+        match self {
+            Role::Actor(_) | Role::Evaluator => 0,
+            Role::Bridge => 1,
+            Role::Learner => 2,
+            Role::Replay => 3,
         }
     }
 
@@ -100,6 +119,7 @@ struct Process {
     restarts: Restarts,
     metrics: Option<SocketAddr>,
     last_line: Option<Value>,
+    ready_line: Option<Value>,
 }
 
 /// Where a process is in its life.
@@ -122,6 +142,7 @@ struct Started {
     child: Child,
     lines: mpsc::UnboundedReceiver<String>,
     metrics: Option<SocketAddr>,
+    line: Value,
 }
 
 /// A process's restarts: all of them, and the current streak, which the limit and the back-off
@@ -173,6 +194,51 @@ pub struct Plan {
     pub max_duration: Option<Duration>,
     /// Limits.
     pub limits: Limits,
+    /// This host's part in the run.
+    pub hosts: HostPlan,
+    /// Added to each local actor's index for its actor id: 0 on the learner host, the host
+    /// index `<< 16` on an actor host (known once its bridge has joined).
+    pub actor_id_base: u32,
+}
+
+/// This host's part in a run.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum HostPlan {
+    /// Everything on this machine: replay, learner, evaluator and the actors.
+    Single,
+    /// The learner host: the same, and a bridge listening for actor hosts.
+    Learner {
+        /// Endpoint the bridge listens on.
+        listen: String,
+        /// This host's certificate files.
+        tls_dir: PathBuf,
+    },
+    /// An actor host: a bridge joined to the learner host, and the actors.
+    Actors {
+        /// The learner host's endpoint.
+        connect: String,
+        /// This host's certificate files.
+        tls_dir: PathBuf,
+        /// This host's name in the run.
+        host: String,
+    },
+}
+
+impl HostPlan {
+    /// The processes of this host, in start order: the learner needs replay, the bridge the
+    /// learner's broadcasts, the actors the learner's (or the bridge's) first weights.
+    fn roles(&self, actors: u32, evaluator: bool) -> Vec<Role> {
+        let actors = (0..actors).map(Role::Actor);
+        match self {
+            HostPlan::Actors { .. } => std::iter::once(Role::Bridge).chain(actors).collect(),
+            HostPlan::Single | HostPlan::Learner { .. } => [Role::Replay, Role::Learner]
+                .into_iter()
+                .chain(matches!(self, HostPlan::Learner { .. }).then_some(Role::Bridge))
+                .chain(actors)
+                .chain(evaluator.then_some(Role::Evaluator))
+                .collect(),
+        }
+    }
 }
 
 impl Plan {
@@ -204,7 +270,43 @@ impl Plan {
                 }
                 ("opg-learner", args)
             }
-            Role::Actor(i) => ("opg-actor", vec!["--actor-id".into(), i.to_string()]),
+            Role::Actor(i) => (
+                "opg-actor",
+                vec!["--actor-id".into(), (self.actor_id_base | i).to_string()],
+            ),
+            Role::Bridge => {
+                let mut args: Vec<String> = match &self.hosts {
+                    HostPlan::Actors {
+                        connect,
+                        tls_dir,
+                        host,
+                    } => vec![
+                        "actors".into(),
+                        "--connect".into(),
+                        connect.clone(),
+                        "--tls-dir".into(),
+                        tls_dir.display().to_string(),
+                        "--host".into(),
+                        host.clone(),
+                        "--actors".into(),
+                        self.actors.to_string(),
+                        "--run-dir".into(),
+                        self.run_dir.display().to_string(),
+                    ],
+                    HostPlan::Learner { listen, tls_dir } => vec![
+                        "learner".into(),
+                        "--listen".into(),
+                        listen.clone(),
+                        "--tls-dir".into(),
+                        tls_dir.display().to_string(),
+                        "--run-dir".into(),
+                        self.run_dir.join("bridge").display().to_string(),
+                    ],
+                    HostPlan::Single => Vec::new(),
+                };
+                args.shrink_to_fit();
+                ("opg-bridge", args)
+            }
             Role::Evaluator => (
                 "opg-actor",
                 vec![
@@ -244,6 +346,18 @@ pub struct Progress {
     pub actor_version: f64,
     /// Learner's weights version.
     pub learner_version: f64,
+    /// Actions of this host's actors (the most seen: a restarted actor counts from 0).
+    pub local_actions: f64,
+    /// Learner host: actor hosts connected, and actors alive on them.
+    pub hosts_up: f64,
+    /// See `hosts_up`.
+    pub remote_actors: f64,
+    /// Bridge batches received (learner host) or sent (actor host).
+    pub batches: f64,
+    /// Actor host: batches in flight.
+    pub in_flight: f64,
+    /// Actor host: weights version its actors are served.
+    pub host_weights: f64,
 }
 
 /// Sums every series of `name` in a Prometheus text exposition.
@@ -325,6 +439,7 @@ async fn start_child(plan: Plan, role: Role, log_dir: PathBuf) -> anyhow::Result
                     child,
                     lines,
                     metrics,
+                    line: v,
                 });
             }
         }
@@ -341,6 +456,7 @@ impl Process {
             restarts: Restarts::default(),
             metrics: None,
             last_line: None,
+            ready_line: None,
         }
     }
 
@@ -350,6 +466,7 @@ impl Process {
 
     fn ready(&mut self, started: Started) {
         self.metrics = started.metrics;
+        self.ready_line = Some(started.line);
         self.state = State::Running {
             child: started.child,
             lines: started.lines,
@@ -496,6 +613,8 @@ pub struct Outcome {
     pub learner_summary: Option<Value>,
     /// Replay's summary line (written after its final snapshot).
     pub replay_summary: Option<Value>,
+    /// The bridge's summary line.
+    pub bridge_summary: Option<Value>,
     /// Restarts, per process.
     pub restarts: Vec<(String, u32)>,
     /// Why it stopped.
@@ -519,14 +638,14 @@ pub async fn supervise(
     let launched = Instant::now();
     let log_dir = plan.run_dir.join("logs");
     std::fs::create_dir_all(&log_dir)?;
-    let mut procs: Vec<Process> = std::iter::once(Role::Replay)
-        .chain(std::iter::once(Role::Learner))
-        .chain((0..plan.actors).map(Role::Actor))
-        .chain((config.eval.every_iterations > 0).then_some(Role::Evaluator))
+    let mut plan = plan.clone();
+    let mut procs: Vec<Process> = plan
+        .hosts
+        .roles(plan.actors, config.eval.every_iterations > 0)
+        .into_iter()
         .map(Process::new)
         .collect();
-    // The first start is in order, each process ready before the next begins: the learner
-    // needs replay, the actors the learner's first weights.
+    // The first start is in order, each process ready before the next begins.
     for p in procs.iter_mut() {
         if shutdown.load(Ordering::Relaxed) {
             break;
@@ -534,6 +653,14 @@ pub async fn supervise(
         match start_child(plan.clone(), p.role, log_dir.clone()).await {
             Ok(started) => {
                 p.ready(started);
+                if let (Role::Bridge, HostPlan::Actors { host, .. }) = (p.role, &plan.hosts) {
+                    // The actors' ids carry the index the learner host gave this host.
+                    let index = p.ready_line.as_ref().and_then(|v| v["host_index"].as_u64());
+                    let index = u16::try_from(index.unwrap_or(0)).unwrap_or(0);
+                    anyhow::ensure!(index > 0, "the bridge reported no host index");
+                    plan.actor_id_base = u32::from(index) << 16;
+                    eprintln!("opg-launch: host {host} joined the learner host as host {index}");
+                }
                 eprintln!(
                     "opg-launch: {} ready, metrics at http://{}/metrics",
                     p.role.name(),
@@ -552,6 +679,7 @@ pub async fn supervise(
     }
     write_targets(&plan.run_dir, &procs_snapshot(&procs), &config.run.name);
 
+    let plan = &plan;
     let mut ticker = tokio::time::interval(Duration::from_millis(500));
     let mut watch = Watch::new();
     let reason = loop {
@@ -583,16 +711,16 @@ pub async fn supervise(
         watch.print(plan);
     };
 
-    eprintln!("opg-launch: stopping ({reason}): actors, then the learner (final checkpoint), then replay (snapshot)");
+    eprintln!("opg-launch: stopping ({reason}): actors, then the bridge, then the learner (final checkpoint), then replay (snapshot)");
     let learner_status = stop_in_order(&mut procs, plan.limits.stop_timeout).await;
-    let learner_summary = procs[1]
-        .last_line
-        .clone()
-        .filter(|v| v.get("checkpoint").is_some());
-    let replay_summary = procs[0]
-        .last_line
-        .clone()
-        .filter(|v| v.get("snapshot_bytes").is_some());
+    let last_line = |role: Role, key: &str| {
+        find(&procs, role)
+            .and_then(|p| p.last_line.clone())
+            .filter(|v| v.get(key).is_some())
+    };
+    let learner_summary = last_line(Role::Learner, "checkpoint");
+    let replay_summary = last_line(Role::Replay, "snapshot_bytes");
+    let bridge_summary = last_line(Role::Bridge, "bridge");
     if let Some(s) = learner_status {
         if !s.success() {
             eprintln!("opg-launch: the learner exited with {s} while stopping");
@@ -602,6 +730,7 @@ pub async fn supervise(
         progress: watch.progress,
         learner_summary,
         replay_summary,
+        bridge_summary,
         restarts: procs
             .iter()
             .map(|p| (p.role.name(), p.restarts.total))
@@ -610,22 +739,29 @@ pub async fn supervise(
     })
 }
 
-/// Stops actors and the evaluator, then the learner (its final checkpoint), then replay (its
-/// snapshot, which then holds every transition the learner trained on). Returns the learner's
-/// exit status.
+/// The process of `role`, if this host runs one.
+fn find(procs: &[Process], role: Role) -> Option<&Process> {
+    procs.iter().find(|p| p.role == role)
+}
+
+/// Stops the processes stage by stage ([`Role::stop_stage`]); within a stage all at once
+/// (each actor finishes its action first). Returns the learner's exit status.
 async fn stop_in_order(
     procs: &mut [Process],
     timeout: Duration,
 ) -> Option<std::process::ExitStatus> {
-    // The actors and the evaluator all at once: each finishes its action first.
-    for p in procs.iter().skip(2) {
-        p.ask_to_stop();
+    let mut learner_status = None;
+    for stage in 0..=3 {
+        for p in procs.iter().filter(|p| p.role.stop_stage() == stage) {
+            p.ask_to_stop();
+        }
+        for p in procs.iter_mut().filter(|p| p.role.stop_stage() == stage) {
+            let status = p.stop(timeout).await;
+            if p.role == Role::Learner {
+                learner_status = status;
+            }
+        }
     }
-    for p in procs.iter_mut().skip(2) {
-        p.stop(timeout).await;
-    }
-    let learner_status = procs[1].stop(timeout).await;
-    procs[0].stop(timeout).await;
     learner_status
 }
 
@@ -674,8 +810,17 @@ impl Watch {
     /// Reads the learner's, replay's and actors' metrics into the progress.
     fn scrape(&mut self, procs: &[Process]) {
         let progress = &mut self.progress;
-        let learner = scrape(procs[1].metrics.filter(|_| procs[1].running()));
-        let replay = scrape(procs[0].metrics.filter(|_| procs[0].running()));
+        let of = |role: Role| {
+            find(procs, role).map_or(String::new(), |p| scrape(p.metrics.filter(|_| p.running())))
+        };
+        let (learner, replay, bridge) = (of(Role::Learner), of(Role::Replay), of(Role::Bridge));
+        if !bridge.is_empty() {
+            progress.hosts_up = metric_sum(&bridge, "opg_bridge_host_up", None);
+            progress.remote_actors = metric_sum(&bridge, "opg_bridge_actors_alive", None);
+            progress.batches = metric_sum(&bridge, "opg_bridge_batches_total", None);
+            progress.in_flight = metric_sum(&bridge, "opg_bridge_in_flight_batches", None);
+            progress.host_weights = metric_sum(&bridge, "opg_bridge_weights_version", None);
+        }
         if !learner.is_empty() {
             progress.iteration = metric_sum(&learner, "opg_learner_global_iteration", None);
             progress.updates = metric_sum(&learner, "opg_learner_updates_total", None);
@@ -686,9 +831,10 @@ impl Watch {
         if !replay.is_empty() {
             progress.replay_items = metric_sum(&replay, "opg_replay_items", None);
         }
-        let (mut retrieved, mut failed, mut version) = (0.0, 0.0, 0.0f64);
+        let (mut retrieved, mut failed, mut version, mut actions) = (0.0, 0.0, 0.0f64, 0.0);
         for p in procs.iter().filter(|p| matches!(p.role, Role::Actor(_))) {
             let text = scrape(p.metrics.filter(|_| p.running()));
+            actions += metric_sum(&text, "opg_actor_actions_total", None);
             retrieved += metric_sum(&text, "opg_actor_attempts_total", Some("retrieved"));
             failed += metric_sum(&text, "opg_actor_attempts_total", Some("failed"));
             version = version.max(metric_sum(&text, "opg_actor_weights_version", None));
@@ -711,6 +857,11 @@ impl Watch {
         progress.retrieved += dr;
         progress.failed += df;
         progress.actor_version = version;
+        progress.local_actions = progress.local_actions.max(actions);
+        if find(procs, Role::Learner).is_none() {
+            // An actor host: its own actions are its progress.
+            progress.iteration = progress.local_actions;
+        }
         let now = Instant::now();
         self.history
             .push_back((now, progress.iteration, progress.updates));
@@ -752,8 +903,28 @@ impl Watch {
             };
             format!(" · ETA {eta}")
         });
+        if let HostPlan::Actors { host, .. } = &plan.hosts {
+            eprintln!(
+                "[{}] actor host {host} · {:.0} actions ({:.2}/s) · success {} · {:.0} batches sent, {:.0} in flight · weights v{:.0}",
+                human_eta(self.started.elapsed().as_secs_f64()),
+                progress.local_actions,
+                actions_per_s,
+                success,
+                progress.batches,
+                progress.in_flight,
+                progress.host_weights,
+            );
+            return;
+        }
+        let hosts = match &plan.hosts {
+            HostPlan::Learner { .. } => format!(
+                " · hosts {:.0} up, {:.0} remote actors",
+                progress.hosts_up, progress.remote_actors
+            ),
+            _ => String::new(),
+        };
         eprintln!(
-            "[{}] iteration {:.0} · {:.2} actions/s · replay {:.0} · {:.0} updates ({:.1}/s) · loss {:.4} · T_g {:.3} · success {} · weights v{:.0}/v{:.0}{}",
+            "[{}] iteration {:.0} · {:.2} actions/s · replay {:.0} · {:.0} updates ({:.1}/s) · loss {:.4} · T_g {:.3} · success {} · weights v{:.0}/v{:.0}{}{hosts}",
             human_eta(self.started.elapsed().as_secs_f64()),
             progress.iteration,
             actions_per_s,
@@ -812,7 +983,48 @@ mod tests {
             max_iterations: None,
             max_duration: None,
             limits,
+            hosts: HostPlan::Single,
+            actor_id_base: 0,
         }
+    }
+
+    #[test]
+    fn each_host_starts_its_processes_in_order_and_stops_them_producers_first() {
+        let tls = PathBuf::from("tls");
+        let learner = HostPlan::Learner {
+            listen: "tls/127.0.0.1:7447".into(),
+            tls_dir: tls.clone(),
+        };
+        let actors = HostPlan::Actors {
+            connect: "tls/10.0.0.1:7447".into(),
+            tls_dir: tls,
+            host: "h1".into(),
+        };
+        use Role::*;
+        assert_eq!(
+            HostPlan::Single.roles(2, true),
+            [Replay, Learner, Actor(0), Actor(1), Evaluator]
+        );
+        assert_eq!(learner.roles(1, false), [Replay, Learner, Bridge, Actor(0)]);
+        assert_eq!(actors.roles(2, true), [Bridge, Actor(0), Actor(1)]);
+        let mut by_stage = [Replay, Learner, Bridge, Actor(3), Evaluator];
+        by_stage.sort_by_key(|r| r.stop_stage());
+        assert_eq!(by_stage, [Actor(3), Evaluator, Bridge, Learner, Replay]);
+        // An actor host's actors carry its index; the bridge is told its part.
+        let dir = tempfile::tempdir().unwrap();
+        let mut plan = fake_plan(dir.path(), dir.path(), Limits::default());
+        plan.hosts = actors;
+        plan.actor_id_base = 3 << 16;
+        let args = |role| {
+            let c = plan.command(role);
+            c.as_std()
+                .get_args()
+                .map(|a| a.to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+        };
+        assert!(args(Actor(1)).ends_with(&["--actor-id".into(), "196609".into()]));
+        let bridge = args(Bridge);
+        assert!(bridge.contains(&"actors".into()) && bridge.contains(&"h1".into()), "{bridge:?}");
     }
 
     /// The tests that write scripts and start them hold this: a script written while another

@@ -76,3 +76,17 @@ fn the_shared_vocabulary_and_the_networks_stay_light() {
     assert_free_of("opg-policy", &["rapier3d", "iceoryx2", "opg-ipc"]);
     assert_free_of("opg-ipc", &["rapier3d", "opg-sim"]);
 }
+
+#[test]
+fn zenoh_stays_in_the_bridge_and_the_bridge_links_neither_libtorch_nor_the_simulator() {
+    assert_free_of("opg-bridge", &["tch", "rapier3d", "opg-sim", "opg-policy"]);
+    for package in [
+        "opg-ipc",
+        "opg-replay",
+        "opg-learner",
+        "opg-actor",
+        "opg-ops",
+    ] {
+        assert_free_of(package, &["zenoh"]);
+    }
+}

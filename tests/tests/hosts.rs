@@ -1,0 +1,217 @@
+//! Training across hosts (ARCHITECTURE §8): three "hosts" — one learner host, two actor hosts
+//! with two actors each, on the smoke profile — as network namespaces joined by veth pairs
+//! with `tc netem` delay and loss on every link, each host with its own iceoryx2 namespace and
+//! root. The learner trains on all four remote actors; every host gets newer weights; an actor
+//! host killed outright (launcher and children, SIGKILL) is reported lost while training goes
+//! on, and comes back under its name with its host index; at the end every transition an
+//! actor host had acknowledged reached replay exactly once. Where namespaces cannot be made,
+//! the hosts meet on loopback (without netem), and the test says so.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use opg_integration_tests::hosts::Network;
+use opg_integration_tests::launch::{wait_for, Launch};
+use serde_json::Value;
+
+/// The smoke profile with host `i`'s own iceoryx2 namespace and root.
+fn host_config(dir: &Path, tag: &str, i: usize) -> PathBuf {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run through cargo");
+    let smoke =
+        std::fs::read_to_string(PathBuf::from(manifest).join("../configs/smoke.toml")).unwrap();
+    let root = format!("/tmp/{tag}-{i}");
+    let path = dir.join(format!("host{i}.toml"));
+    std::fs::write(
+        &path,
+        format!("{smoke}\n[ipc]\nnamespace = \"{tag}h{i}\"\nroot = \"{root}\"\n"),
+    )
+    .unwrap();
+    path
+}
+
+fn make_certs(dir: &Path, learner_sans: &str) -> PathBuf {
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").unwrap();
+    let script = PathBuf::from(manifest).join("../ops/tls/make-certs.sh");
+    let out = dir.join("certs");
+    let status = std::process::Command::new("bash")
+        .arg(script)
+        .arg(&out)
+        .arg(format!("learner={learner_sans}"))
+        .args(["h1", "h2", "intruder"])
+        .stdout(std::process::Stdio::null())
+        .status()
+        .unwrap();
+    assert!(status.success(), "make-certs.sh failed");
+    out
+}
+
+/// The last progress line of a learner host's launch log, parsed: (iteration, hosts up,
+/// remote actors).
+fn learner_progress(launch: &Launch) -> Option<(u64, u64, u64)> {
+    let log = launch.log();
+    let line = log.lines().rev().find(|l| l.contains(" remote actors"))?;
+    let number_after = |key: &str| -> Option<u64> {
+        let at = line.find(key)? + key.len();
+        line[at..].split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+    };
+    let hosts = line.split(" · hosts ").nth(1)?;
+    let up: u64 = hosts.split(' ').next()?.parse().ok()?;
+    let remote: u64 = hosts.split(", ").nth(1)?.split(' ').next()?.parse().ok()?;
+    Some((number_after("iteration ")?, up, remote))
+}
+
+fn file_contains(path: &Path, what: &str) -> bool {
+    std::fs::read_to_string(path).is_ok_and(|t| t.contains(what))
+}
+
+#[test]
+fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
+    let dir = tempfile::tempdir().unwrap();
+    let tag = format!("oh{}", std::process::id() % 100_000);
+    let network = Network::star(&tag, 2, Some("delay 5ms loss 0.5%"));
+    let network = match network {
+        Ok(n) => Some(n),
+        Err(why) => {
+            eprintln!(
+                "network namespaces are not available here ({why}): the hosts meet on \
+                 loopback with separate iceoryx2 roots, and without netem"
+            );
+            None
+        }
+    };
+    let certs = make_certs(dir.path(), "IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1");
+    let port = match &network {
+        Some(_) => 7447,
+        None => std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port(),
+    };
+    let prefix = |i: usize| network.as_ref().map_or(Vec::new(), |n| n.prefix(i));
+    let learner_at = |i: usize| match &network {
+        Some(_) => Network::learner_address(i),
+        None => "127.0.0.1".into(),
+    };
+    let listen = match &network {
+        Some(_) => format!("tls/0.0.0.0:{port}"),
+        None => format!("tls/127.0.0.1:{port}"),
+    };
+    let run = |name: &str| dir.path().join(name);
+    let tls = |host: &str| certs.join(host).display().to_string();
+
+    let learner_run = run("learner");
+    let mut learner = Launch::start_with(
+        &prefix(0),
+        &host_config(dir.path(), &tag, 0),
+        &learner_run,
+        &["--actors", "0", "--listen", &listen, "--tls-dir", &tls("learner")],
+    );
+    wait_for("the learner host's bridge", &learner, Duration::from_secs(120), || {
+        learner.log().contains("bridge ready")
+    });
+    let actor_host = |i: usize| {
+        let name = format!("h{i}");
+        Launch::start_with(
+            &prefix(i),
+            &host_config(dir.path(), &tag, i),
+            &run(&name),
+            &[
+                "--role",
+                "actors",
+                "--actors",
+                "2",
+                "--host",
+                &name,
+                "--connect",
+                &format!("tls/{}:{port}", learner_at(i)),
+                "--tls-dir",
+                &tls(&name),
+            ],
+        )
+    };
+    let mut h1 = actor_host(1);
+    let h2 = actor_host(2);
+    wait_for("two hosts and four remote actors training", &learner, Duration::from_secs(240), || {
+        learner_progress(&learner).is_some_and(|(it, up, remote)| up == 2 && remote == 4 && it > 40)
+    });
+    let h1_index = h1.log().contains("joined the learner host as host ");
+    assert!(h1_index, "h1 says its index; log:\n{}", h1.log());
+
+    // An actor host vanishes: reported lost, and training goes on with the other.
+    h1.kill_with_children();
+    let bridge_log = learner_run.join("logs").join("bridge.log");
+    wait_for("h1 reported lost", &learner, Duration::from_secs(60), || {
+        file_contains(&bridge_log, "host lost") && learner_progress(&learner).is_some_and(|p| p.1 == 1)
+    });
+    let (at_loss, _, _) = learner_progress(&learner).unwrap();
+    wait_for("training going on without h1", &learner, Duration::from_secs(120), || {
+        learner_progress(&learner).is_some_and(|(it, _, _)| it > at_loss + 20)
+    });
+
+    // It comes back under its name: the same index, the current weights, training again.
+    let h1 = actor_host(1);
+    wait_for("h1 back", &learner, Duration::from_secs(180), || {
+        learner_progress(&learner).is_some_and(|(_, up, remote)| up == 2 && remote == 4)
+    });
+    wait_for("h1's actors acting again", &h1, Duration::from_secs(120), || {
+        h1.log().lines().rev().find(|l| l.contains("actor host h1 ·")).is_some_and(|l| {
+            l.split(" · ").nth(1).and_then(|a| a.split(' ').next()?.parse::<u64>().ok()) > Some(0)
+        })
+    });
+    assert!(
+        h1.log().contains("joined the learner host as host 1")
+            || h1.log().contains("joined the learner host as host 2"),
+        "h1 keeps an index; log:\n{}",
+        h1.log()
+    );
+
+    // Orderly stops: the actor hosts drain to the learner host, then the learner host stops.
+    let started = Instant::now();
+    h2.ctrl_c();
+    h1.ctrl_c();
+    let (s2, h2_summary) = h2.finish(Duration::from_secs(120));
+    let (s1, h1_summary) = h1.finish(Duration::from_secs(120));
+    assert!(s2.success() && s1.success(), "{h2_summary} {h1_summary}");
+    learner.ctrl_c();
+    let (status, summary) = learner.finish(Duration::from_secs(180));
+    assert!(status.success(), "{summary}");
+    eprintln!("stopped in {:?}", started.elapsed());
+    check_exactly_once(&summary, &h2_summary, &h1_summary);
+    drop(network);
+}
+
+/// Everything each cleanly stopped actor host had acknowledged was handed on once: its
+/// acknowledged items equal what the learner host's bridge handed on for it in that
+/// incarnation; replay took exactly the transitions the bridge handed it; every remote actor
+/// contributed; every host got newer weights.
+fn check_exactly_once(learner: &Value, h2: &Value, h1_again: &Value) {
+    let bridge = &learner["bridge"]["summary"];
+    let per_host = &bridge["per_host"];
+    let h2b = &h2["bridge"]["summary"];
+    assert_eq!(h2b["batches_unacked"], 0, "h2 drained: {h2b}");
+    let handed = |h: &str| {
+        per_host[h]["transitions"].as_u64().unwrap_or(0)
+            + per_host[h]["action_reports"].as_u64().unwrap_or(0)
+    };
+    assert_eq!(
+        h2b["items_acked"].as_u64(),
+        Some(handed("h2")),
+        "every item h2 had acknowledged was handed on exactly once: {bridge}"
+    );
+    // h1's killed incarnation may have had batches handed on and not yet acknowledged; its
+    // second incarnation drained.
+    assert_eq!(h1_again["bridge"]["summary"]["batches_unacked"], 0);
+    assert!(handed("h1") >= h1_again["bridge"]["summary"]["items_acked"].as_u64().unwrap());
+    assert_eq!(
+        learner["replay"]["inserts"], bridge["transitions"],
+        "replay took each transition the bridge handed it, once: {learner}"
+    );
+    let per_actor = bridge["per_actor"].as_object().unwrap();
+    assert_eq!(per_actor.len(), 4, "four remote actors: {per_actor:?}");
+    assert!(per_actor.values().all(|n| n.as_u64() > Some(0)));
+    for h in [h2, h1_again] {
+        let fetched = h["bridge"]["summary"]["weights_fetched"].as_u64().unwrap();
+        assert!(fetched >= 2, "newer weights reached the host: {h}");
+    }
+}
