@@ -110,11 +110,10 @@ pub fn run(
     let metrics = BridgeMetrics::new();
     let endpoint = opg_ipc::metrics::serve(&b.metrics_addr, metrics.registry.clone())
         .with_context(|| format!("serving metrics on {}", b.metrics_addr))?;
-    let session = link::open(link::zenoh_config(
-        End::Connect,
-        &options.connect,
-        &options.tls,
-    )?)?;
+    let zenoh_config = link::zenoh_config(End::Connect, &options.connect, &options.tls)?;
+    let Some(session) = connect(zenoh_config, &options.connect, &shutdown) else {
+        return Ok(ActorHostSummary::default());
+    };
     let query_timeout = Duration::from_millis(b.query_timeout_ms);
     let Some(host_index) = join(&session, &keys, config, options, query_timeout, &shutdown)? else {
         return Ok(ActorHostSummary::default());
@@ -257,12 +256,16 @@ pub fn run(
             weights.have_control = true;
             busy = true;
         }
-        if !weights.have_control && weights.version > 0 {
+        // The first control record may have gone out before this host listened.
+        if !weights.have_control && weights.control_due(now) {
+            weights.control_last_try = Some(now);
             if let Some(bytes) = fetch(&session, &keys.control_latest(), query_timeout) {
                 publish_control(&local, &bytes);
                 weights.have_control = true;
             }
         }
+        // Hands the latest weights and control (history) to actors that connected since.
+        local.broadcaster.update_connections();
 
         if now >= next_actor_look {
             next_actor_look = now + Duration::from_secs(1);
@@ -288,6 +291,23 @@ pub fn run(
     drop(actor_tokens);
     let _ = session.close().wait();
     Ok(summary)
+}
+
+/// Opens the link, trying again until the learner host answers (or `shutdown`).
+fn connect(config: zenoh::Config, endpoint: &str, shutdown: &AtomicBool) -> Option<zenoh::Session> {
+    let mut told = false;
+    while !shutdown.load(Ordering::Relaxed) {
+        match link::open(config.clone()) {
+            Ok(session) => return Some(session),
+            Err(e) if !told => {
+                tracing::info!("waiting for the learner host at {endpoint}: {e:#}");
+                told = true;
+            }
+            Err(_) => {}
+        }
+        std::thread::sleep(JOIN_RETRY);
+    }
+    None
 }
 
 /// Asks the learner host for this host's index until it answers (or `shutdown`).
@@ -402,6 +422,7 @@ struct WeightsState {
     announced: u64,
     last_try: Option<Instant>,
     have_control: bool,
+    control_last_try: Option<Instant>,
 }
 
 impl WeightsState {
@@ -414,6 +435,12 @@ impl WeightsState {
             && self
                 .last_try
                 .is_none_or(|t| now.duration_since(t) >= JOIN_RETRY)
+    }
+
+    /// A fetch of the latest control record is due, at most every [`JOIN_RETRY`].
+    fn control_due(&self, now: Instant) -> bool {
+        self.control_last_try
+            .is_none_or(|t| now.duration_since(t) >= JOIN_RETRY)
     }
 
     fn fetch(

@@ -417,7 +417,11 @@ fn receive_batch(
         Arrival::Repeat => {
             refused("repeat");
             summary.repeats += 1;
-            summary.per_host.entry(host.to_string()).or_default().repeats += 1;
+            summary
+                .per_host
+                .entry(host.to_string())
+                .or_default()
+                .repeats += 1;
         }
         Arrival::Gap => refused("gap"),
         Arrival::HandOn => {
@@ -431,7 +435,11 @@ fn receive_batch(
                 return None;
             }
             summary.batches += 1;
-            summary.per_host.entry(host.to_string()).or_default().batches += 1;
+            summary
+                .per_host
+                .entry(host.to_string())
+                .or_default()
+                .batches += 1;
             hosts
                 .lock()
                 .expect("hosts")
@@ -481,7 +489,11 @@ fn hand_on(
                 }
             }
             summary.transitions += 1;
-            summary.per_host.entry(host.to_string()).or_default().transitions += 1;
+            summary
+                .per_host
+                .entry(host.to_string())
+                .or_default()
+                .transitions += 1;
             *summary.per_actor.entry(actor).or_default() += 1;
             metrics.items.with_label_values(&[host, "transition"]).inc();
         }
@@ -497,7 +509,11 @@ fn hand_on(
                 tracing::warn!("an action report did not reach the learner: {e}");
             }
             summary.action_reports += 1;
-            summary.per_host.entry(host.to_string()).or_default().action_reports += 1;
+            summary
+                .per_host
+                .entry(host.to_string())
+                .or_default()
+                .action_reports += 1;
             metrics
                 .items
                 .with_label_values(&[host, "action_report"])

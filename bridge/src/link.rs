@@ -13,6 +13,9 @@ use anyhow::Context;
 /// The endpoint `opg-launch --listen` uses when given none: loopback only.
 pub const DEFAULT_LISTEN: &str = "tls/127.0.0.1:7447";
 
+/// How long one attempt of an actor host to open its link may take, ms.
+pub const CONNECT_TIMEOUT_MS: u64 = 2000;
+
 /// How long a silent link lasts before Zenoh closes it (and the learner host sees the host's
 /// liveliness token go), ms.
 pub const LEASE_MS: u64 = 3000;
@@ -96,9 +99,10 @@ pub fn zenoh_config(end: End, endpoint: &str, tls: &TlsFiles) -> anyhow::Result<
         End::Connect => {
             set("mode", json("client"))?;
             set("connect/endpoints", format!("[{}]", json(endpoint)))?;
-            // Start (and come back) while the learner host is away.
-            set("connect/exit_on_failure", "false".into())?;
-            set("connect/timeout_ms", "-1".into())?;
+            // Opening fails after CONNECT_TIMEOUT_MS (the caller tries again); once
+            // connected, a lost link is retried for as long as the session lives.
+            set("connect/exit_on_failure", "true".into())?;
+            set("connect/timeout_ms", CONNECT_TIMEOUT_MS.to_string())?;
             set(
                 "connect/retry",
                 "{period_init_ms: 200, period_max_ms: 2000, period_increase_factor: 2}".into(),
@@ -131,8 +135,9 @@ pub fn zenoh_config(end: End, endpoint: &str, tls: &TlsFiles) -> anyhow::Result<
     Ok(c)
 }
 
-/// Opens the session, within `timeout` (a learner host whose endpoint cannot be bound fails
-/// here; an actor host opens at once and connects when it can).
+/// Opens the session: a learner host's fails when its endpoint cannot be bound, an actor
+/// host's when the learner host cannot be reached within [`CONNECT_TIMEOUT_MS`] (or refuses
+/// its certificate).
 pub fn open(config: zenoh::Config) -> anyhow::Result<zenoh::Session> {
     use zenoh::Wait;
     zenoh::open(config)

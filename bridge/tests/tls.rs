@@ -33,7 +33,10 @@ fn reaches(
     >,
     deadline: Duration,
 ) -> bool {
-    let session = link::open(link::zenoh_config(End::Connect, endpoint, tls).unwrap()).unwrap();
+    // A refused handshake fails the open itself: there is no link to publish on.
+    let Ok(session) = link::open(link::zenoh_config(End::Connect, endpoint, tls).unwrap()) else {
+        return false;
+    };
     let start = Instant::now();
     let mut got = false;
     while start.elapsed() < deadline && !got {
@@ -47,6 +50,7 @@ fn reaches(
 
 #[test]
 fn only_hosts_of_the_runs_ca_reach_the_learner_host() {
+    zenoh::init_log_from_env_or("error");
     let dir = tempfile::tempdir().unwrap();
     let run_ca = dir.path().join("run");
     let other_ca = dir.path().join("other");
@@ -62,21 +66,30 @@ fn only_hosts_of_the_runs_ca_reach_the_learner_host() {
     let router_tls = TlsFiles::in_dir(&run_ca.join("learner")).unwrap();
     let router =
         link::open(link::zenoh_config(End::Listen, &endpoint, &router_tls).unwrap()).unwrap();
-    let received = router
-        .declare_subscriber(keys.all_data())
-        .wait()
-        .unwrap();
+    let received = router.declare_subscriber(keys.all_data()).wait().unwrap();
 
     let member = TlsFiles::in_dir(&run_ca.join("h1")).unwrap();
     assert!(
-        reaches(&endpoint, &member, &keys, &received, Duration::from_secs(20)),
+        reaches(
+            &endpoint,
+            &member,
+            &keys,
+            &received,
+            Duration::from_secs(20)
+        ),
         "a host of the run's CA is heard"
     );
     // The same name, signed by another CA: the handshake fails both ways (it does not trust
     // the router's certificate, the router does not trust its).
     let intruder = TlsFiles::in_dir(&other_ca.join("h1")).unwrap();
     assert!(
-        !reaches(&endpoint, &intruder, &keys, &received, Duration::from_secs(5)),
+        !reaches(
+            &endpoint,
+            &intruder,
+            &keys,
+            &received,
+            Duration::from_secs(5)
+        ),
         "a peer of another CA is refused"
     );
     // The run's CA trusted, but the peer's own certificate from another CA: refused by the

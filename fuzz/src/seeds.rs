@@ -674,7 +674,10 @@ pub fn bridge_metrics() -> Vec<Seed> {
     let m = opg_ipc::bridge_protocol::HostMetrics {
         host: "h1".into(),
         processes: vec![
-            ("bridge".into(), "# TYPE opg_bridge_up gauge\nopg_bridge_up 1\n".into()),
+            (
+                "bridge".into(),
+                "# TYPE opg_bridge_up gauge\nopg_bridge_up 1\n".into(),
+            ),
             ("actor-0".into(), "opg_actor_actions_total 3\n".into()),
         ],
     };

@@ -202,7 +202,10 @@ fn bridge_data(b: &[u8]) -> bool {
         Ok(batch) => {
             let mut again = DataBatchBuilder::new();
             for item in &batch.items {
-                assert!(again.push(item.kind, item.bytes), "an accepted item is accepted again");
+                assert!(
+                    again.push(item.kind, item.bytes),
+                    "an accepted item is accepted again"
+                );
             }
             let number = BatchNumber {
                 epoch: batch.epoch,

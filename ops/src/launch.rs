@@ -100,13 +100,16 @@ fn host_plan(args: &LaunchArgs) -> Result<HostPlan, String> {
         std::path::absolute(&dir).map_err(|e| format!("--tls-dir {}: {e}", dir.display()))
     };
     let endpoint = |flag: &str, e: &str| -> Result<(), String> {
-        let ok = e.strip_prefix("tls/").and_then(|r| r.rsplit_once(':')).is_some_and(
-            |(host, port)| !host.is_empty() && port.parse::<u16>().is_ok(),
-        );
+        let ok = e
+            .strip_prefix("tls/")
+            .and_then(|r| r.rsplit_once(':'))
+            .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
         if ok {
             Ok(())
         } else {
-            Err(format!("{flag} `{e}`: write tls/<address>:<port> (links between hosts are TLS only)"))
+            Err(format!(
+                "{flag} `{e}`: write tls/<address>:<port> (links between hosts are TLS only)"
+            ))
         }
     };
     match args.role {
@@ -363,7 +366,10 @@ fn launch(
             args.actors
         ),
         HostPlan::Actors { connect, host, .. } => {
-            format!("actor host {host}: {} actor(s) for the learner host at {connect}", args.actors)
+            format!(
+                "actor host {host}: {} actor(s) for the learner host at {connect}",
+                args.actors
+            )
         }
     };
     eprintln!(

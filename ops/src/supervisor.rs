@@ -669,7 +669,7 @@ pub async fn supervise(
             }
             // Training needs every other process; the evaluator it can restart later.
             Err(e) if !p.role.critical() => {
-                let _ = p.schedule_restart(plan, &format!("failed to start: {e:#}"));
+                let _ = p.schedule_restart(&plan, &format!("failed to start: {e:#}"));
             }
             Err(e) => {
                 stop_in_order(&mut procs, plan.limits.stop_timeout).await;
@@ -1024,7 +1024,10 @@ mod tests {
         };
         assert!(args(Actor(1)).ends_with(&["--actor-id".into(), "196609".into()]));
         let bridge = args(Bridge);
-        assert!(bridge.contains(&"actors".into()) && bridge.contains(&"h1".into()), "{bridge:?}");
+        assert!(
+            bridge.contains(&"actors".into()) && bridge.contains(&"h1".into()),
+            "{bridge:?}"
+        );
     }
 
     /// The tests that write scripts and start them hold this: a script written while another
@@ -1153,15 +1156,7 @@ mod tests {
 
     #[test]
     fn children_get_a_passive_openmp_wait_unless_the_environment_sets_one() {
-        let plan = Plan {
-            bin_dir: PathBuf::from("bin"),
-            run_dir: PathBuf::from("run"),
-            config_file: PathBuf::from("run/config.toml"),
-            actors: 1,
-            max_iterations: None,
-            max_duration: None,
-            limits: Limits::default(),
-        };
+        let plan = fake_plan(Path::new("bin"), Path::new("run"), Limits::default());
         let set_by_user = std::env::var_os(OMP_WAIT_POLICY);
         for role in [Role::Replay, Role::Learner, Role::Actor(0), Role::Evaluator] {
             let command = plan.command(role);

@@ -10,6 +10,8 @@ use std::process::Command;
 #[derive(Debug)]
 pub struct Network {
     names: Vec<String>,
+    /// (namespace, device) of both ends of every link.
+    links: Vec<(String, String)>,
 }
 
 /// Runs `ip` (or `tc`) with `args`; the error says what failed.
@@ -31,10 +33,12 @@ fn run(program: &str, args: &[&str]) -> Result<(), String> {
 
 impl Network {
     /// Makes the learner host's namespace and `actor_hosts` more, actor host i reaching the
-    /// learner host at `10.77.i.1` from `10.77.i.2`. `netem` (e.g. `delay 5ms loss 0.5%`)
-    /// shapes both ends of every link.
-    pub fn star(tag: &str, actor_hosts: usize, netem: Option<&str>) -> Result<Network, String> {
-        let mut net = Network { names: Vec::new() };
+    /// learner host at `10.77.i.1` from `10.77.i.2`.
+    pub fn star(tag: &str, actor_hosts: usize) -> Result<Network, String> {
+        let mut net = Network {
+            names: Vec::new(),
+            links: Vec::new(),
+        };
         let learner = format!("{tag}l");
         run("ip", &["netns", "add", &learner])?;
         net.names.push(learner.clone());
@@ -57,15 +61,22 @@ impl Network {
             ] {
                 run("ip", &["-n", space, "addr", "add", &addr, "dev", dev])?;
                 run("ip", &["-n", space, "link", "set", dev, "up"])?;
-                if let Some(shape) = netem {
-                    let mut args = vec!["-n", space, "qdisc", "add", "dev", dev, "root", "netem"];
-                    args.extend(shape.split_whitespace());
-                    run("tc", &args)?;
-                }
+                net.links.push((space.to_string(), dev.to_string()));
             }
             run("ip", &["-n", &ns, "link", "set", "lo", "up"])?;
         }
         Ok(net)
+    }
+
+    /// Shapes both ends of every link with `tc netem` (e.g. `delay 5ms loss 0.5%`). Fails
+    /// where the kernel has no netem (the links stay as they are).
+    pub fn shape(&self, netem: &str) -> Result<(), String> {
+        for (space, dev) in &self.links {
+            let mut args = vec!["-n", space, "qdisc", "add", "dev", dev, "root", "netem"];
+            args.extend(netem.split_whitespace());
+            run("tc", &args)?;
+        }
+        Ok(())
     }
 
     /// The namespace of host `i` (0: the learner host).

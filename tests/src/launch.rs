@@ -13,6 +13,7 @@ use serde_json::Value;
 use crate::{binary, kill_if_running, spawn_logged};
 
 /// An `opg-launch` child of the test; killed (SIGKILL) when dropped.
+#[derive(Debug)]
 pub struct Launch {
     /// The launcher process.
     pub child: Child,
@@ -185,4 +186,3 @@ pub fn wait_for(what: &str, launch: &Launch, timeout: Duration, mut done: impl F
         std::thread::sleep(Duration::from_millis(200));
     }
 }
-

@@ -5,7 +5,8 @@
 //! host killed outright (launcher and children, SIGKILL) is reported lost while training goes
 //! on, and comes back under its name with its host index; at the end every transition an
 //! actor host had acknowledged reached replay exactly once. Where namespaces cannot be made,
-//! the hosts meet on loopback (without netem), and the test says so.
+//! the hosts meet on loopback; where the kernel has no netem, the links are not shaped; the
+//! test says which.
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -52,7 +53,11 @@ fn learner_progress(launch: &Launch) -> Option<(u64, u64, u64)> {
     let line = log.lines().rev().find(|l| l.contains(" remote actors"))?;
     let number_after = |key: &str| -> Option<u64> {
         let at = line.find(key)? + key.len();
-        line[at..].split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+        line[at..]
+            .split(|c: char| !c.is_ascii_digit())
+            .next()?
+            .parse()
+            .ok()
     };
     let hosts = line.split(" · hosts ").nth(1)?;
     let up: u64 = hosts.split(' ').next()?.parse().ok()?;
@@ -68,8 +73,7 @@ fn file_contains(path: &Path, what: &str) -> bool {
 fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
     let dir = tempfile::tempdir().unwrap();
     let tag = format!("oh{}", std::process::id() % 100_000);
-    let network = Network::star(&tag, 2, Some("delay 5ms loss 0.5%"));
-    let network = match network {
+    let network = match Network::star(&tag, 2) {
         Ok(n) => Some(n),
         Err(why) => {
             eprintln!(
@@ -79,6 +83,12 @@ fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
             None
         }
     };
+    if let Some(n) = &network {
+        match n.shape("delay 5ms loss 0.5%") {
+            Ok(()) => eprintln!("links shaped: delay 5ms, loss 0.5% at each end"),
+            Err(why) => eprintln!("netem is not available here ({why}): the links are not shaped"),
+        }
+    }
     let certs = make_certs(dir.path(), "IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1");
     let port = match &network {
         Some(_) => 7447,
@@ -101,15 +111,25 @@ fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
     let tls = |host: &str| certs.join(host).display().to_string();
 
     let learner_run = run("learner");
-    let mut learner = Launch::start_with(
+    let learner = Launch::start_with(
         &prefix(0),
         &host_config(dir.path(), &tag, 0),
         &learner_run,
-        &["--actors", "0", "--listen", &listen, "--tls-dir", &tls("learner")],
+        &[
+            "--actors",
+            "0",
+            "--listen",
+            &listen,
+            "--tls-dir",
+            &tls("learner"),
+        ],
     );
-    wait_for("the learner host's bridge", &learner, Duration::from_secs(120), || {
-        learner.log().contains("bridge ready")
-    });
+    wait_for(
+        "the learner host's bridge",
+        &learner,
+        Duration::from_secs(120),
+        || learner.log().contains("bridge ready"),
+    );
     let actor_host = |i: usize| {
         let name = format!("h{i}");
         Launch::start_with(
@@ -132,33 +152,60 @@ fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
     };
     let mut h1 = actor_host(1);
     let h2 = actor_host(2);
-    wait_for("two hosts and four remote actors training", &learner, Duration::from_secs(240), || {
-        learner_progress(&learner).is_some_and(|(it, up, remote)| up == 2 && remote == 4 && it > 40)
-    });
+    wait_for(
+        "two hosts and four remote actors training",
+        &learner,
+        Duration::from_secs(240),
+        || {
+            learner_progress(&learner)
+                .is_some_and(|(it, up, remote)| up == 2 && remote == 4 && it > 40)
+        },
+    );
     let h1_index = h1.log().contains("joined the learner host as host ");
     assert!(h1_index, "h1 says its index; log:\n{}", h1.log());
 
     // An actor host vanishes: reported lost, and training goes on with the other.
     h1.kill_with_children();
     let bridge_log = learner_run.join("logs").join("bridge.log");
-    wait_for("h1 reported lost", &learner, Duration::from_secs(60), || {
-        file_contains(&bridge_log, "host lost") && learner_progress(&learner).is_some_and(|p| p.1 == 1)
-    });
+    wait_for(
+        "h1 reported lost",
+        &learner,
+        Duration::from_secs(60),
+        || {
+            file_contains(&bridge_log, "host lost")
+                && learner_progress(&learner).is_some_and(|p| p.1 == 1)
+        },
+    );
     let (at_loss, _, _) = learner_progress(&learner).unwrap();
-    wait_for("training going on without h1", &learner, Duration::from_secs(120), || {
-        learner_progress(&learner).is_some_and(|(it, _, _)| it > at_loss + 20)
-    });
+    wait_for(
+        "training going on without h1",
+        &learner,
+        Duration::from_secs(120),
+        || learner_progress(&learner).is_some_and(|(it, _, _)| it > at_loss + 20),
+    );
 
     // It comes back under its name: the same index, the current weights, training again.
     let h1 = actor_host(1);
     wait_for("h1 back", &learner, Duration::from_secs(180), || {
         learner_progress(&learner).is_some_and(|(_, up, remote)| up == 2 && remote == 4)
     });
-    wait_for("h1's actors acting again", &h1, Duration::from_secs(120), || {
-        h1.log().lines().rev().find(|l| l.contains("actor host h1 ·")).is_some_and(|l| {
-            l.split(" · ").nth(1).and_then(|a| a.split(' ').next()?.parse::<u64>().ok()) > Some(0)
-        })
-    });
+    wait_for(
+        "h1's actors acting again",
+        &h1,
+        Duration::from_secs(120),
+        || {
+            h1.log()
+                .lines()
+                .rev()
+                .find(|l| l.contains("actor host h1 ·"))
+                .is_some_and(|l| {
+                    l.split(" · ")
+                        .nth(1)
+                        .and_then(|a| a.split(' ').next()?.parse::<u64>().ok())
+                        > Some(0)
+                })
+        },
+    );
     assert!(
         h1.log().contains("joined the learner host as host 1")
             || h1.log().contains("joined the learner host as host 2"),
@@ -188,6 +235,10 @@ fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
 fn check_exactly_once(learner: &Value, h2: &Value, h1_again: &Value) {
     let bridge = &learner["bridge"]["summary"];
     let per_host = &bridge["per_host"];
+    eprintln!(
+        "learner host's bridge: {bridge}\nreplay: {}\nh2: {}\nh1 (back): {}",
+        learner["replay"], h2["bridge"], h1_again["bridge"]
+    );
     let h2b = &h2["bridge"]["summary"];
     assert_eq!(h2b["batches_unacked"], 0, "h2 drained: {h2b}");
     let handed = |h: &str| {
@@ -202,7 +253,12 @@ fn check_exactly_once(learner: &Value, h2: &Value, h1_again: &Value) {
     // h1's killed incarnation may have had batches handed on and not yet acknowledged; its
     // second incarnation drained.
     assert_eq!(h1_again["bridge"]["summary"]["batches_unacked"], 0);
-    assert!(handed("h1") >= h1_again["bridge"]["summary"]["items_acked"].as_u64().unwrap());
+    assert!(
+        handed("h1")
+            >= h1_again["bridge"]["summary"]["items_acked"]
+                .as_u64()
+                .unwrap()
+    );
     assert_eq!(
         learner["replay"]["inserts"], bridge["transitions"],
         "replay took each transition the bridge handed it, once: {learner}"

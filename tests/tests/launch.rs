@@ -5,11 +5,11 @@
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
+use opg_integration_tests::binary;
 use opg_integration_tests::launch::{endpoints, metric, wait_for, Launch};
-use opg_integration_tests::{binary, kill_if_running, spawn_logged};
 use opg_ipc::metrics::http_get;
 use serde_json::Value;
 
