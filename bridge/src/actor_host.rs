@@ -97,6 +97,37 @@ impl LocalPorts {
     }
 }
 
+type Fifo<T> = zenoh::handlers::FifoChannelHandler<T>;
+type Subscriber = zenoh::pubsub::Subscriber<Fifo<zenoh::sample::Sample>>;
+
+fn z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// The bridge's ports and state once the host has joined.
+struct ActorHost<'a> {
+    config: &'a Config,
+    options: &'a ActorHostOptions,
+    keys: Keys,
+    metrics: BridgeMetrics,
+    session: zenoh::Session,
+    local: LocalPorts,
+    _host_token: zenoh::liveliness::LivelinessToken,
+    credits: Subscriber,
+    announces: Subscriber,
+    controls: Subscriber,
+    data: zenoh::pubsub::Publisher<'static>,
+    metrics_out: zenoh::pubsub::Publisher<'static>,
+    window: SendWindow,
+    builder: DataBatchBuilder,
+    oldest_item: Option<Instant>,
+    weights: WeightsState,
+    actor_tokens: BTreeMap<u32, zenoh::liveliness::LivelinessToken>,
+    next_actor_look: Instant,
+    next_metrics: Instant,
+    summary: ActorHostSummary,
+}
+
 /// Runs the actor host's bridge until `shutdown`; `ready` is called once the host has joined
 /// (with its index and the metrics address).
 pub fn run(
@@ -118,169 +149,30 @@ pub fn run(
     let Some(host_index) = join(&session, &keys, config, options, query_timeout, &shutdown)? else {
         return Ok(ActorHostSummary::default());
     };
-    let mut summary = ActorHostSummary {
-        host_index,
-        ..Default::default()
-    };
-    let host = options.host.as_str();
-    let local = LocalPorts::open(config)?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let _host_token = session
-        .liveliness()
-        .declare_token(keys.alive_host(host))
-        .wait()
-        .map_err(z)?;
-    let credits = session
-        .declare_subscriber(keys.credit(host))
-        .wait()
-        .map_err(z)?;
-    let announces = session
-        .declare_subscriber(keys.weights_announce())
-        .wait()
-        .map_err(z)?;
-    let controls = session
-        .declare_subscriber(keys.control())
-        .wait()
-        .map_err(z)?;
-    let data = session
-        .declare_publisher(keys.data(host))
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    let metrics_out = session
-        .declare_publisher(keys.metrics(host))
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .wait()
-        .map_err(z)?;
+    let mut bridge = ActorHost::open(config, options, keys, metrics, session, host_index)?;
     ready(host_index, endpoint.addr);
     tracing::info!(
-        host,
+        host = options.host,
         host_index,
         "joined the learner host at {}",
         options.connect
     );
-
-    let epoch: u64 = rand::random();
-    let mut window = SendWindow::new(
-        epoch,
-        u64::from(b.credit_batches),
-        Duration::from_millis(b.resend_after_ms),
-    );
-    let mut builder = DataBatchBuilder::new();
-    let mut oldest_item: Option<Instant> = None;
-    let mut weights = WeightsState::default();
-    let mut actor_tokens: BTreeMap<u32, zenoh::liveliness::LivelinessToken> = BTreeMap::new();
-    let mut next_actor_look = Instant::now();
-    let mut next_metrics = Instant::now() + Duration::from_millis(b.metrics_every_ms);
-    let linger = Duration::from_millis(b.linger_ms);
     let mut draining_since: Option<Instant> = None;
-    let label = [host];
-
     loop {
         let now = Instant::now();
-        let mut busy = false;
         if draining_since.is_none() && shutdown.load(Ordering::Relaxed) {
             draining_since = Some(now);
         }
-        // Acknowledgements first: they make room.
-        while let Some(sample) = credits.try_recv().map_err(z)? {
-            match Credit::decode(&sample.payload().to_bytes()) {
-                Ok(c) => {
-                    let released = window.credit(now, &c);
-                    summary.batches_acked += released.batches;
-                    summary.items_acked += released.items;
-                    if let Some(rtt) = released.round_trip {
-                        metrics.round_trip.observe(rtt.as_secs_f64());
-                    }
-                }
-                Err(e) => {
-                    metrics
-                        .refused
-                        .with_label_values(&[host, "malformed"])
-                        .inc();
-                    tracing::warn!("skipped a credit message: {e}");
-                }
-            }
-            busy = true;
-        }
-        // Take what the actors published while credit allows a batch to go.
-        if window.can_send() {
-            busy |= fill(
-                &local,
-                &mut builder,
-                &mut oldest_item,
-                b.batch_bytes as usize,
-            )?;
-        } else if local_pending(&local) {
-            metrics.credit_waits.inc();
-        }
-        let full = builder.bytes() as u64 >= b.batch_bytes;
-        let waited = oldest_item.is_some_and(|t| now.duration_since(t) >= linger);
-        if !builder.is_empty() && window.can_send() && (full || waited || draining_since.is_some())
-        {
-            let items = builder.len();
-            let version = weights.version;
-            let (_, bytes) = window.send(now, items, |n| builder.finish(n, version));
-            metrics.batches.with_label_values(&label).inc();
-            metrics
-                .bytes
-                .with_label_values(&label)
-                .inc_by(bytes.len() as u64);
-            data.put(bytes).wait().map_err(z)?;
-            summary.batches_sent += 1;
-            oldest_item = None;
-            busy = true;
-        }
-        for (_, bytes) in window.due_again(now) {
-            metrics.resent.inc();
-            data.put(bytes).wait().map_err(z)?;
-        }
-        metrics.in_flight.set(window.in_flight() as i64);
-
-        // The learner's broadcasts, into this host's iceoryx2.
-        while let Some(sample) = announces.try_recv().map_err(z)? {
-            match WeightsAnnounce::decode(&sample.payload().to_bytes()) {
-                Ok(a) => weights.announced = weights.announced.max(a.version),
-                Err(e) => tracing::warn!("skipped a weights announcement: {e}"),
-            }
-        }
-        if weights.due(now) {
-            busy = true;
-            if let Some(v) = weights.fetch(&session, &keys, &local, &metrics, query_timeout) {
-                summary.weights_fetched += 1;
-                tracing::debug!("weights v{v} published on this host");
-            }
-        }
-        while let Some(sample) = controls.try_recv().map_err(z)? {
-            publish_control(&local, &sample.payload().to_bytes());
-            weights.have_control = true;
-            busy = true;
-        }
-        // The first control record may have gone out before this host listened.
-        if !weights.have_control && weights.control_due(now) {
-            weights.control_last_try = Some(now);
-            if let Some(bytes) = fetch(&session, &keys.control_latest(), query_timeout) {
-                publish_control(&local, &bytes);
-                weights.have_control = true;
-            }
-        }
-        // Hands the latest weights and control (history) to actors that connected since.
-        local.broadcaster.update_connections();
-
-        if now >= next_actor_look {
-            next_actor_look = now + Duration::from_secs(1);
-            track_actors(config, &session, &keys, host, &mut actor_tokens);
-        }
-        if now >= next_metrics {
-            next_metrics = now + Duration::from_millis(b.metrics_every_ms);
-            let m = host_metrics(host, &options.run_dir, &metrics.registry);
-            let _ = metrics_out.put(m.encode()).wait();
-        }
-
+        let busy = bridge.take_credit(now)?
+            | bridge.send(now, draining_since.is_some())?
+            | bridge.serve_broadcasts(now, query_timeout)?;
+        bridge.look_around(now);
         if let Some(since) = draining_since {
-            let drained = builder.is_empty() && !local_pending(&local) && window.in_flight() == 0;
+            let drained = bridge.builder.is_empty()
+                && !local_pending(&bridge.local)
+                && bridge.window.in_flight() == 0;
             if drained || now.duration_since(since) >= options.drain_timeout {
-                summary.batches_unacked = window.in_flight() as u64;
+                bridge.summary.batches_unacked = bridge.window.in_flight() as u64;
                 break;
             }
         }
@@ -288,9 +180,198 @@ pub fn run(
             std::thread::sleep(Duration::from_millis(2));
         }
     }
-    drop(actor_tokens);
-    let _ = session.close().wait();
-    Ok(summary)
+    bridge.actor_tokens.clear();
+    let _ = bridge.session.close().wait();
+    Ok(bridge.summary)
+}
+
+impl<'a> ActorHost<'a> {
+    fn open(
+        config: &'a Config,
+        options: &'a ActorHostOptions,
+        keys: Keys,
+        metrics: BridgeMetrics,
+        session: zenoh::Session,
+        host_index: u16,
+    ) -> anyhow::Result<Self> {
+        let b = &config.bridge;
+        let host = options.host.as_str();
+        let now = Instant::now();
+        Ok(ActorHost {
+            local: LocalPorts::open(config)?,
+            _host_token: session
+                .liveliness()
+                .declare_token(keys.alive_host(host))
+                .wait()
+                .map_err(z)?,
+            credits: session
+                .declare_subscriber(keys.credit(host))
+                .wait()
+                .map_err(z)?,
+            announces: session
+                .declare_subscriber(keys.weights_announce())
+                .wait()
+                .map_err(z)?,
+            controls: session
+                .declare_subscriber(keys.control())
+                .wait()
+                .map_err(z)?,
+            data: session
+                .declare_publisher(keys.data(host))
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .map_err(z)?,
+            // Metrics are a view, sent again soon: never worth holding the link for.
+            metrics_out: session
+                .declare_publisher(keys.metrics(host))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .wait()
+                .map_err(z)?,
+            window: SendWindow::new(
+                rand::random(),
+                u64::from(b.credit_batches),
+                Duration::from_millis(b.resend_after_ms),
+            ),
+            builder: DataBatchBuilder::new(),
+            oldest_item: None,
+            weights: WeightsState::default(),
+            actor_tokens: BTreeMap::new(),
+            next_actor_look: now,
+            next_metrics: now + Duration::from_millis(b.metrics_every_ms),
+            summary: ActorHostSummary {
+                host_index,
+                ..Default::default()
+            },
+            config,
+            options,
+            keys,
+            metrics,
+            session,
+        })
+    }
+
+    /// Takes the learner host's credit: acknowledged batches are released.
+    fn take_credit(&mut self, now: Instant) -> anyhow::Result<bool> {
+        let mut busy = false;
+        while let Some(sample) = self.credits.try_recv().map_err(z)? {
+            busy = true;
+            match Credit::decode(&sample.payload().to_bytes()) {
+                Ok(c) => {
+                    let released = self.window.credit(now, &c);
+                    self.summary.batches_acked += released.batches;
+                    self.summary.items_acked += released.items;
+                    if let Some(rtt) = released.round_trip {
+                        self.metrics.round_trip.observe(rtt.as_secs_f64());
+                    }
+                }
+                Err(e) => {
+                    let label = [self.options.host.as_str(), "malformed"];
+                    self.metrics.refused.with_label_values(&label).inc();
+                    tracing::warn!("skipped a credit message: {e}");
+                }
+            }
+        }
+        Ok(busy)
+    }
+
+    /// Takes what the actors published while credit allows a batch to go, sends a batch when
+    /// it is full, has lingered, or the bridge is draining; sends overdue batches again.
+    fn send(&mut self, now: Instant, draining: bool) -> anyhow::Result<bool> {
+        let b = &self.config.bridge;
+        let mut busy = false;
+        if self.window.can_send() {
+            let limit = b.batch_bytes as usize;
+            busy |= fill(&self.local, &mut self.builder, &mut self.oldest_item, limit)?;
+        } else if local_pending(&self.local) {
+            self.metrics.credit_waits.inc();
+        }
+        let full = self.builder.bytes() as u64 >= b.batch_bytes;
+        let linger = Duration::from_millis(b.linger_ms);
+        let waited = self
+            .oldest_item
+            .is_some_and(|t| now.duration_since(t) >= linger);
+        if !self.builder.is_empty() && self.window.can_send() && (full || waited || draining) {
+            let (items, version) = (self.builder.len(), self.weights.version);
+            let builder = &mut self.builder;
+            let (_, bytes) = self.window.send(now, items, |n| builder.finish(n, version));
+            let label = [self.options.host.as_str()];
+            self.metrics.batches.with_label_values(&label).inc();
+            let len = bytes.len() as u64;
+            self.metrics.bytes.with_label_values(&label).inc_by(len);
+            self.data.put(bytes).wait().map_err(z)?;
+            self.summary.batches_sent += 1;
+            self.oldest_item = None;
+            busy = true;
+        }
+        for (_, bytes) in self.window.due_again(now) {
+            self.metrics.resent.inc();
+            self.data.put(bytes).wait().map_err(z)?;
+        }
+        self.metrics.in_flight.set(self.window.in_flight() as i64);
+        Ok(busy)
+    }
+
+    /// The learner's broadcasts, into this host's iceoryx2.
+    fn serve_broadcasts(&mut self, now: Instant, timeout: Duration) -> anyhow::Result<bool> {
+        let mut busy = false;
+        while let Some(sample) = self.announces.try_recv().map_err(z)? {
+            match WeightsAnnounce::decode(&sample.payload().to_bytes()) {
+                Ok(a) => self.weights.announced = self.weights.announced.max(a.version),
+                Err(e) => tracing::warn!("skipped a weights announcement: {e}"),
+            }
+        }
+        if self.weights.due(now) {
+            busy = true;
+            let fetched = self.weights.fetch(
+                &self.session,
+                &self.keys,
+                &self.local,
+                &self.metrics,
+                timeout,
+            );
+            if let Some(v) = fetched {
+                self.summary.weights_fetched += 1;
+                tracing::debug!("weights v{v} published on this host");
+            }
+        }
+        while let Some(sample) = self.controls.try_recv().map_err(z)? {
+            publish_control(&self.local, &sample.payload().to_bytes());
+            self.weights.have_control = true;
+            busy = true;
+        }
+        // The first control record may have gone out before this host listened.
+        if !self.weights.have_control && self.weights.control_due(now) {
+            self.weights.control_last_try = Some(now);
+            if let Some(bytes) = fetch(&self.session, &self.keys.control_latest(), timeout) {
+                publish_control(&self.local, &bytes);
+                self.weights.have_control = true;
+            }
+        }
+        // Hands the latest weights and control (history) to actors that connected since.
+        self.local.broadcaster.update_connections();
+        Ok(busy)
+    }
+
+    /// Now and then: the actors' liveliness tokens, and the host's metrics to the learner host.
+    fn look_around(&mut self, now: Instant) {
+        let host = self.options.host.as_str();
+        if now >= self.next_actor_look {
+            self.next_actor_look = now + Duration::from_secs(1);
+            track_actors(
+                self.config,
+                &self.session,
+                &self.keys,
+                host,
+                &mut self.actor_tokens,
+            );
+        }
+        if now >= self.next_metrics {
+            let every = Duration::from_millis(self.config.bridge.metrics_every_ms);
+            self.next_metrics = now + every;
+            let m = host_metrics(host, &self.options.run_dir, &self.metrics.registry);
+            let _ = self.metrics_out.put(m.encode()).wait();
+        }
+    }
 }
 
 /// Opens the link, trying again until the learner host answers (or `shutdown`).

@@ -16,7 +16,7 @@ use zenoh::Wait;
 
 use opg_common::config::Config;
 use opg_ipc::bridge_protocol::{
-    host_of_actor, BatchNumber, DataBatch, HostMetrics, ItemKind, JoinReply, JoinRequest,
+    host_of_actor, BatchNumber, Credit, DataBatch, HostMetrics, ItemKind, JoinReply, JoinRequest,
     WeightsAnnounce,
 };
 use opg_ipc::broadcast::{rejected_broadcasts, ActionReporter, PolicyListener};
@@ -87,6 +87,37 @@ struct Latest {
     control: Option<zenoh::bytes::ZBytes>,
 }
 
+type Fifo<T> = zenoh::handlers::FifoChannelHandler<T>;
+
+/// The bridge's ports and state while it runs.
+struct LearnerHost {
+    keys: Keys,
+    metrics: BridgeMetrics,
+    hosts: Arc<Mutex<BTreeMap<String, Host>>>,
+    register: HostRegister,
+    fingerprint: u64,
+    window: u64,
+    adder: ReplayAdder,
+    reporter: ActionReporter,
+    policy: PolicyListener,
+    session: zenoh::Session,
+    latest: Arc<Mutex<Latest>>,
+    joins: zenoh::query::Queryable<Fifo<zenoh::query::Query>>,
+    data: zenoh::pubsub::Subscriber<Fifo<zenoh::sample::Sample>>,
+    host_metrics: zenoh::pubsub::Subscriber<Fifo<zenoh::sample::Sample>>,
+    alive: zenoh::pubsub::Subscriber<Fifo<zenoh::sample::Sample>>,
+    announce: zenoh::pubsub::Publisher<'static>,
+    control_out: zenoh::pubsub::Publisher<'static>,
+    learner_version: u64,
+    actors_alive: BTreeMap<String, std::collections::BTreeSet<u32>>,
+    summary: LearnerHostSummary,
+    shutdown: Arc<AtomicBool>,
+}
+
+fn z(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
 /// Runs the learner host's bridge until `shutdown`; `ready` gets the metrics address once
 /// the endpoint listens.
 pub fn run(
@@ -95,15 +126,36 @@ pub fn run(
     shutdown: Arc<AtomicBool>,
     ready: impl FnOnce(std::net::SocketAddr),
 ) -> anyhow::Result<LearnerHostSummary> {
-    let b = &config.bridge;
-    let keys = Keys::new(&config.run.name);
     let metrics = BridgeMetrics::new();
     let hosts: Arc<Mutex<BTreeMap<String, Host>>> = Arc::default();
-    let page_hosts = hosts.clone();
+    let endpoint = serve_metrics(config, &metrics, hosts.clone())?;
+    let mut bridge = LearnerHost::open(config, options, metrics, hosts, shutdown)?;
+    ready(endpoint.addr);
+    tracing::info!("listening for actor hosts on {}", options.listen);
+    while !bridge.shutdown.load(Ordering::Relaxed) {
+        let busy = bridge.answer_joins()?
+            | bridge.take_batches()?
+            | bridge.forward_broadcasts()?
+            | bridge.follow_liveliness()?
+            | bridge.take_host_metrics()?;
+        if !busy {
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+    let _ = bridge.session.close().wait();
+    Ok(bridge.summary)
+}
+
+/// The bridge's own metrics at `/metrics`, and the actor hosts' at `/hosts/metrics`.
+fn serve_metrics(
+    config: &Config,
+    metrics: &BridgeMetrics,
+    hosts: Arc<Mutex<BTreeMap<String, Host>>>,
+) -> anyhow::Result<opg_ipc::metrics::MetricsEndpoint> {
     let hosts_page: opg_ipc::metrics::ExtraPage = (
         "/hosts/metrics",
         Arc::new(move || {
-            let hosts = page_hosts.lock().expect("hosts");
+            let hosts = hosts.lock().expect("hosts");
             let sources: Vec<(&str, &str, &str)> = hosts
                 .iter()
                 .filter(|(_, h)| h.up)
@@ -117,103 +169,134 @@ pub fn run(
             crate::remote_metrics::merge(sources)
         }),
     );
-    let endpoint = opg_ipc::metrics::serve_pages(
-        &b.metrics_addr,
+    let addr = &config.bridge.metrics_addr;
+    opg_ipc::metrics::serve_pages(
+        addr,
         metrics.registry.clone(),
         opg_ipc::metrics::ServerLimits::default(),
         vec![hosts_page],
     )
-    .with_context(|| format!("serving metrics on {}", b.metrics_addr))?;
-    let mut register = HostRegister::open(&options.run_dir)?;
-    let fingerprint = crate::config_fingerprint(config);
+    .with_context(|| format!("serving metrics on {addr}"))
+}
 
-    // Local iceoryx2 ports: into replay and the learner, and the learner's broadcasts.
-    let mut adder = ReplayAdder::connect(config, "opg-bridge-replay", Duration::from_secs(1))?
-        .with_stop_flag(shutdown.clone());
-    let reporter = ActionReporter::connect(config, "opg-bridge-reports")?;
-    let rejected = rejected_broadcasts(&metrics.registry, "opg_bridge_rejected_broadcasts_total");
-    let mut policy = PolicyListener::connect(config, "opg-bridge-policy", rejected)?;
-
-    let session = link::open(link::zenoh_config(
-        End::Listen,
-        &options.listen,
-        &options.tls,
-    )?)?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let latest: Arc<Mutex<Latest>> = Arc::default();
-    let served = metrics.weights_transfers.clone();
-    let for_weights = latest.clone();
-    let _weights_q = session
-        .declare_queryable(keys.weights_latest())
-        .callback(move |q| {
-            let w = for_weights.lock().expect("latest").weights.clone();
-            if let Some(w) = w {
-                served.inc();
-                let _ = q.reply(q.key_expr().clone(), w).wait();
-            }
+impl LearnerHost {
+    /// The local iceoryx2 ports, then the Zenoh router and its declarations.
+    fn open(
+        config: &Config,
+        options: &LearnerHostOptions,
+        metrics: BridgeMetrics,
+        hosts: Arc<Mutex<BTreeMap<String, Host>>>,
+        shutdown: Arc<AtomicBool>,
+    ) -> anyhow::Result<Self> {
+        let keys = Keys::new(&config.run.name);
+        let register = HostRegister::open(&options.run_dir)?;
+        let adder = ReplayAdder::connect(config, "opg-bridge-replay", Duration::from_secs(1))?
+            .with_stop_flag(shutdown.clone());
+        let reporter = ActionReporter::connect(config, "opg-bridge-reports")?;
+        let rejected =
+            rejected_broadcasts(&metrics.registry, "opg_bridge_rejected_broadcasts_total");
+        let policy = PolicyListener::connect(config, "opg-bridge-policy", rejected)?;
+        let session = link::open(link::zenoh_config(
+            End::Listen,
+            &options.listen,
+            &options.tls,
+        )?)?;
+        let latest: Arc<Mutex<Latest>> = Arc::default();
+        // The latest weights and control are answered on Zenoh's threads: a large reply to
+        // a slow host does not hold this loop.
+        let served = metrics.weights_transfers.clone();
+        let for_weights = latest.clone();
+        session
+            .declare_queryable(keys.weights_latest())
+            .callback(move |q| {
+                let w = for_weights.lock().expect("latest").weights.clone();
+                if let Some(w) = w {
+                    served.inc();
+                    let _ = q.reply(q.key_expr().clone(), w).wait();
+                }
+            })
+            .background()
+            .wait()
+            .map_err(z)?;
+        let for_control = latest.clone();
+        session
+            .declare_queryable(keys.control_latest())
+            .callback(move |q| {
+                let c = for_control.lock().expect("latest").control.clone();
+                if let Some(c) = c {
+                    let _ = q.reply(q.key_expr().clone(), c).wait();
+                }
+            })
+            .background()
+            .wait()
+            .map_err(z)?;
+        let block = zenoh::qos::CongestionControl::Block;
+        Ok(LearnerHost {
+            joins: session.declare_queryable(keys.join()).wait().map_err(z)?,
+            data: session
+                .declare_subscriber(keys.all_data())
+                .wait()
+                .map_err(z)?,
+            host_metrics: session
+                .declare_subscriber(keys.all_metrics())
+                .wait()
+                .map_err(z)?,
+            alive: session
+                .liveliness()
+                .declare_subscriber(keys.all_alive())
+                .history(true)
+                .wait()
+                .map_err(z)?,
+            announce: session
+                .declare_publisher(keys.weights_announce())
+                .congestion_control(block)
+                .wait()
+                .map_err(z)?,
+            control_out: session
+                .declare_publisher(keys.control())
+                .congestion_control(block)
+                .wait()
+                .map_err(z)?,
+            keys,
+            metrics,
+            hosts,
+            register,
+            fingerprint: crate::config_fingerprint(config),
+            window: u64::from(config.bridge.credit_batches),
+            adder,
+            reporter,
+            policy,
+            session,
+            latest,
+            learner_version: 0,
+            actors_alive: BTreeMap::new(),
+            summary: LearnerHostSummary::default(),
+            shutdown,
         })
-        .wait()
-        .map_err(z)?;
-    let for_control = latest.clone();
-    let _control_q = session
-        .declare_queryable(keys.control_latest())
-        .callback(move |q| {
-            let c = for_control.lock().expect("latest").control.clone();
-            if let Some(c) = c {
-                let _ = q.reply(q.key_expr().clone(), c).wait();
-            }
-        })
-        .wait()
-        .map_err(z)?;
-    let joins = session.declare_queryable(keys.join()).wait().map_err(z)?;
-    let data = session
-        .declare_subscriber(keys.all_data())
-        .wait()
-        .map_err(z)?;
-    let host_metrics = session
-        .declare_subscriber(keys.all_metrics())
-        .wait()
-        .map_err(z)?;
-    let alive = session
-        .liveliness()
-        .declare_subscriber(keys.all_alive())
-        .history(true)
-        .wait()
-        .map_err(z)?;
-    let announce = session
-        .declare_publisher(keys.weights_announce())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    let control_out = session
-        .declare_publisher(keys.control())
-        .congestion_control(zenoh::qos::CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    ready(endpoint.addr);
-    tracing::info!("listening for actor hosts on {}", options.listen);
+    }
 
-    let mut summary = LearnerHostSummary::default();
-    let mut learner_version = 0u64;
-    let mut actors_alive: BTreeMap<String, std::collections::BTreeSet<u32>> = BTreeMap::new();
-    let window = u64::from(b.credit_batches);
-    while !shutdown.load(Ordering::Relaxed) {
+    /// Answers join requests. Returns whether there were any.
+    fn answer_joins(&mut self) -> anyhow::Result<bool> {
         let mut busy = false;
-        while let Some(query) = joins.try_recv().map_err(z)? {
+        while let Some(query) = self.joins.try_recv().map_err(z)? {
             busy = true;
             let reply = answer_join(
                 query.payload().map(|p| p.to_bytes().into_owned()),
-                fingerprint,
-                &mut register,
+                self.fingerprint,
+                &mut self.register,
             );
             if let JoinReply::Accepted { host_index } = &reply {
-                let name = register.name_of(*host_index).unwrap_or("?").to_string();
-                let mut hosts = hosts.lock().expect("hosts");
+                let name = self
+                    .register
+                    .name_of(*host_index)
+                    .unwrap_or("?")
+                    .to_string();
+                let mut hosts = self.hosts.lock().expect("hosts");
                 hosts.entry(name.clone()).or_insert_with(|| {
-                    summary.hosts_joined += 1;
+                    self.summary.hosts_joined += 1;
                     Host {
                         index: *host_index,
-                        order: ReceiveOrder::new(window),
+                        order: ReceiveOrder::new(self.window),
                         up: false,
                         metrics: None,
                     }
@@ -222,33 +305,34 @@ pub fn run(
             }
             let _ = query.reply(query.key_expr().clone(), reply.encode()).wait();
         }
-        while let Some(sample) = data.try_recv().map_err(z)? {
+        Ok(busy)
+    }
+
+    /// Hands on the batches that arrived, answering each with credit.
+    fn take_batches(&mut self) -> anyhow::Result<bool> {
+        let mut busy = false;
+        while let Some(sample) = self.data.try_recv().map_err(z)? {
             busy = true;
-            let Some(host) = keys.host_of_data(sample.key_expr().as_str()) else {
+            let Some(host) = self.keys.host_of_data(sample.key_expr().as_str()) else {
                 continue;
             };
             let host = host.to_string();
             let bytes = sample.payload().to_bytes();
-            let outcome = receive_batch(
-                &host,
-                &bytes,
-                &hosts,
-                &mut adder,
-                &reporter,
-                &metrics,
-                &mut summary,
-                learner_version,
-                &shutdown,
-            );
-            if let Some(credit) = outcome {
-                let _ = session
-                    .put(keys.credit(&host), credit.encode())
+            if let Some(credit) = self.receive_batch(&host, &bytes) {
+                let _ = self
+                    .session
+                    .put(self.keys.credit(&host), credit.encode())
                     .congestion_control(zenoh::qos::CongestionControl::Block)
                     .wait();
             }
         }
-        // The learner's newest weights and control, announced and kept for the asking.
-        if let Some(w) = policy.latest_weights()? {
+        Ok(busy)
+    }
+
+    /// The learner's newest weights and control: announced and kept for the asking.
+    fn forward_broadcasts(&mut self) -> anyhow::Result<bool> {
+        let mut busy = false;
+        if let Some(w) = self.policy.latest_weights()? {
             busy = true;
             let message = WeightsMessage {
                 version: w.version,
@@ -261,81 +345,85 @@ pub fn run(
                 version: w.version,
                 bytes: bytes.len() as u64,
             };
-            latest.lock().expect("latest").weights = Some(bytes.into());
-            learner_version = w.version;
-            announce.put(a.encode()).wait().map_err(z)?;
+            self.latest.lock().expect("latest").weights = Some(bytes.into());
+            self.learner_version = w.version;
+            self.announce.put(a.encode()).wait().map_err(z)?;
         }
-        if let Some(c) = policy.latest_control()? {
+        if let Some(c) = self.policy.latest_control()? {
             busy = true;
             let bytes = c.encode();
-            latest.lock().expect("latest").control = Some(bytes.clone().into());
-            control_out.put(bytes).wait().map_err(z)?;
+            self.latest.lock().expect("latest").control = Some(bytes.clone().into());
+            self.control_out.put(bytes).wait().map_err(z)?;
         }
-        while let Some(sample) = alive.try_recv().map_err(z)? {
+        Ok(busy)
+    }
+
+    /// Which hosts and actors hold liveliness tokens.
+    fn follow_liveliness(&mut self) -> anyhow::Result<bool> {
+        let mut busy = false;
+        while let Some(sample) = self.alive.try_recv().map_err(z)? {
             busy = true;
-            let Some(suffix) = keys.alive_suffix(sample.key_expr().as_str()) else {
+            let Some(suffix) = self.keys.alive_suffix(sample.key_expr().as_str()) else {
                 continue;
             };
             let up = sample.kind() == SampleKind::Put;
             let mut parts = suffix.split('/');
             let host = parts.next().unwrap_or_default().to_string();
-            let actor = match (parts.next(), parts.next()) {
-                (Some("actor"), Some(id)) => id.parse::<u32>().ok(),
-                _ => None,
-            };
-            let mut hosts = hosts.lock().expect("hosts");
-            match actor {
-                Some(id) => {
-                    let set = actors_alive.entry(host.clone()).or_default();
+            match (parts.next(), parts.next()) {
+                (Some("actor"), Some(id)) => {
+                    let Ok(id) = id.parse::<u32>() else { continue };
+                    let set = self.actors_alive.entry(host.clone()).or_default();
                     if up {
                         set.insert(id);
                     } else {
                         set.remove(&id);
                     }
-                    metrics
-                        .actors_alive
-                        .with_label_values(&[&host])
-                        .set(set.len() as i64);
+                    let n = set.len() as i64;
+                    self.metrics.actors_alive.with_label_values(&[&host]).set(n);
                 }
-                None => {
-                    if let Some(h) = hosts.get_mut(&host) {
-                        if h.up != up {
-                            if up {
-                                tracing::info!(host, "host connected");
-                            } else {
-                                tracing::warn!(host, "host lost: its link closed or timed out");
-                            }
-                        }
-                        h.up = up;
-                    }
-                    if !up {
-                        actors_alive.remove(&host);
-                        metrics.actors_alive.with_label_values(&[&host]).set(0);
-                    }
-                    metrics
-                        .host_up
-                        .with_label_values(&[&host])
-                        .set(i64::from(up));
-                }
+                _ => self.host_seen(&host, up),
             }
         }
-        while let Some(sample) = host_metrics.try_recv().map_err(z)? {
+        Ok(busy)
+    }
+
+    fn host_seen(&mut self, host: &str, up: bool) {
+        if let Some(h) = self.hosts.lock().expect("hosts").get_mut(host) {
+            if h.up != up {
+                if up {
+                    tracing::info!(host, "host connected");
+                } else {
+                    tracing::warn!(host, "host lost: its link closed or timed out");
+                }
+            }
+            h.up = up;
+        }
+        if !up {
+            self.actors_alive.remove(host);
+            self.metrics.actors_alive.with_label_values(&[host]).set(0);
+        }
+        self.metrics
+            .host_up
+            .with_label_values(&[host])
+            .set(i64::from(up));
+    }
+
+    /// Keeps each actor host's latest metrics for `/hosts/metrics`.
+    fn take_host_metrics(&mut self) -> anyhow::Result<bool> {
+        let mut busy = false;
+        while let Some(sample) = self.host_metrics.try_recv().map_err(z)? {
+            busy = true;
             match HostMetrics::decode(&sample.payload().to_bytes()) {
                 Ok(m) => {
-                    let mut hosts = hosts.lock().expect("hosts");
-                    if let Some(h) = hosts.get_mut(&m.host) {
+                    if let Some(h) = self.hosts.lock().expect("hosts").get_mut(&m.host) {
                         h.metrics = Some((Instant::now(), m));
                     }
                 }
                 Err(e) => tracing::warn!("skipped host metrics: {e}"),
             }
         }
-        if !busy {
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        Ok(busy)
     }
-    let _ = session.close().wait();
-    Ok(summary)
 }
 
 /// The answer to one join request.
@@ -368,156 +456,126 @@ fn answer_join(
     }
 }
 
-/// Receives one batch of `host`: hands it on if it is the next one, and returns the credit
-/// to answer with (none for a batch that is not a batch, or from a host that never joined).
-#[allow(clippy::too_many_arguments)]
-fn receive_batch(
-    host: &str,
-    bytes: &[u8],
-    hosts: &Mutex<BTreeMap<String, Host>>,
-    adder: &mut ReplayAdder,
-    reporter: &ActionReporter,
-    metrics: &BridgeMetrics,
-    summary: &mut LearnerHostSummary,
-    learner_version: u64,
-    shutdown: &AtomicBool,
-) -> Option<opg_ipc::bridge_protocol::Credit> {
-    let refused = |reason: &str| metrics.refused.with_label_values(&[host, reason]).inc();
-    let batch = match DataBatch::decode(bytes) {
-        Ok(b) => b,
-        Err(e) => {
-            refused("malformed");
-            tracing::warn!(host, "skipped a batch: {e}");
-            return None;
-        }
-    };
-    let (index, arrival) = {
-        let mut hosts = hosts.lock().expect("hosts");
-        let Some(h) = hosts.get_mut(host) else {
-            refused("unknown_host");
-            return None;
+impl LearnerHost {
+    /// Receives one batch of `host`: hands it on if it is the next one, and returns the
+    /// credit to answer with (none for a batch that is not a batch, from a host that never
+    /// joined, or one cut short by a stop).
+    fn receive_batch(&mut self, host: &str, bytes: &[u8]) -> Option<Credit> {
+        let batch = match DataBatch::decode(bytes) {
+            Ok(b) => b,
+            Err(e) => {
+                self.refused(host, "malformed");
+                tracing::warn!(host, "skipped a batch: {e}");
+                return None;
+            }
         };
         let number = BatchNumber {
             epoch: batch.epoch,
             seq: batch.seq,
             first_unacked: batch.first_unacked,
         };
-        (h.index, h.order.arrive(number))
-    };
-    metrics.batches.with_label_values(&[host]).inc();
-    metrics
-        .bytes
-        .with_label_values(&[host])
-        .inc_by(bytes.len() as u64);
-    metrics
-        .policy_lag
-        .with_label_values(&[host])
-        .set(learner_version.saturating_sub(batch.weights_version) as i64);
-    match arrival {
-        Arrival::Repeat => {
-            refused("repeat");
-            summary.repeats += 1;
-            summary
-                .per_host
-                .entry(host.to_string())
-                .or_default()
-                .repeats += 1;
-        }
-        Arrival::Gap => refused("gap"),
-        Arrival::HandOn => {
-            for item in &batch.items {
-                hand_on(
-                    host, index, item.kind, item.bytes, adder, reporter, metrics, summary, shutdown,
-                );
+        let Some((index, arrival)) = self
+            .hosts
+            .lock()
+            .expect("hosts")
+            .get_mut(host)
+            .map(|h| (h.index, h.order.arrive(number)))
+        else {
+            self.refused(host, "unknown_host");
+            return None;
+        };
+        let m = &self.metrics;
+        m.batches.with_label_values(&[host]).inc();
+        m.bytes
+            .with_label_values(&[host])
+            .inc_by(bytes.len() as u64);
+        let lag = self.learner_version.saturating_sub(batch.weights_version);
+        m.policy_lag.with_label_values(&[host]).set(lag as i64);
+        match arrival {
+            Arrival::Repeat => {
+                self.refused(host, "repeat");
+                self.summary.repeats += 1;
+                self.summary
+                    .per_host
+                    .entry(host.to_string())
+                    .or_default()
+                    .repeats += 1;
             }
-            if shutdown.load(Ordering::Relaxed) {
-                // Stopped in the middle of the batch: unacknowledged, so the sender keeps it.
-                return None;
-            }
-            summary.batches += 1;
-            summary
-                .per_host
-                .entry(host.to_string())
-                .or_default()
-                .batches += 1;
-            hosts
-                .lock()
-                .expect("hosts")
-                .get_mut(host)
-                .expect("known host")
-                .order
-                .handed_on();
-        }
-    }
-    let hosts = hosts.lock().expect("hosts");
-    Some(hosts.get(host).expect("known host").order.credit())
-}
-
-/// Hands one item to replay (a transition) or the learner (an action report), refusing one
-/// whose actor is not of the sending host. Replay's absence is waited out (it restarts);
-/// only a stop ends the wait.
-#[allow(clippy::too_many_arguments)]
-fn hand_on(
-    host: &str,
-    index: u16,
-    kind: ItemKind,
-    bytes: &[u8],
-    adder: &mut ReplayAdder,
-    reporter: &ActionReporter,
-    metrics: &BridgeMetrics,
-    summary: &mut LearnerHostSummary,
-    shutdown: &AtomicBool,
-) {
-    let refused = |reason: &str| metrics.refused.with_label_values(&[host, reason]).inc();
-    match kind {
-        ItemKind::Transition => {
-            let actor = match opg_ipc::wire::decode_meta(bytes) {
-                Ok((_, meta)) => meta.actor_id,
-                Err(_) => return refused("bad_item"),
-            };
-            if host_of_actor(actor) != index {
-                return refused("foreign_actor");
-            }
-            loop {
-                match adder.add_encoded(bytes) {
-                    Ok(()) => break,
-                    Err(ClientError::Stopped) => return,
-                    Err(e) if !shutdown.load(Ordering::Relaxed) => {
-                        tracing::debug!("replay did not take a transition yet: {e}");
-                    }
-                    Err(_) => return,
+            Arrival::Gap => self.refused(host, "gap"),
+            Arrival::HandOn => {
+                for item in &batch.items {
+                    self.hand_on(host, index, item.kind, item.bytes);
+                }
+                if self.shutdown.load(Ordering::Relaxed) {
+                    // Stopped in the middle of the batch: unacknowledged, the sender keeps it.
+                    return None;
+                }
+                self.summary.batches += 1;
+                self.summary
+                    .per_host
+                    .entry(host.to_string())
+                    .or_default()
+                    .batches += 1;
+                if let Some(h) = self.hosts.lock().expect("hosts").get_mut(host) {
+                    h.order.handed_on();
                 }
             }
-            summary.transitions += 1;
-            summary
-                .per_host
-                .entry(host.to_string())
-                .or_default()
-                .transitions += 1;
-            *summary.per_actor.entry(actor).or_default() += 1;
-            metrics.items.with_label_values(&[host, "transition"]).inc();
         }
-        ItemKind::ActionReport => {
-            let report = match ActionReport::decode(bytes) {
-                Ok(r) => r,
-                Err(_) => return refused("bad_item"),
-            };
-            if host_of_actor(report.actor_id) != index {
-                return refused("foreign_actor");
+        let hosts = self.hosts.lock().expect("hosts");
+        hosts.get(host).map(|h| h.order.credit())
+    }
+
+    fn refused(&self, host: &str, reason: &str) {
+        self.metrics
+            .refused
+            .with_label_values(&[host, reason])
+            .inc();
+    }
+
+    /// Hands one item to replay (a transition) or the learner (an action report), refusing
+    /// one whose actor is not of the sending host. Replay's absence is waited out (it
+    /// restarts); only a stop ends the wait.
+    fn hand_on(&mut self, host: &str, index: u16, kind: ItemKind, bytes: &[u8]) {
+        let counts = self.summary.per_host.entry(host.to_string()).or_default();
+        match kind {
+            ItemKind::Transition => {
+                let actor = match opg_ipc::wire::decode_meta(bytes) {
+                    Ok((_, meta)) => meta.actor_id,
+                    Err(_) => return self.refused(host, "bad_item"),
+                };
+                if host_of_actor(actor) != index {
+                    return self.refused(host, "foreign_actor");
+                }
+                loop {
+                    match self.adder.add_encoded(bytes) {
+                        Ok(()) => break,
+                        Err(ClientError::Stopped) => return,
+                        Err(_) if self.shutdown.load(Ordering::Relaxed) => return,
+                        Err(e) => tracing::debug!("replay did not take a transition yet: {e}"),
+                    }
+                }
+                counts.transitions += 1;
+                self.summary.transitions += 1;
+                *self.summary.per_actor.entry(actor).or_default() += 1;
+                let label = [host, "transition"];
+                self.metrics.items.with_label_values(&label).inc();
             }
-            if let Err(e) = reporter.report(&report) {
-                tracing::warn!("an action report did not reach the learner: {e}");
+            ItemKind::ActionReport => {
+                let report = match ActionReport::decode(bytes) {
+                    Ok(r) => r,
+                    Err(_) => return self.refused(host, "bad_item"),
+                };
+                if host_of_actor(report.actor_id) != index {
+                    return self.refused(host, "foreign_actor");
+                }
+                if let Err(e) = self.reporter.report(&report) {
+                    tracing::warn!("an action report did not reach the learner: {e}");
+                }
+                counts.action_reports += 1;
+                self.summary.action_reports += 1;
+                let label = [host, "action_report"];
+                self.metrics.items.with_label_values(&label).inc();
             }
-            summary.action_reports += 1;
-            summary
-                .per_host
-                .entry(host.to_string())
-                .or_default()
-                .action_reports += 1;
-            metrics
-                .items
-                .with_label_values(&[host, "action_report"])
-                .inc();
         }
     }
 }

@@ -552,30 +552,6 @@ pub fn case_files() -> Vec<Seed> {
     seeds
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_stored_zstd_frame_decompresses_to_its_content() {
-        for n in [0usize, 1, 1000, (128 << 10) + 5] {
-            let raw: Vec<u8> = (0..n).map(|i| (i * 31) as u8).collect();
-            let back = zstd::bulk::decompress(&stored_zstd(&raw), n).unwrap();
-            assert_eq!(back, raw, "{n} bytes");
-        }
-    }
-
-    #[test]
-    fn stored_heightmaps_decode_like_the_compressed_ones() {
-        let t = fixtures::transition(8, 3, false);
-        let m = wire::encode_transition(&t).unwrap();
-        assert_eq!(
-            wire::decode_transition(&with_stored_heightmaps(&m)).unwrap(),
-            t
-        );
-    }
-}
-
 /// Bridge data batches: empty, one of each item kind, and real transitions.
 pub fn bridge_data() -> Vec<Seed> {
     use opg_ipc::bridge_protocol::{BatchNumber, DataBatchBuilder, ItemKind};
@@ -685,4 +661,28 @@ pub fn bridge_metrics() -> Vec<Seed> {
         bytes: m.encode(),
         fields: vec![f(4, 2), f(6, 4), f(12, 4), f(16, 4)],
     }]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stored_zstd_frame_decompresses_to_its_content() {
+        for n in [0usize, 1, 1000, (128 << 10) + 5] {
+            let raw: Vec<u8> = (0..n).map(|i| (i * 31) as u8).collect();
+            let back = zstd::bulk::decompress(&stored_zstd(&raw), n).unwrap();
+            assert_eq!(back, raw, "{n} bytes");
+        }
+    }
+
+    #[test]
+    fn stored_heightmaps_decode_like_the_compressed_ones() {
+        let t = fixtures::transition(8, 3, false);
+        let m = wire::encode_transition(&t).unwrap();
+        assert_eq!(
+            wire::decode_transition(&with_stored_heightmaps(&m)).unwrap(),
+            t
+        );
+    }
 }

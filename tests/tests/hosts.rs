@@ -69,87 +69,119 @@ fn file_contains(path: &Path, what: &str) -> bool {
     std::fs::read_to_string(path).is_ok_and(|t| t.contains(what))
 }
 
-#[test]
-fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
-    let dir = tempfile::tempdir().unwrap();
-    let tag = format!("oh{}", std::process::id() % 100_000);
-    let network = match Network::star(&tag, 2) {
-        Ok(n) => Some(n),
-        Err(why) => {
-            eprintln!(
-                "network namespaces are not available here ({why}): the hosts meet on \
-                 loopback with separate iceoryx2 roots, and without netem"
-            );
-            None
+/// Three hosts: their network (namespaces where they can be made), certificates, configs.
+struct Cluster {
+    dir: tempfile::TempDir,
+    tag: String,
+    network: Option<Network>,
+    certs: PathBuf,
+    port: u16,
+}
+
+impl Cluster {
+    fn new() -> Cluster {
+        let dir = tempfile::tempdir().unwrap();
+        let tag = format!("oh{}", std::process::id() % 100_000);
+        let network = match Network::star(&tag, 2) {
+            Ok(n) => Some(n),
+            Err(why) => {
+                eprintln!(
+                    "network namespaces are not available here ({why}): the hosts meet on \
+                     loopback with separate iceoryx2 roots, and without netem"
+                );
+                None
+            }
+        };
+        if let Some(n) = &network {
+            match n.shape("delay 5ms loss 0.5%") {
+                Ok(()) => eprintln!("links shaped: delay 5ms, loss 0.5% at each end"),
+                Err(why) => {
+                    eprintln!("netem is not available here ({why}): the links are not shaped")
+                }
+            }
         }
-    };
-    if let Some(n) = &network {
-        match n.shape("delay 5ms loss 0.5%") {
-            Ok(()) => eprintln!("links shaped: delay 5ms, loss 0.5% at each end"),
-            Err(why) => eprintln!("netem is not available here ({why}): the links are not shaped"),
+        let certs = make_certs(dir.path(), "IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1");
+        let port = match &network {
+            Some(_) => 7447,
+            None => std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port(),
+        };
+        Cluster {
+            dir,
+            tag,
+            network,
+            certs,
+            port,
         }
     }
-    let certs = make_certs(dir.path(), "IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1");
-    let port = match &network {
-        Some(_) => 7447,
-        None => std::net::TcpListener::bind("127.0.0.1:0")
-            .unwrap()
-            .local_addr()
-            .unwrap()
-            .port(),
-    };
-    let prefix = |i: usize| network.as_ref().map_or(Vec::new(), |n| n.prefix(i));
-    let learner_at = |i: usize| match &network {
-        Some(_) => Network::learner_address(i),
-        None => "127.0.0.1".into(),
-    };
-    let listen = match &network {
-        Some(_) => format!("tls/0.0.0.0:{port}"),
-        None => format!("tls/127.0.0.1:{port}"),
-    };
-    let run = |name: &str| dir.path().join(name);
-    let tls = |host: &str| certs.join(host).display().to_string();
 
-    let learner_run = run("learner");
-    let learner = Launch::start_with(
-        &prefix(0),
-        &host_config(dir.path(), &tag, 0),
-        &learner_run,
-        &[
-            "--actors",
-            "0",
-            "--listen",
-            &listen,
-            "--tls-dir",
-            &tls("learner"),
-        ],
-    );
-    wait_for(
-        "the learner host's bridge",
-        &learner,
-        Duration::from_secs(120),
-        || learner.log().contains("bridge ready"),
-    );
-    let actor_host = |i: usize| {
+    fn run_dir(&self, name: &str) -> PathBuf {
+        self.dir.path().join(name)
+    }
+
+    fn prefix(&self, i: usize) -> Vec<String> {
+        self.network.as_ref().map_or(Vec::new(), |n| n.prefix(i))
+    }
+
+    fn tls(&self, host: &str) -> String {
+        self.certs.join(host).display().to_string()
+    }
+
+    /// The learner host, with no actors of its own, once its bridge listens.
+    fn learner(&self) -> Launch {
+        let listen = match &self.network {
+            Some(_) => format!("tls/0.0.0.0:{}", self.port),
+            None => format!("tls/127.0.0.1:{}", self.port),
+        };
+        let config = host_config(self.dir.path(), &self.tag, 0);
+        let tls = self.tls("learner");
+        let extra = ["--actors", "0", "--listen", &listen, "--tls-dir", &tls];
+        let learner =
+            Launch::start_with(&self.prefix(0), &config, &self.run_dir("learner"), &extra);
+        wait_for(
+            "the learner host's bridge",
+            &learner,
+            Duration::from_secs(120),
+            || learner.log().contains("bridge ready"),
+        );
+        learner
+    }
+
+    /// Actor host `i` (`h<i>`) with two actors.
+    fn actor_host(&self, i: usize) -> Launch {
         let name = format!("h{i}");
-        Launch::start_with(
-            &prefix(i),
-            &host_config(dir.path(), &tag, i),
-            &run(&name),
-            &[
-                "--role",
-                "actors",
-                "--actors",
-                "2",
-                "--host",
-                &name,
-                "--connect",
-                &format!("tls/{}:{port}", learner_at(i)),
-                "--tls-dir",
-                &tls(&name),
-            ],
-        )
-    };
+        let at = match &self.network {
+            Some(_) => Network::learner_address(i),
+            None => "127.0.0.1".into(),
+        };
+        let connect = format!("tls/{at}:{}", self.port);
+        let tls = self.tls(&name);
+        let extra = [
+            "--role",
+            "actors",
+            "--actors",
+            "2",
+            "--host",
+            &name,
+            "--connect",
+            &connect,
+            "--tls-dir",
+            &tls,
+        ];
+        let config = host_config(self.dir.path(), &self.tag, i);
+        Launch::start_with(&self.prefix(i), &config, &self.run_dir(&name), &extra)
+    }
+}
+
+#[test]
+fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
+    let cluster = Cluster::new();
+    let learner = cluster.learner();
+    let learner_run = cluster.run_dir("learner");
+    let actor_host = |i| cluster.actor_host(i);
     let mut h1 = actor_host(1);
     let h2 = actor_host(2);
     wait_for(
@@ -225,7 +257,7 @@ fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
     assert!(status.success(), "{summary}");
     eprintln!("stopped in {:?}", started.elapsed());
     check_exactly_once(&summary, &h2_summary, &h1_summary);
-    drop(network);
+    drop(cluster);
 }
 
 /// Everything each cleanly stopped actor host had acknowledged was handed on once: its
