@@ -5,10 +5,11 @@
 use std::collections::HashMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::{Command, Stdio};
+use std::time::Duration;
 
-use opg_integration_tests::{binary, kill_if_running, spawn_logged};
+use opg_integration_tests::binary;
+use opg_integration_tests::launch::{endpoints, metric, wait_for, Launch};
 use opg_ipc::metrics::http_get;
 use serde_json::Value;
 
@@ -26,144 +27,6 @@ fn smoke_config(dir: &Path, tag: &str) -> PathBuf {
     )
     .unwrap();
     path
-}
-
-struct Launch {
-    child: Child,
-    log: PathBuf,
-}
-
-impl Launch {
-    fn start(config: &Path, run_dir: &Path, extra: &[&str]) -> Launch {
-        use std::os::unix::process::CommandExt;
-        let log = run_dir.with_extension(format!("launch{}.log", extra.len()));
-        let child = spawn_logged(
-            Command::new(binary("opg-launch"))
-                .arg("--config")
-                .arg(config)
-                .arg("--run-dir")
-                .arg(run_dir)
-                .args(extra)
-                // As a terminal runs it: the launcher leads its own foreground process group.
-                .process_group(0),
-            &log,
-        );
-        Launch { child, log }
-    }
-
-    /// Starts a launch and waits up to 120 s until `count` processes (`what`) have written their
-    /// endpoints; the launch and those endpoints' addresses by process name.
-    fn start_until_up(
-        config: &Path,
-        run_dir: &Path,
-        extra: &[&str],
-        what: &str,
-        count: usize,
-    ) -> (Launch, HashMap<String, String>) {
-        let launch = Launch::start(config, run_dir, extra);
-        wait_for(what, &launch, Duration::from_secs(120), || {
-            endpoints(run_dir).len() == count
-        });
-        let addresses = endpoints(run_dir).into_iter().collect();
-        (launch, addresses)
-    }
-
-    fn log(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
-    }
-
-    /// Waits for exit; returns the status and the summary line.
-    fn finish(mut self, timeout: Duration) -> (std::process::ExitStatus, Value) {
-        let start = Instant::now();
-        let status = loop {
-            if let Some(s) = self.child.try_wait().unwrap() {
-                break s;
-            }
-            assert!(
-                start.elapsed() < timeout,
-                "launch did not end; log:\n{}",
-                self.log()
-            );
-            std::thread::sleep(Duration::from_millis(100));
-        };
-        let mut out = String::new();
-        self.child
-            .stdout
-            .take()
-            .unwrap()
-            .read_to_string(&mut out)
-            .unwrap();
-        let summary = out
-            .lines()
-            .filter_map(|l| serde_json::from_str::<Value>(l).ok())
-            .next_back()
-            .unwrap_or_else(|| panic!("no summary; log:\n{}", self.log()));
-        (status, summary)
-    }
-
-    /// What Ctrl-C in a terminal does: SIGINT to every process of the foreground group.
-    fn ctrl_c(&self) {
-        let group = format!("-{}", self.child.id());
-        Command::new("kill")
-            .args(["-INT", "--", &group])
-            .status()
-            .unwrap();
-    }
-
-    fn signal(&self, sig: &str) {
-        Command::new("kill")
-            .args([sig, &self.child.id().to_string()])
-            .status()
-            .unwrap();
-    }
-}
-
-impl Drop for Launch {
-    fn drop(&mut self) {
-        kill_if_running(&mut self.child);
-    }
-}
-
-/// The endpoints the launcher wrote, by process name.
-fn endpoints(run_dir: &Path) -> Vec<(String, String)> {
-    let Ok(text) = std::fs::read_to_string(run_dir.join("prometheus-targets.json")) else {
-        return Vec::new();
-    };
-    let v: Value = serde_json::from_str(&text).unwrap_or(Value::Null);
-    v.as_array()
-        .map(|a| {
-            a.iter()
-                .map(|t| {
-                    (
-                        t["labels"]["process"].as_str().unwrap_or("").to_string(),
-                        t["targets"][0].as_str().unwrap_or("").to_string(),
-                    )
-                })
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-fn metric(addr: &str, name: &str) -> f64 {
-    let Ok(text) = http_get(addr.parse().unwrap(), "/metrics") else {
-        return f64::NAN;
-    };
-    text.lines()
-        .filter(|l| l.starts_with(name) && l[name.len()..].starts_with([' ', '{']))
-        .filter_map(|l| l.split_whitespace().last()?.parse::<f64>().ok())
-        .sum()
-}
-
-fn wait_for(what: &str, launch: &Launch, timeout: Duration, mut done: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !done() {
-        assert!(
-            start.elapsed() < timeout,
-            "timed out waiting for {what}; launch log:\n{}",
-            launch.log()
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    }
 }
 
 /// The process group of `pid` (field 5 of `/proc/<pid>/stat`, after the parenthesised name).
