@@ -69,6 +69,11 @@ impl HostRegister {
         Ok(next)
     }
 
+    /// The index of `host`, if it ever joined.
+    pub fn get(&self, host: &str) -> Option<u16> {
+        self.hosts.get(host).copied()
+    }
+
     /// The name of the host with `index`.
     pub fn name_of(&self, index: u16) -> Option<&str> {
         self.hosts

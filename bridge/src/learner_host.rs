@@ -291,16 +291,7 @@ impl LearnerHost {
                     .name_of(*host_index)
                     .unwrap_or("?")
                     .to_string();
-                let mut hosts = self.hosts.lock().expect("hosts");
-                hosts.entry(name.clone()).or_insert_with(|| {
-                    self.summary.hosts_joined += 1;
-                    Host {
-                        index: *host_index,
-                        order: ReceiveOrder::new(self.window),
-                        up: false,
-                        metrics: None,
-                    }
-                });
+                self.know(&name);
                 tracing::info!(host = name, host_index, "host joined");
             }
             let _ = query.reply(query.key_expr().clone(), reply.encode()).wait();
@@ -388,6 +379,7 @@ impl LearnerHost {
     }
 
     fn host_seen(&mut self, host: &str, up: bool) {
+        self.know(host);
         if let Some(h) = self.hosts.lock().expect("hosts").get_mut(host) {
             if h.up != up {
                 if up {
@@ -406,6 +398,30 @@ impl LearnerHost {
             .host_up
             .with_label_values(&[host])
             .set(i64::from(up));
+    }
+
+    /// Whether `host` is a host of the run, taking it in from the register if this bridge has
+    /// not met it yet: after a restart of this bridge (or a resumed run), hosts that joined
+    /// before send on without joining again.
+    fn know(&mut self, host: &str) -> bool {
+        let mut hosts = self.hosts.lock().expect("hosts");
+        if hosts.contains_key(host) {
+            return true;
+        }
+        let Some(index) = self.register.get(host) else {
+            return false;
+        };
+        self.summary.hosts_joined += 1;
+        hosts.insert(
+            host.to_string(),
+            Host {
+                index,
+                order: ReceiveOrder::new(self.window),
+                up: false,
+                metrics: None,
+            },
+        );
+        true
     }
 
     /// Keeps each actor host's latest metrics for `/hosts/metrics`.
@@ -474,13 +490,12 @@ impl LearnerHost {
             seq: batch.seq,
             first_unacked: batch.first_unacked,
         };
-        let Some((index, arrival)) = self
-            .hosts
-            .lock()
-            .expect("hosts")
-            .get_mut(host)
-            .map(|h| (h.index, h.order.arrive(number)))
-        else {
+        let known = self.know(host);
+        let Some((index, arrival)) = known.then(|| {
+            let mut hosts = self.hosts.lock().expect("hosts");
+            let h = hosts.get_mut(host).expect("known");
+            (h.index, h.order.arrive(number))
+        }) else {
             self.refused(host, "unknown_host");
             return None;
         };

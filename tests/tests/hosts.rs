@@ -79,9 +79,11 @@ struct Cluster {
 }
 
 impl Cluster {
-    fn new() -> Cluster {
+    /// A cluster for the test `letter` names (tests run side by side: namespaces, devices and
+    /// iceoryx2 roots carry it).
+    fn new(letter: char) -> Cluster {
         let dir = tempfile::tempdir().unwrap();
-        let tag = format!("oh{}", std::process::id() % 100_000);
+        let tag = format!("oh{letter}{}", std::process::id() % 100_000);
         let network = match Network::star(&tag, 2) {
             Ok(n) => Some(n),
             Err(why) => {
@@ -178,7 +180,7 @@ impl Cluster {
 
 #[test]
 fn actor_hosts_train_with_the_learner_host_leave_and_rejoin() {
-    let cluster = Cluster::new();
+    let cluster = Cluster::new('a');
     let learner = cluster.learner();
     let learner_run = cluster.run_dir("learner");
     let actor_host = |i| cluster.actor_host(i);
@@ -302,4 +304,107 @@ fn check_exactly_once(learner: &Value, h2: &Value, h1_again: &Value) {
         let fetched = h["bridge"]["summary"]["weights_fetched"].as_u64().unwrap();
         assert!(fetched >= 2, "newer weights reached the host: {h}");
     }
+}
+
+/// An actor host whose configuration differs from the learner host's is refused at its join,
+/// and its launch ends saying why.
+#[test]
+fn an_actor_host_with_another_configuration_is_refused() {
+    let cluster = Cluster::new('b');
+    let learner = cluster.learner();
+    let changed = cluster.run_dir("changed.toml");
+    let config = host_config(cluster.dir.path(), &cluster.tag, 1);
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&changed, text.replace("batch_size = 4", "batch_size = 5")).unwrap();
+    let name = "h1";
+    let at = match &cluster.network {
+        Some(_) => Network::learner_address(1),
+        None => "127.0.0.1".into(),
+    };
+    let connect = format!("tls/{at}:{}", cluster.port);
+    let tls = cluster.tls(name);
+    let extra = [
+        "--role",
+        "actors",
+        "--actors",
+        "1",
+        "--host",
+        name,
+        "--connect",
+        &connect,
+        "--tls-dir",
+        &tls,
+    ];
+    let h1 = Launch::start_with(&cluster.prefix(1), &changed, &cluster.run_dir(name), &extra);
+    let start = Instant::now();
+    let bridge_log = cluster.run_dir(name).join("logs").join("bridge.log");
+    let mut h1 = h1;
+    let status = loop {
+        if let Some(s) = h1.child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(90),
+            "still running: {}",
+            h1.log()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(!status.success(), "{}", h1.log());
+    assert!(
+        file_contains(&bridge_log, "runs another configuration"),
+        "{}",
+        std::fs::read_to_string(&bridge_log).unwrap_or_default()
+    );
+    assert!(file_contains(
+        &cluster.run_dir("learner").join("logs").join("bridge.log"),
+        "refused a join"
+    ));
+    learner.ctrl_c();
+    let (status, _) = learner.finish(Duration::from_secs(120));
+    assert!(status.success());
+}
+
+/// The learner host's bridge killed outright: the launcher restarts it, the new one takes the
+/// actor host in from the host register without a new join, and training goes on.
+#[test]
+fn a_restarted_learner_host_bridge_takes_the_actor_hosts_back() {
+    let cluster = Cluster::new('c');
+    let learner = cluster.learner();
+    let h1 = cluster.actor_host(1);
+    wait_for("h1 training", &learner, Duration::from_secs(240), || {
+        learner_progress(&learner).is_some_and(|(it, up, remote)| up == 1 && remote == 2 && it > 20)
+    });
+    let pattern = format!(
+        "opg-bridge --config {}",
+        cluster.run_dir("learner").join("config.toml").display()
+    );
+    let killed = std::process::Command::new("pkill")
+        .args(["-KILL", "-f", &pattern])
+        .status()
+        .unwrap();
+    assert!(killed.success(), "the learner host's bridge was running");
+    wait_for(
+        "the bridge restarted",
+        &learner,
+        Duration::from_secs(60),
+        || learner.log().contains("bridge restarted"),
+    );
+    let (at_restart, _, _) = learner_progress(&learner).unwrap();
+    wait_for(
+        "training through the new bridge",
+        &learner,
+        Duration::from_secs(120),
+        || learner_progress(&learner).is_some_and(|(it, up, _)| up == 1 && it > at_restart + 20),
+    );
+    h1.ctrl_c();
+    let (s1, h1_summary) = h1.finish(Duration::from_secs(120));
+    assert!(s1.success(), "{h1_summary}");
+    assert_eq!(
+        h1_summary["bridge"]["summary"]["batches_unacked"], 0,
+        "{h1_summary}"
+    );
+    learner.ctrl_c();
+    let (status, summary) = learner.finish(Duration::from_secs(180));
+    assert!(status.success(), "{summary}");
 }
