@@ -152,13 +152,7 @@ fn host_plan(args: &LaunchArgs) -> Result<HostPlan, String> {
                 .ok_or("--role actors needs --connect <learner host endpoint>")?;
             endpoint("--connect", &connect)?;
             let host = args.host.clone().unwrap_or_else(machine_name);
-            let valid = !host.is_empty()
-                && host.len() <= 63
-                && !host.starts_with(['.', '-'])
-                && host
-                    .chars()
-                    .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
-            if !valid {
+            if !opg_ipc::bridge_protocol::valid_host_name(&host) {
                 return Err(format!(
                     "--host `{host}`: a host name is 1 to 63 letters, digits, `.`, `_` or `-`"
                 ));

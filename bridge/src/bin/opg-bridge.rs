@@ -42,9 +42,10 @@ enum Command {
         /// This host's run directory.
         #[arg(long)]
         run_dir: PathBuf,
-        /// This host's name in the run (default: the machine's host name).
+        /// This host's name in the run (`opg-launch --role actors` passes its `--host`, whose
+        /// default is the machine's host name).
         #[arg(long)]
-        host: Option<String>,
+        host: String,
         /// Actors this host runs.
         #[arg(long)]
         actors: u32,
@@ -100,7 +101,6 @@ fn main() {
                 bad_input(format!("--connect: {e:#}"));
             }
             let tls = TlsFiles::in_dir(&tls_dir).unwrap_or_else(|e| bad_input(format!("{e:#}")));
-            let host = host.unwrap_or_else(machine_name);
             if !opg_ipc::bridge_protocol::valid_host_name(&host) {
                 bad_input(format!(
                     "--host `{host}`: a host name is 1 to 63 letters, digits, `.`, `_` or `-`"
@@ -134,21 +134,5 @@ fn main() {
     if let Err(e) = result {
         eprintln!("opg-bridge: {e:#}");
         std::process::exit(1);
-    }
-}
-
-/// The machine's host name, made fit for a host name in the run.
-fn machine_name() -> String {
-    let raw = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
-    let name: String = raw
-        .trim()
-        .chars()
-        .filter(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
-        .take(63)
-        .collect();
-    if name.is_empty() {
-        "host".into()
-    } else {
-        name
     }
 }
