@@ -8,11 +8,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::Context;
-
-/// The endpoint `opg-launch --listen` uses when given none: loopback only.
-pub const DEFAULT_LISTEN: &str = "tls/127.0.0.1:7447";
-
 /// How long one attempt of an actor host to open its link may take, ms.
 pub const CONNECT_TIMEOUT_MS: u64 = 2000;
 
@@ -33,40 +28,20 @@ pub struct TlsFiles {
 }
 
 impl TlsFiles {
-    /// The files of folder `dir`: `ca.pem`, `host.pem`, `host.key`. Each must exist.
+    /// The files of folder `dir` ([`TLS_FILES`]). Each must exist.
     pub fn in_dir(dir: &Path) -> anyhow::Result<Self> {
-        let files = TlsFiles {
-            ca: dir.join("ca.pem"),
-            certificate: dir.join("host.pem"),
-            private_key: dir.join("host.key"),
-        };
-        for f in [&files.ca, &files.certificate, &files.private_key] {
-            anyhow::ensure!(
-                f.is_file(),
-                "--tls-dir {}: {} is missing (ops/tls/make-certs.sh makes the files a host needs)",
-                dir.display(),
-                f.file_name().and_then(|n| n.to_str()).unwrap_or("?")
-            );
-        }
-        Ok(files)
+        opg_ipc::bridge_protocol::check_tls_dir(dir).map_err(anyhow::Error::msg)?;
+        let [ca, certificate, private_key] = TLS_FILES.map(|f| dir.join(f));
+        Ok(TlsFiles {
+            ca,
+            certificate,
+            private_key,
+        })
     }
 }
 
-/// A checked endpoint: `tls/<host>:<port>`.
-pub fn check_endpoint(endpoint: &str) -> anyhow::Result<()> {
-    let rest = endpoint.strip_prefix("tls/").with_context(|| {
-        format!(
-            "endpoint `{endpoint}`: links between hosts are TLS only; write tls/<address>:<port>"
-        )
-    })?;
-    let (host, port) = rest
-        .rsplit_once(':')
-        .with_context(|| format!("endpoint `{endpoint}` has no :<port>"))?;
-    anyhow::ensure!(!host.is_empty(), "endpoint `{endpoint}` has no address");
-    port.parse::<u16>()
-        .with_context(|| format!("endpoint `{endpoint}`: `{port}` is not a port"))?;
-    Ok(())
-}
+use opg_ipc::bridge_protocol::TLS_FILES;
+pub use opg_ipc::bridge_protocol::{check_endpoint, DEFAULT_LISTEN};
 
 /// Which end of the link this bridge is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -83,7 +58,7 @@ fn json(s: &str) -> String {
 
 /// The Zenoh configuration of one end.
 pub fn zenoh_config(end: End, endpoint: &str, tls: &TlsFiles) -> anyhow::Result<zenoh::Config> {
-    check_endpoint(endpoint)?;
+    check_endpoint(endpoint).map_err(anyhow::Error::msg)?;
     let mut c = zenoh::Config::default();
     let path = |p: &Path| json(&p.display().to_string());
     let mut set = |key: &str, value: String| {

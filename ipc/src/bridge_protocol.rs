@@ -300,6 +300,42 @@ pub fn valid_host_name(name: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'))
 }
 
+/// The endpoint a learner host listens on when given none: loopback only.
+pub const DEFAULT_LISTEN: &str = "tls/127.0.0.1:7447";
+
+/// The files of a host's `--tls-dir`: the run's CA, the host's certificate and its key
+/// (`ops/tls/make-certs.sh` makes them).
+pub const TLS_FILES: [&str; 3] = ["ca.pem", "host.pem", "host.key"];
+
+/// Checks that folder `dir` holds every one of [`TLS_FILES`]; the error names the first missing.
+pub fn check_tls_dir(dir: &std::path::Path) -> Result<(), String> {
+    match TLS_FILES.iter().find(|f| !dir.join(f).is_file()) {
+        None => Ok(()),
+        Some(f) => Err(format!(
+            "--tls-dir {}: {f} is missing (ops/tls/make-certs.sh makes the files a host needs)",
+            dir.display()
+        )),
+    }
+}
+
+/// Checks an endpoint between hosts: `tls/<address>:<port>` (links are TLS only).
+pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
+    let rest = endpoint.strip_prefix("tls/").ok_or_else(|| {
+        format!(
+            "endpoint `{endpoint}`: links between hosts are TLS only; write tls/<address>:<port>"
+        )
+    })?;
+    let (host, port) = rest
+        .rsplit_once(':')
+        .ok_or_else(|| format!("endpoint `{endpoint}` has no :<port>"))?;
+    if host.is_empty() {
+        return Err(format!("endpoint `{endpoint}` has no address"));
+    }
+    port.parse::<u16>()
+        .map_err(|_| format!("endpoint `{endpoint}`: `{port}` is not a port"))?;
+    Ok(())
+}
+
 fn put_str(out: &mut Vec<u8>, s: &str) {
     out.extend_from_slice(&(s.len() as u32).to_le_bytes());
     out.extend_from_slice(s.as_bytes());

@@ -36,7 +36,7 @@ pub struct LaunchArgs {
     /// Learner host: also accept actor hosts on this endpoint (TLS; loopback unless told
     /// otherwise: `--listen tls/0.0.0.0:7447` for every interface).
     #[arg(long, value_name = "ENDPOINT", num_args = 0..=1,
-          default_missing_value = opg_bridge_default_listen())]
+          default_missing_value = opg_ipc::bridge_protocol::DEFAULT_LISTEN)]
     pub listen: Option<String>,
     /// Actor host: the learner host's endpoint, e.g. `tls/10.0.0.1:7447`.
     #[arg(long, value_name = "ENDPOINT")]
@@ -77,11 +77,6 @@ pub enum HostRole {
     Actors,
 }
 
-/// The endpoint a bare `--listen` means: loopback only.
-const fn opg_bridge_default_listen() -> &'static str {
-    "tls/127.0.0.1:7447"
-}
-
 /// The host plan the flags ask for, or why they do not make one.
 fn host_plan(args: &LaunchArgs) -> Result<HostPlan, String> {
     let tls = |flag: &str| -> Result<PathBuf, String> {
@@ -89,28 +84,11 @@ fn host_plan(args: &LaunchArgs) -> Result<HostPlan, String> {
             .tls_dir
             .clone()
             .ok_or_else(|| format!("{flag} needs --tls-dir (links between hosts are TLS)"))?;
-        for f in ["ca.pem", "host.pem", "host.key"] {
-            if !dir.join(f).is_file() {
-                return Err(format!(
-                    "--tls-dir {}: {f} is missing (ops/tls/make-certs.sh makes a host's files)",
-                    dir.display()
-                ));
-            }
-        }
+        opg_ipc::bridge_protocol::check_tls_dir(&dir)?;
         std::path::absolute(&dir).map_err(|e| format!("--tls-dir {}: {e}", dir.display()))
     };
     let endpoint = |flag: &str, e: &str| -> Result<(), String> {
-        let ok = e
-            .strip_prefix("tls/")
-            .and_then(|r| r.rsplit_once(':'))
-            .is_some_and(|(host, port)| !host.is_empty() && port.parse::<u16>().is_ok());
-        if ok {
-            Ok(())
-        } else {
-            Err(format!(
-                "{flag} `{e}`: write tls/<address>:<port> (links between hosts are TLS only)"
-            ))
-        }
+        opg_ipc::bridge_protocol::check_endpoint(e).map_err(|why| format!("{flag}: {why}"))
     };
     match args.role {
         HostRole::Learner => {
