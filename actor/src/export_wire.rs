@@ -80,7 +80,11 @@ pub fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
         let after_masks = perception.masks(&sim, &after, target).ok();
         let mut t = fixtures::transition(obs.heightmap.size as u16, written as u64, target_grasped);
         t.meta.action = action;
-        t.meta.explored = true; // drawn at random, not by a policy
+        // Drawn at random: by neither a policy nor a teacher, and executed.
+        t.meta.explored = true;
+        t.meta.teacher = None;
+        t.meta.student_best = None;
+        t.meta.counterfactual = false;
         t.meta.outcome = OutcomeFacts::of(
             primitive,
             Measured {
@@ -103,4 +107,35 @@ pub fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
     }
     std::fs::write(&args.out, out).with_context(|| format!("writing {}", args.out.display()))?;
     Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every message written decodes: it passes the checks replay applies to what actors send.
+    #[test]
+    fn every_exported_transition_is_one_replay_accepts() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("t.wire");
+        let args = ExportArgs {
+            count: 6,
+            objects: 8,
+            seed: 3,
+            out: out.clone(),
+        };
+        assert_eq!(export_wire(&Config::default(), &args).unwrap(), 6);
+        let bytes = std::fs::read(&out).unwrap();
+        let mut at = 0;
+        let mut decoded = 0;
+        while at < bytes.len() {
+            let n = u32::from_le_bytes(bytes[at..at + 4].try_into().unwrap()) as usize;
+            let t = opg_ipc::wire::decode_transition(&bytes[at + 4..at + 4 + n])
+                .unwrap_or_else(|e| panic!("message {decoded}: {e}"));
+            assert!(t.meta.teacher.is_none() && t.meta.explored);
+            at += 4 + n;
+            decoded += 1;
+        }
+        assert_eq!(decoded, 6);
+    }
 }

@@ -502,20 +502,23 @@ struct WeightsState {
     version: u64,
     announced: u64,
     last_try: Option<Instant>,
+    /// The announced version when `last_try` began.
+    tried_for: u64,
     have_control: bool,
     control_last_try: Option<Instant>,
 }
 
 impl WeightsState {
-    /// A fetch is due for a newer announced version, or while this host has none yet (the
-    /// first announcement may have come before this bridge listened), at most every
-    /// [`JOIN_RETRY`].
+    /// A fetch is due at once for an announcement newer than the last try's; otherwise
+    /// retries (a newer version announced and not yet had, or none had yet: the first
+    /// announcement may have come before this bridge listened) wait [`JOIN_RETRY`].
     fn due(&self, now: Instant) -> bool {
         let wanted = self.announced > self.version || self.version == 0;
-        wanted
-            && self
-                .last_try
-                .is_none_or(|t| now.duration_since(t) >= JOIN_RETRY)
+        let fresh = self.announced > self.tried_for;
+        let retry = self
+            .last_try
+            .is_none_or(|t| now.duration_since(t) >= JOIN_RETRY);
+        wanted && (fresh || retry)
     }
 
     /// A fetch of the latest control record is due, at most every [`JOIN_RETRY`].
@@ -534,6 +537,7 @@ impl WeightsState {
     ) -> Option<u64> {
         let started = Instant::now();
         self.last_try = Some(started);
+        self.tried_for = self.announced;
         let bytes = fetch(session, &keys.weights_latest(), timeout)?;
         let message = match WeightsMessage::decode(&bytes) {
             Ok(m) => m,
@@ -619,5 +623,32 @@ fn host_metrics(host: &str, run_dir: &std::path::Path, own: &prometheus::Registr
     HostMetrics {
         host: host.to_string(),
         processes,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A newer announcement is fetched at once, even just after a fetch; a fetch that got
+    /// nothing is tried again only after JOIN_RETRY.
+    #[test]
+    fn a_new_announcement_is_fetched_at_once_and_a_failed_fetch_waits() {
+        let t0 = Instant::now();
+        let mut w = WeightsState::default();
+        assert!(w.due(t0), "nothing yet: due");
+        // Fetched v1 at t0.
+        (w.last_try, w.tried_for, w.version, w.announced) = (Some(t0), 1, 1, 1);
+        assert!(!w.due(t0 + Duration::from_millis(10)), "nothing newer");
+        w.announced = 2;
+        assert!(
+            w.due(t0 + Duration::from_millis(10)),
+            "v2 announced: at once"
+        );
+        // The v2 fetch failed at t1: the retry waits.
+        let t1 = t0 + Duration::from_millis(10);
+        (w.last_try, w.tried_for) = (Some(t1), 2);
+        assert!(!w.due(t1 + JOIN_RETRY / 2));
+        assert!(w.due(t1 + JOIN_RETRY));
     }
 }

@@ -17,15 +17,20 @@
 //! older iceoryx2 than ours (0.10), and it forwards each sample as one Zenoh message with
 //! neither batching, acknowledgement nor credit.
 //!
+//! Beside them: [`netns`], network namespaces joined by veth pairs as hosts on one machine
+//! (the multi-host tests and the benchmark), and [`bench`], `opg-bridge bench`.
+//!
 //! Depends on `opg-ipc` (the messages, the local services), `opg-replay`'s client (the way
 //! into replay) and Zenoh; never on the simulator or libtorch.
 
 pub mod actor_host;
+pub mod bench;
 pub mod flow;
 pub mod hosts;
 pub mod learner_host;
 pub mod link;
 pub mod metrics;
+pub mod netns;
 pub mod remote_metrics;
 
 use opg_common::config::Config;

@@ -219,15 +219,16 @@ mod tests {
     use super::*;
 
     #[test]
-    fn endpoints_are_tls_with_an_address_and_a_port() {
-        assert!(check_endpoint("tls/127.0.0.1:7447").is_ok());
-        assert!(check_endpoint("tls/[::1]:7447").is_ok());
-        assert!(check_endpoint("tls/learner.cluster:7447").is_ok());
+    fn endpoints_are_quic_with_an_address_and_a_port() {
+        assert!(check_endpoint("quic/127.0.0.1:7447").is_ok());
+        assert!(check_endpoint("quic/[::1]:7447").is_ok());
+        assert!(check_endpoint("quic/learner.cluster:7447").is_ok());
         for (bad, says) in [
-            ("tcp/127.0.0.1:7447", "TLS only"),
-            ("tls/127.0.0.1", "no :<port>"),
-            ("tls/:7447", "no address"),
-            ("tls/host:http", "not a port"),
+            ("tcp/127.0.0.1:7447", "QUIC (TLS 1.3) only"),
+            ("tls/10.0.0.1:7447", "write quic/10.0.0.1:7447"),
+            ("quic/127.0.0.1", "no :<port>"),
+            ("quic/:7447", "no address"),
+            ("quic/host:http", "not a port"),
         ] {
             let e = check_endpoint(bad).unwrap_err().to_string();
             assert!(e.contains(says), "{bad}: {e}");
@@ -255,8 +256,9 @@ mod tests {
             private_key: dir.path().join("host.key"),
         };
         zenoh_config(End::Listen, DEFAULT_LISTEN, &tls).unwrap();
-        zenoh_config(End::Connect, "tls/10.0.0.1:7447", &tls).unwrap();
+        zenoh_config(End::Connect, "quic/10.0.0.1:7447", &tls).unwrap();
         assert!(zenoh_config(End::Connect, "tcp/10.0.0.1:7447", &tls).is_err());
+        assert!(zenoh_config(End::Connect, "tls/10.0.0.1:7447", &tls).is_err());
         let e = TlsFiles::in_dir(dir.path()).unwrap_err().to_string();
         assert!(e.contains("ca.pem is missing"), "{e}");
     }

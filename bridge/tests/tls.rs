@@ -61,7 +61,7 @@ fn only_hosts_of_the_runs_ca_reach_the_learner_host() {
         .local_addr()
         .unwrap()
         .port();
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    let endpoint = format!("quic/127.0.0.1:{port}");
     let keys = Keys::new("tls-test");
     let router_tls = TlsFiles::in_dir(&run_ca.join("learner")).unwrap();
     let router =

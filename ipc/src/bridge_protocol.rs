@@ -301,7 +301,7 @@ pub fn valid_host_name(name: &str) -> bool {
 }
 
 /// The endpoint a learner host listens on when given none: loopback only.
-pub const DEFAULT_LISTEN: &str = "tls/127.0.0.1:7447";
+pub const DEFAULT_LISTEN: &str = "quic/127.0.0.1:7447";
 
 /// The files of a host's `--tls-dir`: the run's CA, the host's certificate and its key
 /// (`ops/tls/make-certs.sh` makes them).
@@ -318,11 +318,22 @@ pub fn check_tls_dir(dir: &std::path::Path) -> Result<(), String> {
     }
 }
 
-/// Checks an endpoint between hosts: `tls/<address>:<port>` (links are TLS only).
+/// Checks an endpoint between hosts: `quic/<address>:<port>` — QUIC, that is TLS 1.3 with
+/// both ends authenticated by the run's CA. Not `tls/`: Zenoh 1.10's TLS-over-TCP link reads
+/// and writes one rustls connection from two tasks at once (eclipse-zenoh/zenoh#2557), and
+/// under load in both directions its links break ("handshake not complete") and reconnect.
 pub fn check_endpoint(endpoint: &str) -> Result<(), String> {
-    let rest = endpoint.strip_prefix("tls/").ok_or_else(|| {
+    if let Some(address) = endpoint.strip_prefix("tls/") {
+        return Err(format!(
+            "endpoint `{endpoint}`: links between hosts are QUIC (TLS 1.3, the same \
+             certificates); write quic/{address} (Zenoh's tls/ link breaks under load: \
+             eclipse-zenoh/zenoh#2557)"
+        ));
+    }
+    let rest = endpoint.strip_prefix("quic/").ok_or_else(|| {
         format!(
-            "endpoint `{endpoint}`: links between hosts are TLS only; write tls/<address>:<port>"
+            "endpoint `{endpoint}`: links between hosts are QUIC (TLS 1.3) only; write \
+             quic/<address>:<port>"
         )
     })?;
     let (host, port) = rest

@@ -57,7 +57,7 @@ spec:
             # The learner pod's name under its headless Service, as its certificate names it
             # (resolved through the pod's DNS search path, so in any namespace).
             - --connect
-            - tls/opg-learner-0.opg-learner:7447
+            - quic/opg-learner-0.opg-learner:7447
             - --tls-dir
             - /etc/opg/tls
           env:

@@ -1,6 +1,6 @@
 # Headless Service of the learner StatefulSet: gives its pod the stable DNS name
 # opg-learner-0.opg-learner (.<namespace>.svc.cluster.local) that actor pods connect to and
-# that the learner's certificate names. Only the Zenoh router's TLS port is exposed; metrics
+# that the learner's certificate names. Only the Zenoh router's QUIC port (UDP, TLS 1.3) is exposed; metrics
 # stay on the pod's loopback.
 apiVersion: v1
 kind: Service
@@ -17,7 +17,7 @@ spec:
     app.kubernetes.io/name: opg
     app.kubernetes.io/component: learner
   ports:
-    - name: zenoh-tls
+    - name: zenoh-quic
       port: 7447
-      targetPort: zenoh-tls
-      protocol: TCP
+      targetPort: zenoh-quic
+      protocol: UDP

@@ -1,4 +1,4 @@
-# The learner host: one pod running `opg-launch --actors 0 --listen tls/0.0.0.0:7447` (replay,
+# The learner host: one pod running `opg-launch --actors 0 --listen quic/0.0.0.0:7447` (replay,
 # the learner, the evaluator and the bridge that actor pods join). Its run directory (checkpoints,
 # replay snapshots, curves, logs, the bridge's host register) is a PersistentVolumeClaim kept
 # across restarts and rescheduling; opg-launch-resumable adds --resume once it holds a checkpoint.
@@ -54,7 +54,7 @@ spec:
             - --actors
             - "0"
             - --listen
-            - tls/0.0.0.0:7447
+            - quic/0.0.0.0:7447
             - --tls-dir
             - /etc/opg/tls
           env:
@@ -63,15 +63,14 @@ spec:
             - name: OMP_NUM_THREADS
               value: "3"
           ports:
-            - name: zenoh-tls
+            - name: zenoh-quic
               containerPort: 7447
-              protocol: TCP
-          # Ready once the Zenoh router listens on 7447. Read from the pod's own socket table
-          # rather than by a tcpSocket probe: each bare TCP connect is a failed TLS handshake that
-          # the bridge logs as a warning, the same warning a refused certificate gives.
+              protocol: UDP
+          # Ready once the Zenoh router's QUIC socket is bound to UDP 7447 (0x1D17), read from
+          # the pod's own socket table: Kubernetes has no UDP probe.
           readinessProbe:
             exec:
-              command: ["sh", "-c", "grep -q ':1D17 00000000:0000 0A' /proc/net/tcp"]
+              command: ["sh", "-c", "grep -q ':1D17 00000000:0000 07' /proc/net/udp"]
             initialDelaySeconds: 5
             periodSeconds: 10
             failureThreshold: 3

@@ -126,7 +126,7 @@ echo "opg: job $SLURM_JOB_ID: learner host $learner_node ($addr:$port), $hosts a
 srun --het-group=0 --cpus-per-task="$SLURM_CPUS_PER_TASK_HET_GROUP_0" \
     --output="$root/learner.out" --error="$root/learner.log" \
     "$bin/opg-launch" --config "$config" --run-dir "$root/learner" --actors 0 \
-    --listen "tls/0.0.0.0:$port" --tls-dir "$certs/learner" --max-duration "${learner_secs}s" &
+    --listen "quic/0.0.0.0:$port" --tls-dir "$certs/learner" --max-duration "${learner_secs}s" &
 learner=$!
 # Actor hosts retry until the learner host listens, so the two steps start in any order. Each
 # task's name (actors-<rank>) keeps its actor ids for the run and picks its certificate.
@@ -136,7 +136,7 @@ srun --het-group=1 --cpus-per-task="$SLURM_CPUS_PER_TASK_HET_GROUP_1" \
     bash -c 'exec "$0" --config "$1" --role actors --actors "$2" --host "actors-$SLURM_PROCID" \
         --run-dir "$3/actors-$SLURM_PROCID" --connect "$4" --tls-dir "$5/actors-$SLURM_PROCID" \
         --max-duration "$6"' \
-    "$bin/opg-launch" "$config" "$actors" "$root" "tls/$addr:$port" "$certs" "${actor_secs}s" &
+    "$bin/opg-launch" "$config" "$actors" "$root" "quic/$addr:$port" "$certs" "${actor_secs}s" &
 actor_hosts=$!
 
 rc=0

@@ -34,11 +34,11 @@ pub struct LaunchArgs {
     #[arg(long, value_enum, default_value_t = HostRole::Learner)]
     pub role: HostRole,
     /// Learner host: also accept actor hosts on this endpoint (TLS; loopback unless told
-    /// otherwise: `--listen tls/0.0.0.0:7447` for every interface).
+    /// otherwise: `--listen quic/0.0.0.0:7447` for every interface).
     #[arg(long, value_name = "ENDPOINT", num_args = 0..=1,
           default_missing_value = opg_ipc::bridge_protocol::DEFAULT_LISTEN)]
     pub listen: Option<String>,
-    /// Actor host: the learner host's endpoint, e.g. `tls/10.0.0.1:7447`.
+    /// Actor host: the learner host's endpoint, e.g. `quic/10.0.0.1:7447`.
     #[arg(long, value_name = "ENDPOINT")]
     pub connect: Option<String>,
     /// Folder with this host's certificate files for the link between hosts (`ca.pem`,

@@ -992,11 +992,11 @@ mod tests {
     fn each_host_starts_its_processes_in_order_and_stops_them_producers_first() {
         let tls = PathBuf::from("tls");
         let learner = HostPlan::Learner {
-            listen: "tls/127.0.0.1:7447".into(),
+            listen: "quic/127.0.0.1:7447".into(),
             tls_dir: tls.clone(),
         };
         let actors = HostPlan::Actors {
-            connect: "tls/10.0.0.1:7447".into(),
+            connect: "quic/10.0.0.1:7447".into(),
             tls_dir: tls,
             host: "h1".into(),
         };

@@ -9,9 +9,7 @@
 //! - [`spawn_logged`], [`kill_if_running`]: a binary run as a child process of the test.
 //! - [`SmallDisk`]: a tiny tmpfs, for what a full disk does to a run.
 //! - [`launch`]: `opg-launch` as a child of a test.
-//! - [`hosts`]: network namespaces joined by veth pairs, as hosts of a multi-host run.
 
-pub mod hosts;
 pub mod launch;
 
 use std::path::{Path, PathBuf};

@@ -11,7 +11,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use opg_integration_tests::hosts::Network;
+use opg_bridge::netns::Network;
 use opg_integration_tests::launch::{wait_for, Launch};
 use serde_json::Value;
 
@@ -135,8 +135,8 @@ impl Cluster {
     /// The learner host, with no actors of its own, once its bridge listens.
     fn learner(&self) -> Launch {
         let listen = match &self.network {
-            Some(_) => format!("tls/0.0.0.0:{}", self.port),
-            None => format!("tls/127.0.0.1:{}", self.port),
+            Some(_) => format!("quic/0.0.0.0:{}", self.port),
+            None => format!("quic/127.0.0.1:{}", self.port),
         };
         let config = host_config(self.dir.path(), &self.tag, 0);
         let tls = self.tls("learner");
@@ -159,7 +159,7 @@ impl Cluster {
             Some(_) => Network::learner_address(i),
             None => "127.0.0.1".into(),
         };
-        let connect = format!("tls/{at}:{}", self.port);
+        let connect = format!("quic/{at}:{}", self.port);
         let tls = self.tls(&name);
         let extra = [
             "--role",
@@ -321,7 +321,7 @@ fn an_actor_host_with_another_configuration_is_refused() {
         Some(_) => Network::learner_address(1),
         None => "127.0.0.1".into(),
     };
-    let connect = format!("tls/{at}:{}", cluster.port);
+    let connect = format!("quic/{at}:{}", cluster.port);
     let tls = cluster.tls(name);
     let extra = [
         "--role",

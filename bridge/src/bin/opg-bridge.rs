@@ -50,6 +50,64 @@ enum Command {
         #[arg(long)]
         actors: u32,
     },
+    /// Measure the bridge between network namespaces (root; else on loopback): transitions/s
+    /// against a plain TLS stream, weights publish → use on three hosts, peak memory.
+    Bench(BenchArgs),
+    /// The bench's TLS baseline, receiving end (the bench starts it).
+    #[command(hide = true)]
+    BenchTlsSink {
+        #[arg(long)]
+        listen: String,
+        #[arg(long)]
+        tls_dir: PathBuf,
+    },
+    /// The bench's TLS baseline, sending end (the bench starts it).
+    #[command(hide = true)]
+    BenchTlsSource {
+        #[arg(long)]
+        connect: String,
+        #[arg(long)]
+        server_name: String,
+        #[arg(long)]
+        tls_dir: PathBuf,
+        #[arg(long)]
+        messages: PathBuf,
+        #[arg(long)]
+        bytes: u64,
+        #[arg(long)]
+        chunk_bytes: usize,
+    },
+}
+
+#[derive(Debug, clap::Args)]
+struct BenchArgs {
+    /// Transitions per throughput measure.
+    #[arg(long, default_value_t = 4000)]
+    transitions: u64,
+    /// Real transitions to send (`opg-actor export-wire`); simulated afresh if not given.
+    #[arg(long)]
+    messages: Option<PathBuf>,
+    /// A weights file to broadcast as it is (e.g. a checkpoint's policy.safetensors); repeatable.
+    #[arg(long)]
+    weights_file: Vec<PathBuf>,
+    /// Random weight payloads of these sizes, bytes (the paper profile's weights are 33 MB).
+    #[arg(long, value_delimiter = ',', default_value = "33000000")]
+    weights_bytes: Vec<usize>,
+    /// Versions broadcast per payload.
+    #[arg(long, default_value_t = 5)]
+    versions: u32,
+    /// `tc netem` arguments for the second pass ("" for none).
+    #[arg(long, default_value = "delay 5ms rate 1gbit")]
+    netem: String,
+    /// The certificate script.
+    #[arg(long, default_value = "ops/tls/make-certs.sh")]
+    make_certs: PathBuf,
+    /// Keep the processes' logs in this folder.
+    #[arg(long)]
+    logs: Option<PathBuf>,
+    /// Also write the JSON report here.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 fn main() {
@@ -71,6 +129,26 @@ fn main() {
         let _ = std::io::stdout().flush();
     };
     let result = match command {
+        Command::Bench(args) => bench(config, args, say),
+        Command::BenchTlsSink { listen, tls_dir } => TlsFiles::in_dir(&tls_dir)
+            .and_then(|tls| opg_bridge::bench::tls_baseline::sink(&listen, &tls))
+            .map(say),
+        Command::BenchTlsSource {
+            connect,
+            server_name,
+            tls_dir,
+            messages,
+            bytes,
+            chunk_bytes,
+        } => tls_source(
+            &connect,
+            &server_name,
+            &tls_dir,
+            &messages,
+            bytes,
+            chunk_bytes,
+        )
+        .map(say),
         Command::Learner {
             listen,
             tls_dir,
@@ -135,4 +213,45 @@ fn main() {
         eprintln!("opg-bridge: {e:#}");
         std::process::exit(1);
     }
+}
+
+fn bench(
+    config: opg_common::config::Config,
+    args: BenchArgs,
+    say: impl Fn(serde_json::Value),
+) -> anyhow::Result<()> {
+    let plan = opg_bridge::bench::BenchPlan {
+        transitions: args.transitions,
+        messages: args.messages,
+        weights_files: args.weights_file,
+        weights_sizes: args.weights_bytes,
+        versions: args.versions.max(1),
+        netem: args.netem,
+        make_certs: args.make_certs,
+        logs: args.logs,
+        config,
+    };
+    let report = opg_bridge::bench::run(&plan)?;
+    if let Some(out) = &args.out {
+        std::fs::write(out, serde_json::to_string_pretty(&report)?)
+            .map_err(|e| anyhow::anyhow!("writing {}: {e}", out.display()))?;
+    }
+    say(report);
+    Ok(())
+}
+
+fn tls_source(
+    connect: &str,
+    server_name: &str,
+    tls_dir: &std::path::Path,
+    messages: &std::path::Path,
+    bytes: u64,
+    chunk_bytes: usize,
+) -> anyhow::Result<serde_json::Value> {
+    let tls = TlsFiles::in_dir(tls_dir)?;
+    let pool: Vec<Vec<u8>> = opg_replay::bench::load_messages(messages)?
+        .iter()
+        .map(|t| opg_ipc::wire::encode_transition(t).map_err(anyhow::Error::msg))
+        .collect::<anyhow::Result<_>>()?;
+    opg_bridge::bench::tls_baseline::source(connect, server_name, &tls, &pool, bytes, chunk_bytes)
 }
