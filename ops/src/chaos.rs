@@ -7,8 +7,16 @@
 //! snapshot read back whole. It measures the recovery point: the transitions a killed replay
 //! lost (items just before the kill against the items its snapshot restored).
 //!
+//! With `--across-hosts` the launch is a learner host (no actors of its own) and one actor host
+//! on loopback, each with its own iceoryx2 namespace, joined over QUIC (ARCHITECTURE §8); the
+//! victims add the learner host's bridge, the actor host's bridge, and the whole actor host —
+//! its launcher and every child at once, as a machine that dies — started again after. All the
+//! data comes from the actor host, so training that goes on after a kill shows the hosts joined
+//! again.
+//!
 //! Victims come in shuffled rounds of every kind, so a 10-minute run (about 13 kills) kills each
-//! at least twice. Prints one JSON report; exits 0 when every check passed.
+//! at least twice (once or twice across hosts, where there are more kinds). Prints one JSON
+//! report; exits 0 when every check passed.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -54,6 +62,12 @@ pub struct ChaosArgs {
     /// Longest gap between two kills, seconds.
     #[arg(long, default_value_t = 60)]
     pub max_gap_s: u64,
+    /// A learner host and an actor host (with the --actors) instead of one machine's launch.
+    #[arg(long)]
+    pub across_hosts: bool,
+    /// The certificate script, for --across-hosts.
+    #[arg(long, default_value = "ops/tls/make-certs.sh")]
+    pub make_certs: PathBuf,
 }
 
 /// How long training may take to pass its pre-kill counts again after a kill.
@@ -71,6 +85,12 @@ enum Victim {
     Learner,
     Evaluator,
     Launcher,
+    /// The learner host's bridge.
+    Bridge,
+    /// The actor host's bridge.
+    HostBridge,
+    /// The actor host's launcher and all its children.
+    ActorHost,
 }
 
 impl Victim {
@@ -81,7 +101,18 @@ impl Victim {
             Victim::Learner => "learner".into(),
             Victim::Evaluator => "evaluator".into(),
             Victim::Launcher => "launcher".into(),
+            Victim::Bridge => "bridge".into(),
+            Victim::HostBridge => "actor-host-bridge".into(),
+            Victim::ActorHost => "actor-host".into(),
         }
+    }
+
+    /// Whether it lives on the actor host (across hosts, the actors do).
+    fn on_actor_host(self) -> bool {
+        matches!(
+            self,
+            Victim::Actor(_) | Victim::HostBridge | Victim::ActorHost
+        )
     }
 
     /// Whether process arguments `args` are this victim's (for the children, which all read
@@ -90,16 +121,20 @@ impl Victim {
         let has = |s: &str| args.iter().any(|a| a == s);
         let bin = args.first().map(String::as_str).unwrap_or("");
         match self {
+            // Local index i: an actor host's ids carry its host index above the low 16 bits.
             Victim::Actor(i) => {
                 bin.ends_with("opg-actor")
-                    && args
-                        .windows(2)
-                        .any(|w| w[0] == "--actor-id" && w[1] == i.to_string())
+                    && args.windows(2).any(|w| {
+                        w[0] == "--actor-id" && w[1].parse::<u32>().is_ok_and(|id| id & 0xFFFF == i)
+                    })
             }
             Victim::Evaluator => bin.ends_with("opg-actor") && has("--evaluator"),
             Victim::Replay => bin.ends_with("opg-replay"),
             Victim::Learner => bin.ends_with("opg-learner"),
             Victim::Launcher => bin.ends_with("opg-launch"),
+            Victim::Bridge | Victim::HostBridge => bin.ends_with("opg-bridge"),
+            // Every process of the actor host.
+            Victim::ActorHost => true,
         }
     }
 }
@@ -110,27 +145,38 @@ struct Run {
     bin_dir: PathBuf,
     run_dir: PathBuf,
     config_file: PathBuf,
-    actors: u32,
+    /// What the learner host's (or the one machine's) launch is given besides its run.
+    role_args: Vec<String>,
+    launcher: Child,
+    launches: u32,
+    /// Across hosts: the actor host.
+    actor_host: Option<ActorHost>,
+}
+
+/// The actor host of a run across hosts.
+struct ActorHost {
+    run_dir: PathBuf,
+    role_args: Vec<String>,
     launcher: Child,
     launches: u32,
 }
 
-/// Starts `opg-launch` on the run (the `index`-th launch: its log's name), leading its own
-/// process group as in a terminal; `--resume` after the first.
+/// Starts `opg-launch` on a run (the `index`-th launch: its log's name), leading its own
+/// process group as in a terminal; `--resume` after the first when `resume`.
 fn spawn_launch(
     bin_dir: &Path,
-    run_dir: &Path,
-    config_file: &Path,
-    actors: u32,
+    (run_dir, config_file): (&Path, &Path),
+    role_args: &[String],
     index: u32,
+    resume: bool,
 ) -> anyhow::Result<Child> {
     use std::os::unix::process::CommandExt;
-    let log = run_dir.with_extension(format!("launch-{index}.log"));
+    // Beside the run: `<run>.launch-<index>.log` (the actor host's run is `<run>.h1`).
+    let name = run_dir.file_name().unwrap_or_default().to_string_lossy();
+    let log = run_dir.with_file_name(format!("{name}.launch-{index}.log"));
     let mut c = Command::new(bin_dir.join("opg-launch"));
-    c.arg("--run-dir")
-        .arg(run_dir)
-        .args(["--actors", &actors.to_string()]);
-    if index > 1 {
+    c.arg("--run-dir").arg(run_dir).args(role_args);
+    if index > 1 && resume {
         c.arg("--resume");
     } else {
         c.arg("--config").arg(config_file);
@@ -148,12 +194,34 @@ impl Run {
         self.launches += 1;
         self.launcher = spawn_launch(
             &self.bin_dir,
-            &self.run_dir,
-            &self.config_file,
-            self.actors,
+            (&self.run_dir, &self.config_file),
+            &self.role_args,
             self.launches,
+            true,
         )?;
         Ok(())
+    }
+
+    /// The actor host started again on its run directory, as a machine that comes back.
+    fn restart_actor_host(&mut self) -> anyhow::Result<()> {
+        let h = self.actor_host.as_mut().context("no actor host")?;
+        h.launches += 1;
+        h.launcher = spawn_launch(
+            &self.bin_dir,
+            (&h.run_dir, &self.config_file),
+            &h.role_args,
+            h.launches,
+            false,
+        )?;
+        Ok(())
+    }
+
+    /// The run directory whose `config.toml` the victim's processes read.
+    fn run_dir_of(&self, victim: Victim) -> &Path {
+        match &self.actor_host {
+            Some(h) if victim.on_actor_host() => &h.run_dir,
+            _ => &self.run_dir,
+        }
     }
 
     /// Endpoints by process name, from the launcher's Prometheus targets file.
@@ -202,17 +270,40 @@ impl Run {
         if victim == Victim::Launcher {
             return vec![self.launcher.id()];
         }
+        let config = self
+            .run_dir_of(victim)
+            .join("config.toml")
+            .display()
+            .to_string();
+        // The actor host's launcher first, then its children, all at once.
+        let launcher = match (&self.actor_host, victim) {
+            (Some(h), Victim::ActorHost) => Some(h.launcher.id()),
+            _ => None,
+        };
+        launcher
+            .into_iter()
+            .chain(
+                processes()
+                    .into_iter()
+                    .filter(|(_, args)| args.contains(&config) && victim.matches(args))
+                    .map(|(pid, _)| pid),
+            )
+            .collect()
+    }
+
+    /// The pids of the learner host's (or the one machine's) launched processes.
+    fn children(&self) -> Vec<u32> {
         let config = self.run_dir.join("config.toml").display().to_string();
         processes()
             .into_iter()
-            .filter(|(_, args)| args.contains(&config) && victim.matches(args))
+            .filter(|(_, args)| args.contains(&config))
             .map(|(pid, _)| pid)
             .collect()
     }
 
-    /// Whether any process of the run still runs.
-    fn any_child_left(&self) -> bool {
-        let config = self.run_dir.join("config.toml").display().to_string();
+    /// Whether any process of the run (under `run_dir`) still runs.
+    fn any_child_left(&self, run_dir: &Path) -> bool {
+        let config = run_dir.join("config.toml").display().to_string();
         processes().iter().any(|(_, args)| args.contains(&config))
     }
 
@@ -252,6 +343,13 @@ fn processes() -> Vec<(u32, Vec<String>)> {
             Some((pid, args))
         })
         .collect()
+}
+
+/// Whether `pid` is gone for good: no longer in /proc. A SIGKILLed child whose parent died too
+/// stays a zombie (its arguments empty, its pid alive to kill(2)) until init reaps it, and a
+/// run started on the same namespace meanwhile would find it in use.
+fn gone(pid: u32) -> bool {
+    !Path::new(&format!("/proc/{pid}")).exists()
 }
 
 fn sigkill(pid: u32) {
@@ -315,19 +413,17 @@ fn chaos(args: &ChaosArgs) -> anyhow::Result<Value> {
         .parent()
         .context("binary folder")?
         .to_path_buf();
-    let launcher = spawn_launch(&bin_dir, &args.run_dir, &config_file, args.actors, 1)?;
-    let mut run = Run {
-        snapshot_interval_s: config.replay.snapshot_interval_s,
-        bin_dir,
-        run_dir: args.run_dir.clone(),
-        config_file,
-        actors: args.actors,
-        launcher,
-        launches: 1,
-    };
-    let expected = args.actors as usize + 2 + usize::from(config.eval.every_iterations > 0);
+    let mut run = start(args, &config, bin_dir, config_file)?;
+    let bridge_up = |run: &Run| !args.across_hosts || run.endpoints().contains_key("bridge");
+    let expected = if args.across_hosts {
+        3
+    } else {
+        args.actors as usize + 2
+    } + usize::from(config.eval.every_iterations > 0);
     if !wait_until(Duration::from_secs(300), || {
-        run.endpoints().len() == expected && run.learner().is_some_and(|(_, u)| u >= 3.0)
+        run.endpoints().len() == expected
+            && bridge_up(&run)
+            && run.learner().is_some_and(|(i, u)| u >= 3.0 && i > 0.0)
     }) {
         bail!("the launch did not come up and train within 300 s");
     }
@@ -337,6 +433,9 @@ fn chaos(args: &ChaosArgs) -> anyhow::Result<Value> {
         .collect();
     if config.eval.every_iterations > 0 {
         victims.push(Victim::Evaluator);
+    }
+    if args.across_hosts {
+        victims.extend([Victim::Bridge, Victim::HostBridge, Victim::ActorHost]);
     }
     let report = kill_at_random(&mut run, args, &victims);
     // However the kills went, the run stops in order and what it left is checked.
@@ -359,6 +458,7 @@ fn chaos(args: &ChaosArgs) -> anyhow::Result<Value> {
         "passed": failures.is_empty(),
         "failures": failures,
         "minutes": args.minutes,
+        "across_hosts": args.across_hosts,
         "seed": args.seed,
         "kills": kills,
         "recovery_point": {
@@ -369,6 +469,81 @@ fn chaos(args: &ChaosArgs) -> anyhow::Result<Value> {
         },
         "final_checks": checks,
     }))
+}
+
+/// Starts the launch: one machine's, or across hosts the learner host (listening on a free
+/// loopback port, no actors of its own) and then the actor host, with certificates made for
+/// them beside the run.
+fn start(
+    args: &ChaosArgs,
+    config: &opg_common::Config,
+    bin_dir: PathBuf,
+    config_file: PathBuf,
+) -> anyhow::Result<Run> {
+    let actors = args.actors.to_string();
+    let (role_args, actor_host_args) = if args.across_hosts {
+        let certs = args.run_dir.with_extension("certs");
+        let status = Command::new("bash")
+            .arg(&args.make_certs)
+            .arg(&certs)
+            .args(["learner=IP:127.0.0.1", "h1"])
+            .stdout(Stdio::null())
+            .status()
+            .with_context(|| format!("running {}", args.make_certs.display()))?;
+        if !status.success() {
+            bail!("{} failed ({status})", args.make_certs.display());
+        }
+        let port = std::net::UdpSocket::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port();
+        let tls = |h: &str| certs.join(h).display().to_string();
+        let learner: Vec<String> = ["--actors", "0", "--listen"]
+            .map(String::from)
+            .into_iter()
+            .chain([
+                format!("quic/127.0.0.1:{port}"),
+                "--tls-dir".into(),
+                tls("learner"),
+            ])
+            .collect();
+        let host: Vec<String> = ["--role", "actors", "--actors", &actors, "--host", "h1"]
+            .map(String::from)
+            .into_iter()
+            .chain(["--connect".into(), format!("quic/127.0.0.1:{port}")])
+            .chain(["--tls-dir".into(), tls("h1")])
+            .collect();
+        (learner, Some(host))
+    } else {
+        (vec!["--actors".into(), actors], None)
+    };
+    let launcher = spawn_launch(&bin_dir, (&args.run_dir, &config_file), &role_args, 1, true)?;
+    let mut run = Run {
+        snapshot_interval_s: config.replay.snapshot_interval_s,
+        bin_dir,
+        run_dir: args.run_dir.clone(),
+        config_file,
+        role_args,
+        launcher,
+        launches: 1,
+        actor_host: None,
+    };
+    if let Some(role_args) = actor_host_args {
+        let run_dir = args.run_dir.with_extension("h1");
+        let launcher = spawn_launch(
+            &run.bin_dir,
+            (&run_dir, &run.config_file),
+            &role_args,
+            1,
+            false,
+        )?;
+        run.actor_host = Some(ActorHost {
+            run_dir,
+            role_args,
+            launcher,
+            launches: 1,
+        });
+    }
+    Ok(run)
 }
 
 /// The kills, each with what it showed; and the failed checks.
@@ -393,6 +568,9 @@ fn kill_at_random(
         std::thread::sleep(gap);
         if let Ok(Some(status)) = run.launcher.try_wait() {
             bail!("the launcher exited on its own ({status}); see its log");
+        }
+        if let Some(Ok(Some(status))) = run.actor_host.as_mut().map(|h| h.launcher.try_wait()) {
+            bail!("the actor host's launcher exited on its own ({status}); see its log");
         }
         if round.is_empty() {
             round = victims.to_vec();
@@ -460,17 +638,38 @@ fn kill_one(
     if pids.is_empty() {
         bail!("no {name} process to kill");
     }
+    // A killed launcher's children follow it (their parent-death signal); the relaunch
+    // waits until they are gone for good.
+    let children = if victim == Victim::Launcher {
+        run.children()
+    } else {
+        Vec::new()
+    };
     let at = started.elapsed().as_secs_f64();
     for pid in &pids {
         sigkill(*pid);
     }
     let killed = Instant::now();
-    if victim == Victim::Launcher {
-        let _ = run.launcher.wait();
-        if !wait_until(Duration::from_secs(120), || !run.any_child_left()) {
-            failures.push("children outlived the killed launcher by 120 s".into());
+    match victim {
+        Victim::Launcher => {
+            let _ = run.launcher.wait();
+            if !wait_until(Duration::from_secs(120), || {
+                !run.any_child_left(&run.run_dir) && children.iter().all(|&p| gone(p))
+            }) {
+                failures.push("children outlived the killed launcher by 120 s".into());
+            }
+            run.resume()?;
         }
-        run.resume()?;
+        Victim::ActorHost => {
+            if let Some(h) = run.actor_host.as_mut() {
+                let _ = h.launcher.wait();
+            }
+            if !wait_until(Duration::from_secs(60), || pids.iter().all(|&p| gone(p))) {
+                failures.push("the killed actor host's processes lingered 60 s".into());
+            }
+            run.restart_actor_host()?;
+        }
+        _ => {}
     }
     let recovered = wait_until(RECOVERY_TIMEOUT, || {
         run.learner()
@@ -525,21 +724,29 @@ fn kill_one(
     Ok((record, failures))
 }
 
-/// Ctrl-C to the launcher (its process group), and the orderly stop it brings.
+/// Ctrl-C to the launchers (each one's process group): the actor host's first, so that it
+/// drains to the learner host, then the learner host's; and the orderly stops they bring.
 fn stop(run: &mut Run) -> anyhow::Result<()> {
-    let group = nix::unistd::Pid::from_raw(-(run.launcher.id() as i32));
+    if let Some(h) = run.actor_host.as_mut() {
+        ctrl_c(&mut h.launcher, "the actor host's last launch")?;
+    }
+    ctrl_c(&mut run.launcher, "the last launch")
+}
+
+fn ctrl_c(launcher: &mut Child, what: &str) -> anyhow::Result<()> {
+    let group = nix::unistd::Pid::from_raw(-(launcher.id() as i32));
     let _ = nix::sys::signal::kill(group, nix::sys::signal::Signal::SIGINT);
     let start = Instant::now();
     loop {
-        if let Some(status) = run.launcher.try_wait()? {
+        if let Some(status) = launcher.try_wait()? {
             if !status.success() {
-                bail!("the last launch ended with {status} after Ctrl-C");
+                bail!("{what} ended with {status} after Ctrl-C");
             }
             return Ok(());
         }
         if start.elapsed() > Duration::from_secs(300) {
-            let _ = run.launcher.kill();
-            bail!("the last launch did not stop within 300 s of Ctrl-C");
+            let _ = launcher.kill();
+            bail!("{what} did not stop within 300 s of Ctrl-C");
         }
         std::thread::sleep(Duration::from_millis(200));
     }
