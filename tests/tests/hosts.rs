@@ -408,3 +408,32 @@ fn a_restarted_learner_host_bridge_takes_the_actor_hosts_back() {
     let (status, summary) = learner.finish(Duration::from_secs(180));
     assert!(status.success(), "{summary}");
 }
+
+/// `opg-bridge bench` runs every measure end to end on a small load and reports each: the
+/// benchmark the README's figures come from keeps working.
+#[test]
+fn the_bridge_benchmark_reports_every_measure() {
+    let manifest = PathBuf::from(std::env::var_os("CARGO_MANIFEST_DIR").unwrap());
+    let out = std::process::Command::new(opg_integration_tests::binary("opg-bridge"))
+        .args(["bench", "--transitions", "300", "--versions", "2"])
+        .args(["--weights-bytes", "200000", "--netem", ""])
+        .arg("--make-certs")
+        .arg(manifest.join("../ops/tls/make-certs.sh"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let report: Value = serde_json::from_slice(&out.stdout).expect("one JSON report");
+    let pass = &report["unshaped"];
+    assert_eq!(pass["bridge"]["transitions"], 300, "{report}");
+    assert!(pass["bridge"]["transitions_per_s"].as_f64() > Some(0.0));
+    assert!(pass["tls_baseline"]["mb_per_s"].as_f64() > Some(0.0));
+    assert!(pass["replay_on_its_host"]["transitions_per_s"].as_f64() > Some(0.0));
+    let weights = pass["weights"].as_array().unwrap();
+    assert_eq!(weights.len(), 1);
+    assert_eq!(weights[0]["ms_to_last_host"].as_array().unwrap().len(), 2);
+    assert_eq!(report["shaped"]["not_measured"], "no netem asked for");
+    let rss = &report["bridge_peak_rss_mb"];
+    assert_eq!(rss["actor_hosts"].as_array().unwrap().len(), 3);
+    assert!(rss["learner_host"].as_f64() > Some(0.0));
+}

@@ -251,6 +251,19 @@ impl Hosts {
         }
     }
 
+    /// Where the learner host's listeners bind: every interface of its namespace, or loopback.
+    fn listen_ip(&self) -> &'static str {
+        match self.network {
+            Some(_) => "0.0.0.0",
+            None => "127.0.0.1",
+        }
+    }
+
+    /// The certificates of `host` (`learner`, `h1`, ...).
+    fn tls_dir(&self, host: &str) -> String {
+        self.certs.join(host).display().to_string()
+    }
+
     fn sibling(&self, name: &str) -> PathBuf {
         self.exe.with_file_name(name)
     }
@@ -321,12 +334,7 @@ fn start_hosts(hosts: &Hosts) -> Result<Running> {
         .context("replay's metrics address")?
         .parse()?;
     let port = hosts.port(BRIDGE_PORT);
-    let listen_ip = if hosts.network.is_some() {
-        "0.0.0.0"
-    } else {
-        "127.0.0.1"
-    };
-    let tls = |host: &str| hosts.certs.join(host).display().to_string();
+    let (listen_ip, tls) = (hosts.listen_ip(), |host: &str| hosts.tls_dir(host));
     let mut learner_bridge = hosts.start(
         "bridge-learner",
         0,
@@ -463,12 +471,7 @@ fn throughput(
 /// The same bytes over one TLS stream between the learner host's namespace and actor host 1's.
 fn tls_throughput(hosts: &Hosts, messages: &Path, bytes: u64, chunk: usize) -> Result<Value> {
     let port = hosts.port(BASELINE_PORT);
-    let listen_ip = if hosts.network.is_some() {
-        "0.0.0.0"
-    } else {
-        "127.0.0.1"
-    };
-    let tls = |host: &str| hosts.certs.join(host).display().to_string();
+    let (listen_ip, tls) = (hosts.listen_ip(), |host: &str| hosts.tls_dir(host));
     let mut sink = hosts.start(
         "tls-sink",
         0,
