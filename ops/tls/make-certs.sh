@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Certificates for the links between hosts of one OPG run (opg-bridge, QUIC with mutual TLS): a CA of the
-# run, and for each host a folder to hand to that host as `opg-launch --tls-dir`, holding
+# Certificates for the links between hosts of one OPG run (opg-bridge, QUIC with mutual TLS):
+# a CA of the run, and for each host a folder to hand to that host as `opg-launch --tls-dir`,
+# holding
 # ca.pem (the run's CA), host.pem (its certificate, signed by the CA, good for both ends of a
 # TLS link) and host.key (its private key, readable by its owner only).
 #
