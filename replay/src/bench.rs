@@ -458,7 +458,8 @@ impl Drop for KillOnDrop {
     }
 }
 
-fn proc_cpu_seconds(pid: &str) -> Option<f64> {
+/// CPU seconds (user + system) process `pid` has used, from /proc.
+pub fn proc_cpu_seconds(pid: &str) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let rest = stat.rsplit(')').next()?;
     let f: Vec<&str> = rest.split_whitespace().collect();

@@ -413,6 +413,7 @@ fn throughput(
     (host, host_index): (usize, u16),
 ) -> Result<Value> {
     let before = replay_inserts(running.replay_metrics)?;
+    let cpu_before = cpu_of(running, host);
     let started = Instant::now();
     let writers: Vec<_> = (0..2u32)
         .map(|local| {
@@ -459,13 +460,38 @@ fn throughput(
     if stored < n {
         bail!("replay stored {stored} of {n} transitions within 10 minutes");
     }
+    // Cores each process kept busy while the transitions went through.
+    let cores: serde_json::Map<String, Value> = cpu_of(running, host)
+        .into_iter()
+        .zip(cpu_before)
+        .map(|((name, after), (_, before))| (name, json!((after - before) / seconds)))
+        .collect();
     Ok(json!({
         "transitions": n,
         "bytes": bytes,
         "seconds": seconds,
         "transitions_per_s": n as f64 / seconds,
         "mb_per_s": bytes as f64 / seconds / 1e6,
+        "cores_busy": cores,
     }))
+}
+
+/// CPU seconds so far of the processes a throughput measure on `host` runs through: the
+/// writers (this process), the bridges on the way (none when `host` is the learner host), and
+/// replay.
+fn cpu_of(running: &Running, host: usize) -> Vec<(String, f64)> {
+    let cpu = |pid: &str| opg_replay::bench::proc_cpu_seconds(pid).unwrap_or(0.0);
+    let mut out = vec![("writers".to_string(), opg_replay::bench::cpu_seconds())];
+    if host > 0 {
+        let (bridge, _) = &running.actor_bridges[host - 1];
+        out.push(("actor_host_bridge".into(), cpu(&bridge.pid())));
+        out.push((
+            "learner_host_bridge".into(),
+            cpu(&running.learner_bridge.pid()),
+        ));
+    }
+    out.push(("replay".into(), cpu(&running.replay.pid())));
+    out
 }
 
 /// The same bytes over one TLS stream between the learner host's namespace and actor host 1's.
