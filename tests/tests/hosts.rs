@@ -46,11 +46,18 @@ fn make_certs(dir: &Path, learner_sans: &str) -> PathBuf {
     out
 }
 
-/// The last progress line of a learner host's launch log, parsed: (iteration, hosts up,
-/// remote actors).
+/// The last progress line of a learner host's launch log that parses: (iteration, hosts up,
+/// remote actors). While its bridge restarts, a line may show no host figures; such lines are
+/// passed over.
 fn learner_progress(launch: &Launch) -> Option<(u64, u64, u64)> {
     let log = launch.log();
-    let line = log.lines().rev().find(|l| l.contains(" remote actors"))?;
+    log.lines()
+        .rev()
+        .filter(|l| l.contains(" remote actors"))
+        .find_map(parse_progress)
+}
+
+fn parse_progress(line: &str) -> Option<(u64, u64, u64)> {
     let number_after = |key: &str| -> Option<u64> {
         let at = line.find(key)? + key.len();
         line[at..]
