@@ -24,7 +24,7 @@ use opg_ipc::services::{self as ipc, ServiceNames};
 use opg_replay::service::transitions_qos;
 
 use crate::flow::SendWindow;
-use crate::link::{self, End, Keys, TlsFiles, JOIN_RETRY};
+use crate::link::{self, End, Keys, TlsFiles, IDLE_WAIT, JOIN_RETRY};
 use crate::metrics::BridgeMetrics;
 
 /// How an actor host's bridge runs.
@@ -136,6 +136,7 @@ pub fn run(
     shutdown: Arc<AtomicBool>,
     ready: impl FnOnce(u16, std::net::SocketAddr),
 ) -> Result<ActorHostSummary, ActorHostError> {
+    link::warn_on_small_receive_buffer();
     let b = &config.bridge;
     let keys = Keys::new(&config.run.name);
     let metrics = BridgeMetrics::new();
@@ -177,7 +178,11 @@ pub fn run(
             }
         }
         if !busy {
-            std::thread::sleep(Duration::from_millis(2));
+            // Idle: wait for credit rather than sleep, so that a window that opens now is
+            // used at once.
+            if let Some(sample) = bridge.credits.recv_timeout(IDLE_WAIT).map_err(z)? {
+                bridge.credit_from(Instant::now(), &sample);
+            }
         }
     }
     bridge.actor_tokens.clear();
@@ -255,23 +260,28 @@ impl<'a> ActorHost<'a> {
         let mut busy = false;
         while let Some(sample) = self.credits.try_recv().map_err(z)? {
             busy = true;
-            match Credit::decode(&sample.payload().to_bytes()) {
-                Ok(c) => {
-                    let released = self.window.credit(now, &c);
-                    self.summary.batches_acked += released.batches;
-                    self.summary.items_acked += released.items;
-                    if let Some(rtt) = released.round_trip {
-                        self.metrics.round_trip.observe(rtt.as_secs_f64());
-                    }
-                }
-                Err(e) => {
-                    let label = [self.options.host.as_str(), "malformed"];
-                    self.metrics.refused.with_label_values(&label).inc();
-                    tracing::warn!("skipped a credit message: {e}");
-                }
-            }
+            self.credit_from(now, &sample);
         }
         Ok(busy)
+    }
+
+    /// One credit message.
+    fn credit_from(&mut self, now: Instant, sample: &zenoh::sample::Sample) {
+        match Credit::decode(&sample.payload().to_bytes()) {
+            Ok(c) => {
+                let released = self.window.credit(now, &c);
+                self.summary.batches_acked += released.batches;
+                self.summary.items_acked += released.items;
+                if let Some(rtt) = released.round_trip {
+                    self.metrics.round_trip.observe(rtt.as_secs_f64());
+                }
+            }
+            Err(e) => {
+                let label = [self.options.host.as_str(), "malformed"];
+                self.metrics.refused.with_label_values(&label).inc();
+                tracing::warn!("skipped a credit message: {e}");
+            }
+        }
     }
 
     /// Takes what the actors published while credit allows a batch to go, sends a batch when

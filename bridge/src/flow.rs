@@ -17,13 +17,15 @@
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
+use bytes::Bytes;
 use opg_ipc::bridge_protocol::{set_first_unacked, BatchNumber, Credit};
 
 /// One sent, unacknowledged batch.
 #[derive(Debug)]
 struct InFlight {
     seq: u64,
-    bytes: Vec<u8>,
+    /// Shared with the link until it has sent them: a batch is a few MB, copied never.
+    bytes: Bytes,
     items: usize,
     first_sent: Instant,
     last_sent: Instant,
@@ -90,16 +92,16 @@ impl SendWindow {
         now: Instant,
         items: usize,
         encode: impl FnOnce(BatchNumber) -> Vec<u8>,
-    ) -> (u64, Vec<u8>) {
+    ) -> (u64, Bytes) {
         debug_assert!(self.can_send());
         let seq = self.next_seq;
         self.next_seq += 1;
         let first_unacked = self.in_flight.front().map_or(seq, |f| f.seq);
-        let bytes = encode(BatchNumber {
+        let bytes = Bytes::from(encode(BatchNumber {
             epoch: self.epoch,
             seq,
             first_unacked,
-        });
+        }));
         self.in_flight.push_back(InFlight {
             seq,
             bytes: bytes.clone(),
@@ -135,14 +137,17 @@ impl SendWindow {
     /// send), oldest first; each is marked sent now and carries the oldest unacknowledged
     /// batch as it is now (an older one would send a restarted receiver back to batches
     /// acknowledged and dropped since, which never come again).
-    pub fn due_again(&mut self, now: Instant) -> Vec<(u64, Vec<u8>)> {
+    pub fn due_again(&mut self, now: Instant) -> Vec<(u64, Bytes)> {
         let first_unacked = self.in_flight.front().map(|f| f.seq);
         let mut out = Vec::new();
         for f in self.in_flight.iter_mut() {
             if now.saturating_duration_since(f.last_sent) >= self.resend_after {
                 f.last_sent = now;
                 if let Some(first) = first_unacked {
-                    set_first_unacked(&mut f.bytes, first);
+                    // A resend is rare: a copy with the header as it is now.
+                    let mut bytes = f.bytes.to_vec();
+                    set_first_unacked(&mut bytes, first);
+                    f.bytes = bytes.into();
                 }
                 out.push((f.seq, f.bytes.clone()));
             }

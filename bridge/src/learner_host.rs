@@ -25,7 +25,7 @@ use opg_replay::client::{ClientError, ReplayAdder};
 
 use crate::flow::{Arrival, ReceiveOrder};
 use crate::hosts::HostRegister;
-use crate::link::{self, End, Keys, TlsFiles};
+use crate::link::{self, End, Keys, TlsFiles, IDLE_WAIT};
 use crate::metrics::BridgeMetrics;
 
 /// How the learner host's bridge runs.
@@ -126,6 +126,7 @@ pub fn run(
     shutdown: Arc<AtomicBool>,
     ready: impl FnOnce(std::net::SocketAddr),
 ) -> anyhow::Result<LearnerHostSummary> {
+    link::warn_on_small_receive_buffer();
     let metrics = BridgeMetrics::new();
     let hosts: Arc<Mutex<BTreeMap<String, Host>>> = Arc::default();
     let endpoint = serve_metrics(config, &metrics, hosts.clone())?;
@@ -139,7 +140,11 @@ pub fn run(
             | bridge.follow_liveliness()?
             | bridge.take_host_metrics()?;
         if !busy {
-            std::thread::sleep(Duration::from_millis(2));
+            // Idle: wait for the next batch rather than sleep, so that one arriving now is
+            // handed on (and its credit sent) at once.
+            if let Some(sample) = bridge.data.recv_timeout(IDLE_WAIT).map_err(z)? {
+                bridge.take_batch(&sample);
+            }
         }
     }
     let _ = bridge.session.close().wait();
@@ -304,20 +309,25 @@ impl LearnerHost {
         let mut busy = false;
         while let Some(sample) = self.data.try_recv().map_err(z)? {
             busy = true;
-            let Some(host) = self.keys.host_of_data(sample.key_expr().as_str()) else {
-                continue;
-            };
-            let host = host.to_string();
-            let bytes = sample.payload().to_bytes();
-            if let Some(credit) = self.receive_batch(&host, &bytes) {
-                let _ = self
-                    .session
-                    .put(self.keys.credit(&host), credit.encode())
-                    .congestion_control(zenoh::qos::CongestionControl::Block)
-                    .wait();
-            }
+            self.take_batch(&sample);
         }
         Ok(busy)
+    }
+
+    /// One data message: handed on, and answered with its host's credit.
+    fn take_batch(&mut self, sample: &zenoh::sample::Sample) {
+        let Some(host) = self.keys.host_of_data(sample.key_expr().as_str()) else {
+            return;
+        };
+        let host = host.to_string();
+        let bytes = sample.payload().to_bytes();
+        if let Some(credit) = self.receive_batch(&host, &bytes) {
+            let _ = self
+                .session
+                .put(self.keys.credit(&host), credit.encode())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait();
+        }
     }
 
     /// The learner's newest weights and control: announced and kept for the asking.

@@ -214,6 +214,39 @@ impl Keys {
 /// How long an actor host waits between join attempts while the learner host is away.
 pub const JOIN_RETRY: Duration = Duration::from_millis(500);
 
+/// The receive buffer a loaded QUIC link wants, bytes. Zenoh 1.10 gives its QUIC socket no
+/// buffer of its own, so it has the kernel's default (`net.core.rmem_default`, 208 KB on most
+/// systems); at a few hundred MB/s that overflows in bursts, datagrams drop and QUIC's
+/// congestion control slows the link (`opg-bridge bench`: about a fifth less throughput).
+pub const ADVISED_UDP_RECEIVE_BUFFER: u64 = 4 << 20;
+
+/// The kernel's default receive buffer of a new socket, bytes, where it can be read.
+pub fn udp_receive_buffer_default() -> Option<u64> {
+    std::fs::read_to_string("/proc/sys/net/core/rmem_default")
+        .ok()?
+        .trim()
+        .parse()
+        .ok()
+}
+
+/// Says once, at start, when the link's socket will have less than
+/// [`ADVISED_UDP_RECEIVE_BUFFER`] to receive into, and how to give it more.
+pub fn warn_on_small_receive_buffer() {
+    if let Some(bytes) = udp_receive_buffer_default().filter(|&b| b < ADVISED_UDP_RECEIVE_BUFFER) {
+        tracing::warn!(
+            "the QUIC link's socket gets the kernel's default receive buffer, {bytes} bytes; \
+             under load datagrams will drop: `sysctl -w net.core.rmem_default={} \
+             net.core.rmem_max={}` on this host (README: Across hosts)",
+            ADVISED_UDP_RECEIVE_BUFFER,
+            ADVISED_UDP_RECEIVE_BUFFER
+        );
+    }
+}
+
+/// How long a bridge with nothing to do waits for the message it waits on most (the learner
+/// host: a data batch; an actor host: credit) before it looks at everything else again.
+pub const IDLE_WAIT: Duration = Duration::from_millis(2);
+
 #[cfg(test)]
 mod tests {
     use super::*;

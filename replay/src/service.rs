@@ -616,6 +616,14 @@ impl Replay {
     }
 }
 
+/// Retries of a send to a full subscriber before each further retry sleeps [`BLOCKED_PAUSE`].
+/// iceoryx2 alone yields the core some 10,000 times before it sleeps; on a small machine
+/// those yields take the CPU the reader needs to empty its buffer (a blocked writer kept
+/// a third of a core busy in `opg-bridge bench`).
+const BLOCKED_SPINS: u64 = 32;
+/// How long a blocked send sleeps between its later retries.
+const BLOCKED_PAUSE: Duration = Duration::from_micros(200);
+
 /// A byte-stream publisher whose slices grow as needed (from `initial_len` bytes) and whose
 /// sends wait at most `block` on a full subscriber before failing, so a stalled or dead reader
 /// cannot stall the writer.
@@ -635,6 +643,9 @@ pub fn bounded_publisher(
                 if info.elapsed_time > block {
                     BackpressureAction::DiscardDataAndFail
                 } else {
+                    if info.retries > BLOCKED_SPINS {
+                        std::thread::sleep(BLOCKED_PAUSE);
+                    }
                     BackpressureAction::Retry
                 }
             })

@@ -435,6 +435,8 @@ fn the_bridge_benchmark_reports_every_measure() {
     assert_eq!(pass["bridge"]["transitions"], 300, "{report}");
     assert!(pass["bridge"]["transitions_per_s"].as_f64() > Some(0.0));
     assert!(pass["tls_baseline"]["mb_per_s"].as_f64() > Some(0.0));
+    assert!(pass["quic_baseline"]["mb_per_s"].as_f64() > Some(0.0));
+    assert!(pass["bridge_over_quic_baseline"].as_f64() > Some(0.0));
     assert!(pass["replay_on_its_host"]["transitions_per_s"].as_f64() > Some(0.0));
     let weights = pass["weights"].as_array().unwrap();
     assert_eq!(weights.len(), 1);

@@ -5,8 +5,8 @@
 //! it publishes real simulator transitions into an actor host's iceoryx2 and weights into the
 //! learner host's, and watches replay and the actor hosts' local weights. It measures
 //! - **throughput**: transitions from two writers on one actor host until replay has stored
-//!   them all, against a plain mutually authenticated TLS stream of the same bytes between the
-//!   same two namespaces ([`tls_baseline`]);
+//!   them all, against the same bytes as one plain mutually authenticated stream between the
+//!   same two namespaces, over TLS on TCP and over QUIC ([`tls_baseline`]);
 //! - **weights**: from the publish on the learner host to the last of the three actor hosts
 //!   holding that version in its own iceoryx2, for each payload;
 //! - **memory**: each bridge's peak resident set.
@@ -16,6 +16,8 @@
 //! made, the hosts meet on loopback and the report says so.
 
 pub mod tls_baseline;
+
+use tls_baseline::Transport;
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -494,43 +496,57 @@ fn cpu_of(running: &Running, host: usize) -> Vec<(String, f64)> {
     out
 }
 
-/// The same bytes over one TLS stream between the learner host's namespace and actor host 1's.
-fn tls_throughput(hosts: &Hosts, messages: &Path, bytes: u64, chunk: usize) -> Result<Value> {
+/// The same bytes over one stream (TLS on TCP, or QUIC) between the learner host's namespace
+/// and actor host 1's.
+fn baseline_throughput(
+    hosts: &Hosts,
+    transport: Transport,
+    messages: &Path,
+    bytes: u64,
+    chunk: usize,
+) -> Result<Value> {
     let port = hosts.port(BASELINE_PORT);
     let (listen_ip, tls) = (hosts.listen_ip(), |host: &str| hosts.tls_dir(host));
+    let args = |rest: &[String]| -> Vec<String> {
+        ["--transport".to_string(), transport.name().to_string()]
+            .into_iter()
+            .chain(rest.iter().cloned())
+            .collect()
+    };
+    let sink_args = args(&[
+        "--listen".into(),
+        format!("{listen_ip}:{port}"),
+        "--tls-dir".into(),
+        tls("learner"),
+    ]);
+    let name = |end: &str| format!("{}-{end}", transport.name());
     let mut sink = hosts.start(
-        "tls-sink",
+        &name("sink"),
         0,
         &hosts.exe,
-        &[
-            "bench-tls-sink".into(),
-            "--listen".into(),
-            format!("{listen_ip}:{port}"),
-            "--tls-dir".into(),
-            tls("learner"),
-        ],
+        &[&["bench-tls-sink".to_string()], sink_args.as_slice()].concat(),
     )?;
     sink.json_line(Duration::from_secs(30))?;
     let at = hosts.learner_address(1);
+    let source_args = args(&[
+        "--connect".into(),
+        format!("{at}:{port}"),
+        "--server-name".into(),
+        at.clone(),
+        "--tls-dir".into(),
+        tls("h1"),
+        "--messages".into(),
+        messages.display().to_string(),
+        "--bytes".into(),
+        bytes.to_string(),
+        "--chunk-bytes".into(),
+        chunk.to_string(),
+    ]);
     let mut source = hosts.start(
-        "tls-source",
+        &name("source"),
         1,
         &hosts.exe,
-        &[
-            "bench-tls-source".into(),
-            "--connect".into(),
-            format!("{at}:{port}"),
-            "--server-name".into(),
-            at.clone(),
-            "--tls-dir".into(),
-            tls("h1"),
-            "--messages".into(),
-            messages.display().to_string(),
-            "--bytes".into(),
-            bytes.to_string(),
-            "--chunk-bytes".into(),
-            chunk.to_string(),
-        ],
+        &[&["bench-tls-source".to_string()], source_args.as_slice()].concat(),
     )?;
     let report = source.json_line(Duration::from_secs(600))?;
     let seconds = report["seconds"].as_f64().context("the source's time")?;
@@ -687,17 +703,22 @@ fn one_pass(
     eprintln!("opg-bridge bench: straight into replay on its host {direct}");
     let bytes = bridge["bytes"].as_u64().unwrap_or(0);
     let chunk = plan.config.bridge.batch_bytes as usize;
-    let baseline = tls_throughput(hosts, messages, bytes, chunk)?;
-    eprintln!("opg-bridge bench: TLS baseline {baseline}");
-    let ratio = bridge["mb_per_s"].as_f64().unwrap_or(0.0)
-        / baseline["mb_per_s"].as_f64().unwrap_or(f64::NAN);
+    let baseline = baseline_throughput(hosts, Transport::Tcp, messages, bytes, chunk)?;
+    eprintln!("opg-bridge bench: TLS-over-TCP baseline {baseline}");
+    let quic = baseline_throughput(hosts, Transport::Quic, messages, bytes, chunk)?;
+    eprintln!("opg-bridge bench: QUIC baseline {quic}");
+    let over = |b: &Value| {
+        bridge["mb_per_s"].as_f64().unwrap_or(0.0) / b["mb_per_s"].as_f64().unwrap_or(f64::NAN)
+    };
     eprintln!("opg-bridge bench: weights to {ACTOR_HOSTS} hosts ...");
     let weights = weights_latency(hosts, payloads, plan.versions, version)?;
     eprintln!("opg-bridge bench: weights {}", Value::from(weights.clone()));
     Ok(json!({
         "bridge": bridge,
         "tls_baseline": baseline,
-        "bridge_over_baseline": ratio,
+        "bridge_over_baseline": over(&baseline),
+        "quic_baseline": quic,
+        "bridge_over_quic_baseline": over(&quic),
         "replay_on_its_host": direct,
         "bridge_over_replay_on_its_host": bridge["transitions_per_s"].as_f64().unwrap_or(0.0)
             / direct["transitions_per_s"].as_f64().unwrap_or(f64::NAN),
@@ -776,6 +797,8 @@ pub fn run(plan: &BenchPlan) -> Result<Value> {
             "batch_bytes": plan.config.bridge.batch_bytes,
             "linger_ms": plan.config.bridge.linger_ms,
             "credit_batches": plan.config.bridge.credit_batches,
+            // What every QUIC socket here (the bridges' and the QUIC baseline's) receives into.
+            "udp_receive_buffer_bytes": crate::link::udp_receive_buffer_default(),
         },
         "unshaped": unshaped,
         "shaped": shaped,

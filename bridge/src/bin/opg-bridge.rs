@@ -8,6 +8,7 @@ use std::time::Duration;
 
 use clap::Subcommand;
 use opg_bridge::actor_host::{ActorHostError, ActorHostOptions};
+use opg_bridge::bench::tls_baseline::{MessageStream, Transport};
 use opg_bridge::learner_host::LearnerHostOptions;
 use opg_bridge::link::{check_endpoint, TlsFiles, DEFAULT_LISTEN};
 use opg_common::cli::{init_tracing, EXIT_BAD_INPUT};
@@ -53,17 +54,21 @@ enum Command {
     /// Measure the bridge between network namespaces (root; else on loopback): transitions/s
     /// against a plain TLS stream, weights publish → use on three hosts, peak memory.
     Bench(BenchArgs),
-    /// The bench's TLS baseline, receiving end (the bench starts it).
+    /// The bench's baselines, receiving end (the bench starts it).
     #[command(hide = true)]
     BenchTlsSink {
+        #[arg(long, value_enum)]
+        transport: Transport,
         #[arg(long)]
         listen: String,
         #[arg(long)]
         tls_dir: PathBuf,
     },
-    /// The bench's TLS baseline, sending end (the bench starts it).
+    /// The bench's baselines, sending end (the bench starts it).
     #[command(hide = true)]
     BenchTlsSource {
+        #[arg(long, value_enum)]
+        transport: Transport,
         #[arg(long)]
         connect: String,
         #[arg(long)]
@@ -130,17 +135,23 @@ fn main() {
     };
     let result = match command {
         Command::Bench(args) => bench(config, args, say),
-        Command::BenchTlsSink { listen, tls_dir } => TlsFiles::in_dir(&tls_dir)
-            .and_then(|tls| opg_bridge::bench::tls_baseline::sink(&listen, &tls))
+        Command::BenchTlsSink {
+            transport,
+            listen,
+            tls_dir,
+        } => TlsFiles::in_dir(&tls_dir)
+            .and_then(|tls| opg_bridge::bench::tls_baseline::sink(transport, &listen, &tls))
             .map(say),
         Command::BenchTlsSource {
+            transport,
             connect,
             server_name,
             tls_dir,
             messages,
             bytes,
             chunk_bytes,
-        } => tls_source(
+        } => baseline_source(
+            transport,
             &connect,
             &server_name,
             &tls_dir,
@@ -240,7 +251,8 @@ fn bench(
     Ok(())
 }
 
-fn tls_source(
+fn baseline_source(
+    transport: Transport,
     connect: &str,
     server_name: &str,
     tls_dir: &std::path::Path,
@@ -253,5 +265,10 @@ fn tls_source(
         .iter()
         .map(|t| opg_ipc::wire::encode_transition(t).map_err(anyhow::Error::msg))
         .collect::<anyhow::Result<_>>()?;
-    opg_bridge::bench::tls_baseline::source(connect, server_name, &tls, &pool, bytes, chunk_bytes)
+    let stream = MessageStream {
+        messages: &pool,
+        bytes,
+        chunk_bytes,
+    };
+    opg_bridge::bench::tls_baseline::source(transport, connect, server_name, &tls, &stream)
 }
