@@ -32,6 +32,7 @@ use opg_play::decide::{best_qs, choose, explore_grasp, next_state_best, Choice, 
 use opg_play::evaluate::{TrialPolicy, TrialState};
 use opg_sim::{Action, ObjectMasks, Observation, Outcome, Perception};
 
+use opg_play::repeat_guard::RepeatGuard;
 use opg_play::target_mask::{MaskSource, TargetView};
 use opg_play::teacher;
 
@@ -132,9 +133,11 @@ fn observe(
     metrics.seconds("amodal").inc_by(t.elapsed().as_secs_f64());
     let t = Instant::now();
     let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
-    let q = policy
-        .dqn()
-        .decision_maps(&x, config.method.grasp_inside_mask);
+    let q = policy.dqn().restricted_maps(
+        &x,
+        config.method.grasp_inside_mask,
+        config.method.push_near_mask_cells,
+    );
     metrics
         .seconds("inference")
         .inc_by(t.elapsed().as_secs_f64());
@@ -270,6 +273,36 @@ struct Teaching<'a> {
     drawn_for: Option<u64>,
 }
 
+/// `method.repeat_guard`: the policy's memory of its actions that changed nothing, one
+/// episode long, as the evaluator keeps it for one trial.
+struct Guarding {
+    episode: u64,
+    guard: Option<RepeatGuard>,
+}
+
+impl Guarding {
+    fn new() -> Self {
+        Guarding {
+            episode: u64::MAX,
+            guard: None,
+        }
+    }
+
+    /// The guard of `episode` (a fresh one when the episode is new), if the key is on.
+    fn of(
+        &mut self,
+        method: &opg_common::config::MethodConfig,
+        episode: u64,
+    ) -> Option<&mut RepeatGuard> {
+        if self.episode != episode {
+            self.episode = episode;
+            let radius = method.repeat_guard_cells as usize;
+            self.guard = RepeatGuard::new(method.repeat_guard.then_some(radius));
+        }
+        self.guard.as_mut()
+    }
+}
+
 /// Runs an actor until `shutdown` or `max_actions`: observe → decide → act → report, with
 /// new weights and control between actions.
 pub fn run(
@@ -325,6 +358,7 @@ pub fn run(
         teacher: None,
         drawn_for: None,
     };
+    let mut guarding = Guarding::new();
     // The previous action's next state, reused while target and weights are unchanged.
     let mut cached: Option<(Decision, u64)> = None;
 
@@ -349,7 +383,7 @@ pub fn run(
             &senses,
             &learner.control,
             &mut episodes,
-            &mut teaching,
+            (&mut teaching, &mut guarding),
             &decision,
         )?;
         let tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
@@ -410,12 +444,25 @@ fn decide<'a>(
     senses: &Senses<'a>,
     control: &ControlRecord,
     episodes: &mut Episodes,
-    teaching: &mut Teaching<'a>,
+    (teaching, guarding): (&mut Teaching<'a>, &mut Guarding),
     decision: &Decision,
 ) -> anyhow::Result<Decided> {
     let (config, a, m) = (senses.config, &senses.config.actor, &senses.config.method);
     let side = config.sim.heightmap_side();
-    let (best_push, best_grasp) = best_qs(&decision.q);
+    let height = &decision.obs.heightmap.height;
+    // The maps the policy decides on: the guard's exclusions cut out (a copy; the recorded
+    // Q of the chosen action is the same either way).
+    let mut guard = guarding.of(m, episodes.episode_id);
+    let guarded = guard.as_mut().and_then(|g| {
+        g.observe(height, side);
+        (!g.excluded().is_empty()).then(|| {
+            let mut q = decision.q.copy();
+            g.exclude(&mut q);
+            q
+        })
+    });
+    let q = guarded.as_ref().unwrap_or(&decision.q);
+    let (best_push, best_grasp) = best_qs(q);
     let features = coordinator_features(
         &decision.view.amodal_heightmap,
         &decision.obs.heightmap.height,
@@ -470,7 +517,7 @@ fn decide<'a>(
             );
             // An empty perceived mask (a hidden target) pushes: opg_play::decide's rule.
             let seen = decision.view.sees_target();
-            let mut choice = choose(senses.policy, &decision.q, &features, seen, context, || {
+            let mut choice = choose(senses.policy, q, &features, seen, context, || {
                 episodes.uniform()
             });
             if choice.action.primitive == Primitive::Grasp
@@ -487,6 +534,9 @@ fn decide<'a>(
             choice
         }
     };
+    if let Some(g) = guard {
+        g.acted(choice.action, height);
+    }
     Ok(Decided {
         choice,
         features,

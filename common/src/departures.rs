@@ -113,6 +113,21 @@ pub const DEPARTURES: &[Departure] = &[
                  whole map half the argmax grasps landed off the target",
     },
     Departure {
+        key: "method.repeat_guard",
+        default: "true",
+        paper: "false",
+        reason: "an action after which the height map did not change is not chosen again (nor \
+                 any within `repeat_guard_cells` = 5 cells) until the scene changes; a frozen \
+                 greedy policy repeated it until the trial ended",
+    },
+    Departure {
+        key: "method.push_near_mask_cells",
+        default: "20",
+        paper: "0",
+        reason: "the push argmax is taken over cells within 20 cells (4 cm) of the target's \
+                 perceived mask; anywhere, half the pushes moved nothing near the target",
+    },
+    Departure {
         key: "method.grasp_gamma",
         default: "0.0",
         paper: "0.5",

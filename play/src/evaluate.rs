@@ -22,6 +22,7 @@ use serde::Serialize;
 use tch::Tensor;
 
 use crate::decide::{best_qs, choose, DecisionContext};
+use crate::repeat_guard::RepeatGuard;
 use crate::target_mask::MaskSource;
 use crate::test_time::TestTimeLearner;
 use opg_sim::masks::{occlusion_stats, OcclusionStats};
@@ -362,6 +363,7 @@ pub struct DqnPlayer<'a> {
     masks: &'a MaskSource,
     context: DecisionContext,
     pending: Option<Pending>,
+    guard: Option<RepeatGuard>,
 }
 
 impl<'a> DqnPlayer<'a> {
@@ -381,15 +383,23 @@ impl<'a> DqnPlayer<'a> {
             masks,
             context,
             pending: None,
+            guard: RepeatGuard::new(
+                config
+                    .method
+                    .repeat_guard
+                    .then_some(config.method.repeat_guard_cells as usize),
+            ),
         }
     }
 }
 
 /// Q maps of one state `[1, 5, S, S]`, as the decision reads them.
 fn q_maps(config: &Config, policy: &Policy, x: &Tensor) -> Tensor {
-    policy
-        .dqn()
-        .decision_maps(x, config.method.grasp_inside_mask)
+    policy.dqn().restricted_maps(
+        x,
+        config.method.grasp_inside_mask,
+        config.method.push_near_mask_cells,
+    )
 }
 
 impl TrialPolicy for DqnPlayer<'_> {
@@ -419,8 +429,12 @@ impl TrialPolicy for DqnPlayer<'_> {
             learner.learn(&p.state, &p.action, y);
             q = q_maps(config, policy, &x);
         }
-        let (best_push, best_grasp) = best_qs(&q);
         let side = config.sim.heightmap_side();
+        if let Some(guard) = &mut self.guard {
+            guard.observe(&s.obs.heightmap.height, side);
+            guard.exclude(&mut q);
+        }
+        let (best_push, best_grasp) = best_qs(&q);
         let features = coordinator_features(
             &view.amodal_heightmap,
             &s.obs.heightmap.height,
@@ -435,6 +449,9 @@ impl TrialPolicy for DqnPlayer<'_> {
         // A hidden target the mask source cannot see: push (crate::decide's rule).
         let c = choose(policy, &q, &features, view.sees_target(), context, || 1.0);
         let action = c.action;
+        if let Some(guard) = &mut self.guard {
+            guard.acted(action, &s.obs.heightmap.height);
+        }
         if self.learner.is_some() {
             self.pending = Some(Pending {
                 state: x,

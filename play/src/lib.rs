@@ -15,6 +15,7 @@
 //!   visible), as the A plane and the coordinator's mask.
 //! - [`decide`]: the action choice (ε-greedy on the type, or the coordinator and the T_g rule;
 //!   the head's best cell and rotation).
+//! - [`repeat_guard`]: an action that changed nothing is not chosen again on the same scene.
 //! - [`evaluate`]: fixed-seed trials (ARCHITECTURE §7) and the trained-policy player;
 //!   [`test_time`]: their optional test-time learning.
 //! - [`heuristic`]: the scripted floor (no learning; reads object ids).
@@ -27,6 +28,7 @@ pub mod evaluate;
 mod grid;
 pub mod heuristic;
 pub mod planner;
+pub mod repeat_guard;
 pub mod target_mask;
 pub mod teacher;
 pub mod test_time;

@@ -17,7 +17,7 @@
 use opg_common::action::{Action, ActionSpace, BestAction, Primitive};
 use opg_common::config::{NetworkConfig, Normalisation, TrunkKind};
 use tch::nn::{self, ModuleT};
-use tch::Tensor;
+use tch::{Kind, Tensor};
 
 use crate::densenet::{self, DenseNetFeatures};
 use crate::input::{INPUT_CHANNELS, MASK_PLANE};
@@ -555,6 +555,22 @@ impl QNetwork {
         }
     }
 
+    /// [`Self::decision_maps`], the pushes also kept within `push_near_mask` cells of the
+    /// target's mask when it is not 0 ([`pushes_near_mask`]).
+    pub fn restricted_maps(
+        &self,
+        state: &Tensor,
+        grasp_inside_mask: bool,
+        push_near_mask: u32,
+    ) -> Tensor {
+        let q = self.decision_maps(state, grasp_inside_mask);
+        if push_near_mask > 0 {
+            pushes_near_mask(&q, state, i64::from(push_near_mask))
+        } else {
+            q
+        }
+    }
+
     /// Best (push, grasp) Q over every rotation and every cell, for each of `states`
     /// (`[N, 5, S, S]`), `chunk` rotations per forward pass; the grasp over the target's mask
     /// only with `grasp_inside_mask` ([`grasps_inside_mask`]). No gradients, eval mode.
@@ -608,6 +624,37 @@ pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
         .select(1, head_index(Primitive::Grasp))
         .masked_fill(&outside, f64::NEG_INFINITY);
     let push = q.select(1, head_index(Primitive::Push));
+    // Channel order as `head_index`: push 0, grasp 1.
+    Tensor::stack(&[push, grasp], 1)
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every push cell farther than `cells` cells (in either axis) from the state's amodal-mask
+/// plane at −∞, so that no push argmax starts where it cannot move anything near the target
+/// (`method.push_near_mask_cells`). Grasp maps are untouched; a state with an empty mask (a
+/// target the policy does not perceive) keeps its maps: it pushes to find it.
+pub fn pushes_near_mask(q: &Tensor, state: &Tensor, cells: i64) -> Tensor {
+    let state = if state.dim() == 4 {
+        state.get(0)
+    } else {
+        state.shallow_clone()
+    };
+    let mask = state.get(MASK_PLANE).gt(0.5);
+    if mask.any().int64_value(&[]) == 0 {
+        return q.shallow_clone();
+    }
+    let k = 2 * cells + 1;
+    let near = mask
+        .to_kind(Kind::Float)
+        .unsqueeze(0)
+        .unsqueeze(0)
+        .max_pool2d([k, k], [1, 1], [cells, cells], [1, 1], false)
+        .squeeze_dims([0, 1])
+        .gt(0.5);
+    let push = q
+        .select(1, head_index(Primitive::Push))
+        .masked_fill(&near.logical_not(), f64::NEG_INFINITY);
+    let grasp = q.select(1, head_index(Primitive::Grasp));
     // Channel order as `head_index`: push 0, grasp 1.
     Tensor::stack(&[push, grasp], 1)
 }

@@ -8,7 +8,7 @@ use opg_common::action::ActionSpace;
 use opg_common::action::Primitive;
 use opg_common::config::{NetworkConfig, TrunkKind};
 use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
-use opg_policy::net::{best_action, grasps_inside_mask};
+use opg_policy::net::{best_action, grasps_inside_mask, pushes_near_mask};
 use opg_policy::params::to_safetensors;
 use opg_policy::rotation::rotate_world_90;
 use opg_policy::Policy;
@@ -289,6 +289,43 @@ fn policy_file_round_trip_is_strict() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("missing 1: coordinator.fc2.bias"), "{err}");
+}
+
+#[test]
+fn pushes_kept_near_the_mask_take_their_argmax_within_reach_and_leave_grasps_alone() {
+    let side = 16;
+    // Q rises towards the bottom-right corner; the mask is a 3 × 3 block at rows 2–4, cols 5–7.
+    let ramp = Tensor::arange(side * side, (Kind::Float, Device::Cpu)).view([1, 1, side, side]);
+    let q = Tensor::cat(&[ramp.shallow_clone(), &ramp * 0.5], 1).repeat([4, 1, 1, 1]);
+    let state = Tensor::zeros([1, 5, side, side], (Kind::Float, Device::Cpu));
+    let _ = state
+        .get(0)
+        .get(4)
+        .narrow(0, 2, 3)
+        .narrow(1, 5, 3)
+        .fill_(1.0);
+    let near = pushes_near_mask(&q, &state, 2);
+    let best = best_action(&near, Primitive::Push);
+    // Within 2 cells of the block in either axis: rows 0–6, cols 3–9.
+    assert_eq!(
+        best.action.cell(),
+        (6, 9),
+        "the reachable cell with the highest Q"
+    );
+    assert_eq!(best.q, (6 * side + 9) as f32);
+    let beyond = near.get(0).get(0).get(7).get(9).double_value(&[]);
+    assert_eq!(beyond, f64::NEG_INFINITY, "one row too far");
+    assert_eq!(
+        best_action(&near, Primitive::Grasp),
+        best_action(&q, Primitive::Grasp)
+    );
+    // A target the policy does not perceive restricts nothing.
+    let empty = Tensor::zeros([5, side, side], (Kind::Float, Device::Cpu));
+    let same = pushes_near_mask(&q, &empty, 2);
+    assert_eq!(
+        best_action(&same, Primitive::Push),
+        best_action(&q, Primitive::Push)
+    );
 }
 
 #[test]

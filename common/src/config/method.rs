@@ -65,6 +65,23 @@ pub struct MethodConfig {
     /// working directory (opg-launch saves it absolute in the run's config). Ignored by the
     /// other modes.
     pub amodal_checkpoint: String,
+    /// An action after which the policy's height map did not change is not chosen again
+    /// (nor any within `repeat_guard_cells` of its cell at its rotation) until the scene
+    /// changes: the policy's own next best is taken instead (`opg_play::repeat_guard`). Not the
+    /// paper's, which leaves a frozen greedy policy repeating it until the trial ends: on the
+    /// shipped policy 60 of 78 failed random-30-hard trials and 10 of 12 failed random-15
+    /// trials (seed 0) repeated an action that had just changed nothing. Default true: on that
+    /// policy, 100 trials at validation seed 5000 (oracle mask), random-15 82 → 90 % and
+    /// random-30-hard 22 → 29 % (cells 5; 2 cells gave 87 and 28).
+    pub repeat_guard: bool,
+    /// How far around an excluded action's cell the guard cuts, cells.
+    pub repeat_guard_cells: u32,
+    /// Pushes start within this many cells of the target's perceived mask (0: anywhere, the
+    /// paper's): the push argmax is taken over those cells only, as `grasp_inside_mask` does
+    /// for grasps. A push that starts farther away cannot move what covers the target.
+    /// Default 20 (4 cm): with the repeat guard, the shipped policy at validation seed 5000
+    /// went from 29 to 35 % on random-30-hard (40 cells: 33 %); random-15 stayed at 90 %.
+    pub push_near_mask_cells: u32,
 }
 
 /// The source of the target mask the policy perceives (`method.amodal`).
@@ -119,6 +136,9 @@ impl Default for MethodConfig {
             coordinator_grasp_probability: 0.5,
             amodal: AmodalMode::Oracle,
             amodal_checkpoint: String::new(),
+            repeat_guard: true,
+            repeat_guard_cells: 5,
+            push_near_mask_cells: 20,
         }
     }
 }
@@ -164,6 +184,12 @@ impl MethodConfig {
         }
         if m.boundary_strip_px == 0 || m.boundary_strip_px > 64 {
             v.fail("method.boundary_strip_px", "must be in 1..=64");
+        }
+        if m.repeat_guard_cells > 32 {
+            v.fail("method.repeat_guard_cells", "must be in 0..=32");
+        }
+        if m.push_near_mask_cells > 112 {
+            v.fail("method.push_near_mask_cells", "must be in 0..=112");
         }
     }
 }

@@ -436,6 +436,14 @@ mod tests {
                 "{bad}: {err}"
             );
         }
+        for (key, bad) in [
+            ("repeat_guard_cells", "33"),
+            ("push_near_mask_cells", "113"),
+        ] {
+            let text = format!("[method]\n{key} = {bad}\n");
+            let err = Config::from_toml_str(&text, "m.toml").unwrap_err();
+            assert!(err.to_string().contains(&format!("method.{key}")), "{err}");
+        }
         let err =
             Config::from_toml_str("[method]\naction_type = \"pushy\"\n", "m.toml").unwrap_err();
         assert!(err.to_string().contains("action_type"), "{err}");
