@@ -21,6 +21,7 @@ use opg_common::transition::{
 use opg_ipc::broadcast::{ActionReporter, PolicyListener};
 use opg_ipc::learner_protocol::{ActionReport, ControlRecord};
 use opg_policy::input::states_tensor;
+use opg_policy::restrict::Restrictions;
 use opg_policy::Policy;
 use opg_replay::client::ReplayAdder;
 use serde::Serialize;
@@ -133,11 +134,7 @@ fn observe(
     metrics.seconds("amodal").inc_by(t.elapsed().as_secs_f64());
     let t = Instant::now();
     let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
-    let q = policy.dqn().restricted_maps(
-        &x,
-        config.method.grasp_inside_mask,
-        config.method.push_near_mask_cells,
-    );
+    let q = policy.dqn().restricted_maps(&x, &Restrictions::of(config));
     metrics
         .seconds("inference")
         .inc_by(t.elapsed().as_secs_f64());

@@ -128,6 +128,21 @@ pub const DEPARTURES: &[Departure] = &[
                  perceived mask; anywhere, half the pushes moved nothing near the target",
     },
     Departure {
+        key: "method.push_must_meet",
+        default: "true",
+        paper: "false",
+        reason: "only pushes whose path in the height map meets something 1 cm higher than \
+                 where the fingertip starts; the others move nothing",
+    },
+    Departure {
+        key: "method.grasp_must_clear",
+        default: "true",
+        paper: "false",
+        reason: "only grasps whose open fingers, lowered to their depth, stay clear of the \
+                 height map (4 mm allowed; GE-Grasp's candidate test); a finger on a \
+                 neighbour closes the pads above the target",
+    },
+    Departure {
         key: "method.grasp_gamma",
         default: "0.0",
         paper: "0.5",
@@ -182,6 +197,14 @@ pub const DEPARTURES: &[Departure] = &[
         paper: "0",
         reason: "each state also tries 8 grasps on clones of the scene, sent as exact labels: \
                  the grasp head otherwise learns from one executed grasp per action",
+    },
+    Departure {
+        key: "learner.coordinator_counterfactuals",
+        default: "true",
+        paper: "false",
+        reason: "the coordinator also learns from the counterfactual grasp at the policy's own \
+                 best grasp where it pushed: otherwise it sees a grasp's outcome only where it \
+                 chose to grasp",
     },
     Departure {
         key: "actor.teacher_share",

@@ -7,6 +7,7 @@
 use opg_common::action::Primitive;
 use opg_eval::diagnostics::{FirstState, FirstStates};
 use opg_policy::net::best_action;
+use opg_policy::restrict::Restrictions;
 
 /// Chebyshev distance of every cell to the nearest cell outside the mask (0 outside).
 fn edge_distance(mask: &[bool], side: usize) -> Vec<usize> {
@@ -48,7 +49,13 @@ fn main() -> anyhow::Result<()> {
             input,
             ..
         } = scenes.state(i)?;
-        let q = scenes.policy.dqn().decision_maps(&input, true);
+        let q = scenes.policy.dqn().restricted_maps(
+            &input,
+            &Restrictions {
+                grasp_inside_mask: true,
+                ..Restrictions::none()
+            },
+        );
         let best = best_action(&q, Primitive::Grasp);
         let (k, value) = (best.action.rotation, best.q);
         let mask = &masks.amodal_heightmap.bits;

@@ -8,6 +8,7 @@ use opg_common::coordinator::coordinator_features;
 use opg_eval::diagnostics::{FirstState, FirstStates};
 use opg_play::decide::best_qs;
 use opg_policy::net::best_action;
+use opg_policy::restrict::Restrictions;
 use tch::Device;
 
 fn main() -> anyhow::Result<()> {
@@ -33,7 +34,13 @@ fn main() -> anyhow::Result<()> {
             masks,
             input,
         } = scenes.state(i)?;
-        let q = policy.dqn().decision_maps(&input, m.grasp_inside_mask);
+        let q = policy.dqn().restricted_maps(
+            &input,
+            &Restrictions {
+                grasp_inside_mask: m.grasp_inside_mask,
+                ..Restrictions::none()
+            },
+        );
         let (best_push, best_grasp) = best_qs(&q);
         let f = coordinator_features(
             &masks.amodal_heightmap.bits,

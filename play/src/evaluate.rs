@@ -15,6 +15,7 @@ use opg_common::rewards::{reward, td_target};
 use opg_common::schedule::Stage;
 use opg_common::transition::{Measured, OutcomeFacts};
 use opg_policy::input::states_tensor;
+use opg_policy::restrict::Restrictions;
 use opg_policy::Policy;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -395,11 +396,7 @@ impl<'a> DqnPlayer<'a> {
 
 /// Q maps of one state `[1, 5, S, S]`, as the decision reads them.
 fn q_maps(config: &Config, policy: &Policy, x: &Tensor) -> Tensor {
-    policy.dqn().restricted_maps(
-        x,
-        config.method.grasp_inside_mask,
-        config.method.push_near_mask_cells,
-    )
+    policy.dqn().restricted_maps(x, &Restrictions::of(config))
 }
 
 impl TrialPolicy for DqnPlayer<'_> {

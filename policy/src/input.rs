@@ -6,6 +6,8 @@ use tch::{Device, Kind, Tensor};
 
 /// Planes per state.
 pub const INPUT_CHANNELS: i64 = 5;
+/// Index of the height plane D.
+pub const DEPTH_PLANE: i64 = 3;
 /// Index of the amodal-mask plane A.
 pub const MASK_PLANE: i64 = 4;
 /// ImageNet colour statistics (torchvision's), applied to colour in [0, 1].

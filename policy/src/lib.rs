@@ -17,6 +17,7 @@
 //! - [`densenet`]: DenseNet-121 features in torchvision's layout and the ImageNet loader.
 //! - [`coordinator`]: the push-or-grasp classifier on (q_p, q_g, o, a_b, a_n, f_c).
 //! - [`params`]: named tensors ↔ safetensors bytes, strict loading with named mismatches.
+//! - [`restrict`]: which cells a decision takes its argmax over (mask, reach of a push).
 //! - [`policy`]: the DQN and the coordinator together, as actors and learner hold them.
 //! - [`checkpoint`]: the on-disk checkpoint format; reading a checkpoint's weights.
 //! - [`device`]: `auto | cpu | cuda[:N]` resolution and a runtime report.
@@ -32,6 +33,7 @@ pub mod input;
 pub mod net;
 pub mod params;
 pub mod policy;
+pub mod restrict;
 pub mod rotation;
 
 pub use coordinator::Coordinator;

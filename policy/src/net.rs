@@ -17,10 +17,11 @@
 use opg_common::action::{Action, ActionSpace, BestAction, Primitive};
 use opg_common::config::{NetworkConfig, Normalisation, TrunkKind};
 use tch::nn::{self, ModuleT};
-use tch::{Kind, Tensor};
+use tch::Tensor;
 
 use crate::densenet::{self, DenseNetFeatures};
 use crate::input::{INPUT_CHANNELS, MASK_PLANE};
+use crate::restrict::{grasps_inside_mask, Restrictions};
 use crate::rotation::{self, Direction};
 
 /// Output channel of a primitive's Q map, as a tensor index ([`Primitive::head`]).
@@ -544,31 +545,9 @@ impl QNetwork {
     }
 
     /// The Q maps a decision reads for one state `[1, 5, S, S]`: every rotation, both heads,
-    /// the grasp head restricted to the target's mask when `grasp_inside_mask`
-    /// (`method.grasp_inside_mask`). No gradients, eval mode.
-    pub fn decision_maps(&self, state: &Tensor, grasp_inside_mask: bool) -> Tensor {
-        let q = self.infer(state);
-        if grasp_inside_mask {
-            grasps_inside_mask(&q, state)
-        } else {
-            q
-        }
-    }
-
-    /// [`Self::decision_maps`], the pushes also kept within `push_near_mask` cells of the
-    /// target's mask when it is not 0 ([`pushes_near_mask`]).
-    pub fn restricted_maps(
-        &self,
-        state: &Tensor,
-        grasp_inside_mask: bool,
-        push_near_mask: u32,
-    ) -> Tensor {
-        let q = self.decision_maps(state, grasp_inside_mask);
-        if push_near_mask > 0 {
-            pushes_near_mask(&q, state, i64::from(push_near_mask))
-        } else {
-            q
-        }
+    /// with `restrictions` applied ([`Restrictions::apply`]). No gradients, eval mode.
+    pub fn restricted_maps(&self, state: &Tensor, restrictions: &Restrictions) -> Tensor {
+        restrictions.apply(&self.infer(state), state)
     }
 
     /// Best (push, grasp) Q over every rotation and every cell, for each of `states`
@@ -604,59 +583,6 @@ impl QNetwork {
             .collect();
         Tensor::cat(&parts, 0)
     }
-}
-
-/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
-/// every grasp cell outside the state's amodal-mask plane at −∞, so that no grasp argmax lands
-/// off the target (`method.grasp_inside_mask`). Push maps are untouched; a state with an empty
-/// mask keeps its maps (there is nothing to restrict to).
-pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
-    let state = if state.dim() == 4 {
-        state.get(0)
-    } else {
-        state.shallow_clone()
-    };
-    let outside = state.get(MASK_PLANE).le(0.5);
-    if outside.all().int64_value(&[]) != 0 {
-        return q.shallow_clone();
-    }
-    let grasp = q
-        .select(1, head_index(Primitive::Grasp))
-        .masked_fill(&outside, f64::NEG_INFINITY);
-    let push = q.select(1, head_index(Primitive::Push));
-    // Channel order as `head_index`: push 0, grasp 1.
-    Tensor::stack(&[push, grasp], 1)
-}
-
-/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
-/// every push cell farther than `cells` cells (in either axis) from the state's amodal-mask
-/// plane at −∞, so that no push argmax starts where it cannot move anything near the target
-/// (`method.push_near_mask_cells`). Grasp maps are untouched; a state with an empty mask (a
-/// target the policy does not perceive) keeps its maps: it pushes to find it.
-pub fn pushes_near_mask(q: &Tensor, state: &Tensor, cells: i64) -> Tensor {
-    let state = if state.dim() == 4 {
-        state.get(0)
-    } else {
-        state.shallow_clone()
-    };
-    let mask = state.get(MASK_PLANE).gt(0.5);
-    if mask.any().int64_value(&[]) == 0 {
-        return q.shallow_clone();
-    }
-    let k = 2 * cells + 1;
-    let near = mask
-        .to_kind(Kind::Float)
-        .unsqueeze(0)
-        .unsqueeze(0)
-        .max_pool2d([k, k], [1, 1], [cells, cells], [1, 1], false)
-        .squeeze_dims([0, 1])
-        .gt(0.5);
-    let push = q
-        .select(1, head_index(Primitive::Push))
-        .masked_fill(&near.logical_not(), f64::NEG_INFINITY);
-    let grasp = q.select(1, head_index(Primitive::Grasp));
-    // Channel order as `head_index`: push 0, grasp 1.
-    Tensor::stack(&[push, grasp], 1)
 }
 
 /// The argmax of `[R, 2, S, S]` Q maps for one primitive.

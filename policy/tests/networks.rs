@@ -8,8 +8,12 @@ use opg_common::action::ActionSpace;
 use opg_common::action::Primitive;
 use opg_common::config::{NetworkConfig, TrunkKind};
 use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
-use opg_policy::net::{best_action, grasps_inside_mask, pushes_near_mask};
+use opg_policy::net::best_action;
 use opg_policy::params::to_safetensors;
+use opg_policy::restrict::{
+    grasps_inside_mask, grasps_that_clear, pushes_near_mask, pushes_that_meet, GraspClearance,
+    PushReach,
+};
 use opg_policy::rotation::rotate_world_90;
 use opg_policy::Policy;
 use tch::{nn, Device, Kind, Tensor};
@@ -325,6 +329,136 @@ fn pushes_kept_near_the_mask_take_their_argmax_within_reach_and_leave_grasps_alo
     assert_eq!(
         best_action(&same, Primitive::Push),
         best_action(&q, Primitive::Push)
+    );
+}
+
+/// A 224² state whose height plane holds `blocks` (rows, cols, height in m; plane = height /
+/// 0.1 m, the default `network.depth_scale_m`).
+fn state_with_blocks(blocks: &[(std::ops::Range<i64>, std::ops::Range<i64>, f64)]) -> Tensor {
+    let state = Tensor::zeros([1, 5, 224, 224], (Kind::Float, Device::Cpu));
+    for (rows, cols, height) in blocks {
+        let _ = state
+            .get(0)
+            .get(3)
+            .narrow(0, rows.start, rows.end - rows.start)
+            .narrow(1, cols.start, cols.end - cols.start)
+            .fill_(height / 0.1);
+    }
+    state
+}
+
+#[test]
+fn a_push_meets_what_stands_above_its_start_on_its_path_at_its_rotation() {
+    // Default push: 2 cm tip (10 cells), 10 cm long (50 cells), 16 rotations, θ from +col
+    // towards +row. A 2.5 cm block at rows 100–111, cols 130–141; a 5 cm one at cols 160–169.
+    let sim = opg_common::config::SimConfig::default();
+    let reach = PushReach::new(&sim, 0.01, 0.1);
+    let state = state_with_blocks(&[(100..112, 130..142, 0.025), (100..112, 160..170, 0.05)]);
+    let height: Vec<f32> = Vec::try_from(state.get(0).get(3).flatten(0, -1)).unwrap();
+    let meets = |k, row, col| reach.meets(&height, 224, k, row, col);
+    assert!(
+        meets(0, 106, 110),
+        "towards +col, from the table into the block"
+    );
+    assert!(!meets(8, 106, 110), "towards −col: free ground all the way");
+    assert!(
+        meets(4, 85, 136),
+        "towards +row, into the block from above it"
+    );
+    assert!(!meets(12, 85, 136), "towards −row: free ground");
+    assert!(
+        !meets(0, 106, 50),
+        "the block lies 80 cells on, beyond the push's 50"
+    );
+    // From the block's top the tip moves at 2.5 cm: it meets only the taller block.
+    assert!(
+        meets(0, 106, 136),
+        "from the top of the low block into the tall one"
+    );
+    assert!(
+        !meets(8, 106, 136),
+        "from the top of the low block back over the table"
+    );
+    // Something lower than the margin above the start is not met.
+    let low = state_with_blocks(&[(100..112, 130..142, 0.008)]);
+    let low: Vec<f32> = Vec::try_from(low.get(0).get(3).flatten(0, -1)).unwrap();
+    assert!(!reach.meets(&low, 224, 0, 106, 110));
+}
+
+#[test]
+fn pushes_that_meet_nothing_are_cut_and_grasps_stay() {
+    let sim = opg_common::config::SimConfig::default();
+    let reach = PushReach::new(&sim, 0.01, 0.1);
+    let state = state_with_blocks(&[(100..112, 130..142, 0.025)]);
+    // Two open pushes (the rest already cut, as after `pushes_near_mask`): at (106, 110)
+    // away from the block (Q 1.0) and towards it (Q 0.5).
+    let q = Tensor::zeros([16, 2, 224, 224], (Kind::Float, Device::Cpu));
+    let _ = q.select(1, 0).fill_(f64::NEG_INFINITY);
+    let _ = q.get(8).get(0).get(106).get(110).fill_(1.0);
+    let _ = q.get(0).get(0).get(106).get(110).fill_(0.5);
+    let _ = q.get(8).get(1).get(106).get(110).fill_(0.7);
+    let cut = pushes_that_meet(&q, &state, &reach);
+    let best = best_action(&cut, Primitive::Push);
+    assert_eq!(
+        (best.action.rotation, best.action.cell()),
+        (0, (106, 110)),
+        "the best push that meets the block"
+    );
+    assert_eq!(
+        cut.get(8).get(0).get(106).get(110).double_value(&[]),
+        f64::NEG_INFINITY,
+        "the push away from it"
+    );
+    assert_eq!(
+        best_action(&cut, Primitive::Grasp),
+        best_action(&q, Primitive::Grasp)
+    );
+    // A flat table: no push meets anything, so nothing is cut.
+    let flat = state_with_blocks(&[]);
+    let same = pushes_that_meet(&q, &flat, &reach);
+    assert_eq!(
+        best_action(&same, Primitive::Push),
+        best_action(&q, Primitive::Push)
+    );
+}
+
+#[test]
+fn a_grasp_clears_when_neither_finger_lands_on_a_neighbour() {
+    // Default gripper: 8.5 cm opening, fingers 2 cm wide and 8 mm thick, so the fingers stand
+    // about 23 cells either side of the cell. The target, 2.5 cm, at rows 100–119, cols
+    // 100–111; a neighbour as tall at cols 125–135, where the +col finger comes down.
+    let sim = opg_common::config::SimConfig::default();
+    let clearance = GraspClearance::new(&sim, 0.004, 0.1);
+    let state = state_with_blocks(&[(100..120, 100..112, 0.025), (100..120, 125..136, 0.025)]);
+    let height: Vec<f32> = Vec::try_from(state.get(0).get(3).flatten(0, -1)).unwrap();
+    let clears = |k, row, col| clearance.clears(&height, 224, k, row, col);
+    assert!(
+        !clears(0, 110, 105),
+        "closing along the columns: a finger on the neighbour"
+    );
+    assert!(!clears(8, 110, 105), "the same grasp turned 180°");
+    assert!(
+        clears(4, 110, 105),
+        "closing along the rows: both fingers on the table"
+    );
+    let q = Tensor::zeros([16, 2, 224, 224], (Kind::Float, Device::Cpu));
+    let _ = q.select(1, 1).fill_(f64::NEG_INFINITY);
+    let _ = q.get(0).get(1).get(110).get(105).fill_(0.9);
+    let _ = q.get(4).get(1).get(110).get(105).fill_(0.6);
+    let _ = q.get(3).get(0).get(10).get(10).fill_(0.3);
+    let cut = grasps_that_clear(&q, &state, &clearance);
+    let best = best_action(&cut, Primitive::Grasp);
+    assert_eq!((best.action.rotation, best.action.cell()), (4, (110, 105)));
+    assert_eq!(
+        best_action(&cut, Primitive::Push),
+        best_action(&q, Primitive::Push)
+    );
+    // No open grasp clears: nothing is cut.
+    let _ = q.get(4).get(1).get(110).get(105).fill_(f64::NEG_INFINITY);
+    let same = grasps_that_clear(&q, &state, &clearance);
+    assert_eq!(
+        best_action(&same, Primitive::Grasp),
+        best_action(&q, Primitive::Grasp)
     );
 }
 

@@ -1,7 +1,7 @@
 //! The policy shipped in `models/` plays as its recorded evaluation says: one random-15 trial
-//! at seed 0 with its own amodal network, action for action as the first trial of the
-//! recorded 100 (`models/<name>/eval/learned-s0/results.json`), from the files a fresh clone
-//! has.
+//! at seed 0 with the amodal network it is deployed with (`models/amodal-v1`), action for
+//! action as the first trial of the recorded 100 (`models/<name>/eval/learned-s0/results.json`),
+//! from the files a fresh clone has.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -10,7 +10,9 @@ use opg_integration_tests::binary;
 use serde_json::Value;
 
 /// The shipped policy's folder under `models/` (the README's Table I row names it).
-const SHIPPED: &str = "recipe-45m-v1";
+const SHIPPED: &str = "recipe-90m-v1";
+/// The amodal network it is evaluated with, under `models/`.
+const AMODAL: &str = "amodal-v1/amodal.safetensors";
 
 fn model_dir() -> PathBuf {
     let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
@@ -52,7 +54,7 @@ fn the_shipped_policy_plays_its_first_recorded_trial_again() {
         .arg(&model)
         .args(["--suite", "random-15", "--trials", "1", "--seed", "0"])
         .args(["--amodal", "learned", "--amodal-checkpoint"])
-        .arg(model.join("amodal/amodal.safetensors"))
+        .arg(models.join(AMODAL))
         .args(["--workers", "1", "--out"])
         .arg(out.path())
         .status()

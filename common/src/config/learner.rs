@@ -95,7 +95,9 @@ pub struct LearnerConfig {
     /// at the policy's own best grasp, tried on a clone where the policy pushed (or explored).
     /// It otherwise sees the argmax grasp's outcome only in the states where it chose to
     /// grasp: a coordinator that says "push" in a kind of state never learns that grasping
-    /// there works. Not the paper's (which has no clones). Default false: not yet measured.
+    /// there works. Not the paper's (which has no clones). Default true: the 90-minute run
+    /// `models/recipe-90m-v1` trained with it (19,066 coordinator examples against 5,237 in
+    /// the 45-minute run without it); no run without it at 90 minutes was made to isolate it.
     pub coordinator_counterfactuals: bool,
     /// Large-margin loss on demonstrations (DQfD, Hester et al. 2018), beside their TD loss: on
     /// a teacher's transition whose action earned a reward (a grasp that took the target, a
@@ -141,7 +143,7 @@ impl Default for LearnerConfig {
             grasp_twins: true,
             loss_crop: true,
             grasp_outside_negatives: 4,
-            coordinator_counterfactuals: false,
+            coordinator_counterfactuals: true,
             teacher_margin_weight: 1.0,
             teacher_margin: 0.2,
             broadcast_every: 10,

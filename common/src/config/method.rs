@@ -82,6 +82,27 @@ pub struct MethodConfig {
     /// Default 20 (4 cm): with the repeat guard, the shipped policy at validation seed 5000
     /// went from 29 to 35 % on random-30-hard (40 cells: 33 %); random-15 stayed at 90 %.
     pub push_near_mask_cells: u32,
+    /// Only pushes that meet something are chosen (`opg_policy::restrict::pushes_that_meet`):
+    /// the push's path in the policy's height map must hold a cell `push_meet_height_m`
+    /// higher than the surface its fingertip starts on. The fingertip moves at its start
+    /// height, so a push over free ground, or across tops as high as its start, moves
+    /// nothing. Not the paper's, whose push head learns this, slowly: a push that changes
+    /// nothing is valued γ·V of the same state. Default true: at validation seed 5000 (the
+    /// 90-minute checkpoint `recipe-90m-v1`, oracle mask, 100 trials) random-30-hard 52 → 57 %
+    /// (pushes that moved nothing 20 → 2), with `grasp_must_clear` 70 → 77 %; random-15 93 %.
+    pub push_must_meet: bool,
+    /// How much higher than the start surface a cell on the path must be to count as met, m.
+    pub push_meet_height_m: f32,
+    /// Only grasps whose fingers clear are chosen (`opg_policy::restrict::grasps_that_clear`):
+    /// the highest cell of the policy's height map under either open finger must lie at most
+    /// `grasp_clear_tolerance_m` above the depth the fingertips are lowered to; a finger that
+    /// lands on a neighbour closes the pads above the target. GE-Grasp's candidates pass the
+    /// same test; not the paper's, whose grasp head learns it. Default true: at validation
+    /// seed 5000 (as `push_must_meet`) random-15 93 → 98 % and random-30-hard 52 → 70 %
+    /// (missed grasps 166 → 23 in the 200 trials); with `push_must_meet` 99 and 77 %.
+    pub grasp_must_clear: bool,
+    /// How far above the fingertips' depth the highest cell under a finger may lie, m.
+    pub grasp_clear_tolerance_m: f32,
 }
 
 /// The source of the target mask the policy perceives (`method.amodal`).
@@ -139,6 +160,10 @@ impl Default for MethodConfig {
             repeat_guard: true,
             repeat_guard_cells: 5,
             push_near_mask_cells: 20,
+            push_must_meet: true,
+            push_meet_height_m: 0.01,
+            grasp_must_clear: true,
+            grasp_clear_tolerance_m: 0.004,
         }
     }
 }
@@ -190,6 +215,12 @@ impl MethodConfig {
         }
         if m.push_near_mask_cells > 112 {
             v.fail("method.push_near_mask_cells", "must be in 0..=112");
+        }
+        if !(m.push_meet_height_m > 0.0 && m.push_meet_height_m <= 0.1) {
+            v.fail("method.push_meet_height_m", "must be in (0, 0.1] m");
+        }
+        if !(0.0..=0.05).contains(&m.grasp_clear_tolerance_m) {
+            v.fail("method.grasp_clear_tolerance_m", "must be in [0, 0.05] m");
         }
     }
 }

@@ -439,6 +439,11 @@ mod tests {
         for (key, bad) in [
             ("repeat_guard_cells", "33"),
             ("push_near_mask_cells", "113"),
+            ("push_meet_height_m", "0.0"),
+            ("push_meet_height_m", "0.2"),
+            ("push_meet_height_m", "nan"),
+            ("grasp_clear_tolerance_m", "-0.001"),
+            ("grasp_clear_tolerance_m", "0.06"),
         ] {
             let text = format!("[method]\n{key} = {bad}\n");
             let err = Config::from_toml_str(&text, "m.toml").unwrap_err();

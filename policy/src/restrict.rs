@@ -1,0 +1,391 @@
+//! Which actions a decision may take its argmax over (ARCHITECTURE §5): the Q maps with the
+//! excluded cells at −∞. Every restriction reads only the state the policy sees (height map
+//! and perceived mask), so the training actors and the evaluator apply the same ones.
+//!
+//! - `method.grasp_inside_mask` ([`grasps_inside_mask`]): grasps on the target's mask.
+//! - `method.push_near_mask_cells` ([`pushes_near_mask`]): pushes that start near it.
+//! - `method.push_must_meet` ([`pushes_that_meet`]): pushes whose path, in the height map,
+//!   holds something standing above the surface the fingertip starts on.
+//! - `method.grasp_must_clear` ([`grasps_that_clear`]): grasps whose fingers reach their
+//!   depth beside the cell instead of landing on a neighbour (GE-Grasp's candidate test).
+//!
+//! A restriction that would leave its head nothing to choose keeps that head's maps as they
+//! were: a target the policy does not perceive restricts nothing, and a scene where no push
+//! near the target meets anything still gets its best push near the target.
+
+use opg_common::action::{rotation_angle, Primitive};
+use opg_common::config::{Config, SimConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::input::{DEPTH_PLANE, MASK_PLANE};
+use crate::net::head_index;
+
+/// The restrictions one decision applies, from `method.*` and the push primitive's geometry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Restrictions {
+    /// `method.grasp_inside_mask`.
+    pub grasp_inside_mask: bool,
+    /// `method.push_near_mask_cells` (0: off).
+    pub push_near_mask_cells: u32,
+    /// `method.push_must_meet`, with the cells a push covers.
+    pub push_reach: Option<PushReach>,
+    /// `method.grasp_must_clear`, with the cells the fingers land on.
+    pub grasp_clearance: Option<GraspClearance>,
+}
+
+impl Restrictions {
+    /// The restrictions `config` asks for.
+    pub fn of(config: &Config) -> Self {
+        let m = &config.method;
+        Restrictions {
+            grasp_inside_mask: m.grasp_inside_mask,
+            push_near_mask_cells: m.push_near_mask_cells,
+            push_reach: m.push_must_meet.then(|| {
+                PushReach::new(
+                    &config.sim,
+                    m.push_meet_height_m,
+                    config.network.depth_scale_m,
+                )
+            }),
+            grasp_clearance: m.grasp_must_clear.then(|| {
+                GraspClearance::new(
+                    &config.sim,
+                    m.grasp_clear_tolerance_m,
+                    config.network.depth_scale_m,
+                )
+            }),
+        }
+    }
+
+    /// None at all: every cell of both heads.
+    pub fn none() -> Self {
+        Restrictions {
+            grasp_inside_mask: false,
+            push_near_mask_cells: 0,
+            push_reach: None,
+            grasp_clearance: None,
+        }
+    }
+
+    /// `q` (`[R, 2, S, S]`, the maps of `state`, `[5, S, S]` or `[1, 5, S, S]`) restricted.
+    pub fn apply(&self, q: &Tensor, state: &Tensor) -> Tensor {
+        let mut q = q.shallow_clone();
+        if self.grasp_inside_mask {
+            q = grasps_inside_mask(&q, state);
+        }
+        if self.push_near_mask_cells > 0 {
+            q = pushes_near_mask(&q, state, i64::from(self.push_near_mask_cells));
+        }
+        if let Some(reach) = &self.push_reach {
+            q = pushes_that_meet(&q, state, reach);
+        }
+        if let Some(clearance) = &self.grasp_clearance {
+            q = grasps_that_clear(&q, state, clearance);
+        }
+        q
+    }
+}
+
+/// The first state of `[1, 5, S, S]`, or `[5, S, S]` as it is.
+fn single(state: &Tensor) -> Tensor {
+    if state.dim() == 4 {
+        state.get(0)
+    } else {
+        state.shallow_clone()
+    }
+}
+
+/// `q` with the push head replaced by `push` (channel order as [`head_index`]: push 0, grasp 1).
+fn with_push(q: &Tensor, push: &Tensor) -> Tensor {
+    Tensor::stack(&[push, &q.select(1, head_index(Primitive::Grasp))], 1)
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every grasp cell outside the state's amodal-mask plane at −∞, so that no grasp argmax lands
+/// off the target (`method.grasp_inside_mask`). Push maps are untouched; a state with an empty
+/// mask keeps its maps (there is nothing to restrict to).
+pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
+    let outside = single(state).get(MASK_PLANE).le(0.5);
+    if outside.all().int64_value(&[]) != 0 {
+        return q.shallow_clone();
+    }
+    let grasp = q
+        .select(1, head_index(Primitive::Grasp))
+        .masked_fill(&outside, f64::NEG_INFINITY);
+    Tensor::stack(&[q.select(1, head_index(Primitive::Push)), grasp], 1)
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every push cell farther than `cells` cells (in either axis) from the state's amodal-mask
+/// plane at −∞, so that no push argmax starts where it cannot move anything near the target
+/// (`method.push_near_mask_cells`). Grasp maps are untouched; a state with an empty mask (a
+/// target the policy does not perceive) keeps its maps: it pushes to find it.
+pub fn pushes_near_mask(q: &Tensor, state: &Tensor, cells: i64) -> Tensor {
+    let mask = single(state).get(MASK_PLANE).gt(0.5);
+    if mask.any().int64_value(&[]) == 0 {
+        return q.shallow_clone();
+    }
+    let k = 2 * cells + 1;
+    let near = mask
+        .to_kind(Kind::Float)
+        .unsqueeze(0)
+        .unsqueeze(0)
+        .max_pool2d([k, k], [1, 1], [cells, cells], [1, 1], false)
+        .squeeze_dims([0, 1])
+        .gt(0.5)
+        .to_device(q.device());
+    let push = q
+        .select(1, head_index(Primitive::Push))
+        .masked_fill(&near.logical_not(), f64::NEG_INFINITY);
+    with_push(q, &push)
+}
+
+/// Points of a push's footprint and path are taken this many cells apart, along the push and
+/// across it. At 2 mm cells that is 4 mm: a block (2.5 cm and more) cannot slip between them.
+const SAMPLE_CELLS: f32 = 2.0;
+
+/// The cells a push covers, per rotation, as (row, col) offsets from its start cell; and how
+/// high above the start surface something must stand to count as met.
+///
+/// The push primitive (the simulator's `primitives`) lowers a square fingertip onto the
+/// highest thing under it at the start cell, keeps it `sim.push.clearance` above that, and
+/// moves it `sim.push.length` along θ at that height. It moves an object only when something
+/// on its path stands higher than where it started: a push over free ground, or along the
+/// tops of blocks as tall as the one it starts on, moves nothing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PushReach {
+    /// Per rotation: the fingertip's square at the start.
+    start: Vec<Vec<(i32, i32)>>,
+    /// Per rotation: the band the fingertip sweeps beyond its start square.
+    path: Vec<Vec<(i32, i32)>>,
+    /// Met: higher than the start surface by this much, in the height plane's units.
+    meet: f32,
+}
+
+impl PushReach {
+    /// The reach of `sim`'s push at each of its rotations on its height-map grid; met means
+    /// `meet_height_m` above the start surface, the height plane being height /
+    /// `depth_scale_m`.
+    pub fn new(sim: &SimConfig, meet_height_m: f32, depth_scale_m: f32) -> Self {
+        let cell = sim.heightmap.resolution;
+        let half = sim.push.tip_width / cell / 2.0;
+        let length = sim.push.length / cell;
+        let (start, path) = (0..sim.rotations)
+            .map(|k| {
+                let th = rotation_angle(k, sim.rotations);
+                // θ is measured from +col towards +row (`rotation_angle`): (rows, cols).
+                let dir = (th.sin(), th.cos());
+                (
+                    band(dir, -half, half, half),
+                    band(dir, half, length + half, half),
+                )
+            })
+            .unzip();
+        PushReach {
+            start,
+            path,
+            meet: meet_height_m / depth_scale_m,
+        }
+    }
+
+    /// Rotations this reach was made for.
+    pub fn rotations(&self) -> usize {
+        self.start.len()
+    }
+
+    /// Whether the push at rotation `k` from (row, col) meets anything on `height` (the height
+    /// plane, `side` × `side`, row-major). Cells off the map count as nothing.
+    pub fn meets(&self, height: &[f32], side: usize, k: usize, row: usize, col: usize) -> bool {
+        let at = |&(dr, dc): &(i32, i32)| cell_height(height, side, row, col, dr, dc);
+        let surface = self.start[k].iter().filter_map(at).fold(0.0, f32::max);
+        self.path[k]
+            .iter()
+            .filter_map(at)
+            .any(|h| h > surface + self.meet)
+    }
+}
+
+/// Offsets (rows, cols) of the band `from..=to` cells along `dir` and `half_width` cells
+/// either side of it, sampled every [`SAMPLE_CELLS`], each once.
+fn band(dir: (f32, f32), from: f32, to: f32, half_width: f32) -> Vec<(i32, i32)> {
+    let points = |a: f32, b: f32| {
+        let n = ((b - a) / SAMPLE_CELLS).ceil().max(1.0) as usize;
+        (0..=n).map(move |i| a + (b - a) * i as f32 / n as f32)
+    };
+    let mut cells: Vec<(i32, i32)> = points(from, to)
+        .flat_map(|a| {
+            points(-half_width, half_width).map(move |b| {
+                (
+                    (a * dir.0 + b * dir.1).round() as i32,
+                    (a * dir.1 - b * dir.0).round() as i32,
+                )
+            })
+        })
+        .collect();
+    cells.sort_unstable();
+    cells.dedup();
+    cells
+}
+
+/// The grasp at each rotation, as the fingers see it: (row, col) offsets of both fingers'
+/// footprints from the grasp cell, and the depths the simulator's grasp reaches.
+///
+/// The simulator's grasp lowers the open fingers until the grasp point is
+/// `sim.grasp.depth_below_surface` below the height at the cell (not below
+/// `min_grasp_height`); the fingertips are `tip_below_grasp_point` lower still. A finger that
+/// meets something first stops on it, and the pads then close above what they were meant to
+/// hold. A grasp clears when the highest cell under either finger lies at most `tolerance`
+/// above the fingertips' depth (GE-Grasp generates only grasps whose height profile clears;
+/// our heuristic grasps only along a clear axis, with a 4 mm tolerance).
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspClearance {
+    /// Per rotation: the cells under both fingers.
+    fingers: Vec<Vec<(i32, i32)>>,
+    /// In the height plane's units, as the rest.
+    depth_below_surface: f32,
+    min_grasp_height: f32,
+    tip_below_grasp_point: f32,
+    tolerance: f32,
+}
+
+impl GraspClearance {
+    /// `sim`'s grasp at each of its rotations on its height-map grid, `tolerance_m` allowed,
+    /// the height plane being height / `depth_scale_m`.
+    pub fn new(sim: &SimConfig, tolerance_m: f32, depth_scale_m: f32) -> Self {
+        let g = &sim.grasp;
+        let cell = sim.heightmap.resolution;
+        let offset = (g.opening + g.finger_thickness) / 2.0 / cell;
+        let (thickness, half_width) = (g.finger_thickness / cell, g.finger_width / cell / 2.0);
+        let fingers = (0..sim.rotations)
+            .map(|k| {
+                let th = rotation_angle(k, sim.rotations);
+                let dir = (th.sin(), th.cos());
+                let mut cells = Vec::new();
+                for centre in [-offset, offset] {
+                    cells.extend(band(
+                        dir,
+                        centre - thickness / 2.0,
+                        centre + thickness / 2.0,
+                        half_width,
+                    ));
+                }
+                cells
+            })
+            .collect();
+        let plane = |m: f32| m / depth_scale_m;
+        GraspClearance {
+            fingers,
+            depth_below_surface: plane(g.depth_below_surface),
+            min_grasp_height: plane(g.min_grasp_height),
+            tip_below_grasp_point: plane(g.tip_below_grasp_point),
+            tolerance: plane(tolerance_m),
+        }
+    }
+
+    /// Rotations this clearance was made for.
+    pub fn rotations(&self) -> usize {
+        self.fingers.len()
+    }
+
+    /// Whether the grasp at rotation `k` on (row, col) clears, on `height` (the height plane,
+    /// `side` × `side`, row-major). Cells off the map count as table.
+    pub fn clears(&self, height: &[f32], side: usize, k: usize, row: usize, col: usize) -> bool {
+        let local = height[row * side + col];
+        let grasp_point = (local - self.depth_below_surface).max(self.min_grasp_height);
+        let tips = grasp_point - self.tip_below_grasp_point;
+        let highest = self.fingers[k]
+            .iter()
+            .filter_map(|&(dr, dc)| cell_height(height, side, row, col, dr, dc))
+            .fold(0.0, f32::max);
+        highest <= tips + self.tolerance
+    }
+}
+
+/// The height at (row + dr, col + dc), or None off the map.
+fn cell_height(
+    height: &[f32],
+    side: usize,
+    row: usize,
+    col: usize,
+    dr: i32,
+    dc: i32,
+) -> Option<f32> {
+    let (r, c) = (row as i64 + i64::from(dr), col as i64 + i64::from(dc));
+    let inside = (0..side as i64).contains(&r) && (0..side as i64).contains(&c);
+    inside.then(|| height[r as usize * side + c as usize])
+}
+
+/// `q` with the cells of `primitive`'s head for which `allowed(height, side, k, row, col)`
+/// fails at −∞, examining only cells still open (finite); when no open cell is allowed the
+/// maps are kept as they were. `rotations`: what the geometry behind `allowed` was made for.
+fn keep_allowed(
+    q: &Tensor,
+    state: &Tensor,
+    primitive: Primitive,
+    rotations: usize,
+    allowed: impl Fn(&[f32], usize, usize, usize, usize) -> bool,
+) -> Tensor {
+    let state = single(state);
+    let side = state.size()[1] as usize;
+    let head = q.select(1, head_index(primitive));
+    assert_eq!(
+        head.size()[0] as usize,
+        rotations,
+        "the Q maps' rotations and the restriction's geometry disagree"
+    );
+    let cpu = |t: Tensor| -> Vec<f32> {
+        Vec::try_from(
+            t.flatten(0, -1)
+                .to_kind(Kind::Float)
+                .to_device(Device::Cpu)
+                .contiguous(),
+        )
+        .expect("a float tensor")
+    };
+    let height = cpu(state.get(DEPTH_PLANE));
+    let values = cpu(head.shallow_clone());
+    let n = side * side;
+    let keep: Vec<bool> = (0..rotations * n)
+        .map(|i| {
+            let (k, cell) = (i / n, i % n);
+            values[i].is_finite() && allowed(&height, side, k, cell / side, cell % side)
+        })
+        .collect();
+    if !keep.iter().any(|&m| m) {
+        return q.shallow_clone();
+    }
+    let keep = Tensor::from_slice(&keep)
+        .view([rotations as i64, side as i64, side as i64])
+        .to_device(q.device());
+    let head = head.masked_fill(&keep.logical_not(), f64::NEG_INFINITY);
+    let other = q.select(1, 1 - head_index(primitive));
+    match primitive {
+        Primitive::Push => Tensor::stack(&[&head, &other], 1),
+        Primitive::Grasp => Tensor::stack(&[&other, &head], 1),
+    }
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every grasp whose fingers land on something ([`GraspClearance`]) at −∞
+/// (`method.grasp_must_clear`). Push maps are untouched; when no open grasp clears, the maps
+/// are kept as they were.
+pub fn grasps_that_clear(q: &Tensor, state: &Tensor, clearance: &GraspClearance) -> Tensor {
+    let rotations = clearance.rotations();
+    keep_allowed(q, state, Primitive::Grasp, rotations, |h, side, k, r, c| {
+        clearance.clears(h, side, k, r, c)
+    })
+}
+
+/// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
+/// every push that meets nothing at −∞ (`method.push_must_meet`, [`PushReach`]). Only cells
+/// still open (finite) are examined, so after [`pushes_near_mask`] this costs little. Grasp
+/// maps are untouched; when no open push meets anything the maps are kept as they were.
+pub fn pushes_that_meet(q: &Tensor, state: &Tensor, reach: &PushReach) -> Tensor {
+    keep_allowed(
+        q,
+        state,
+        Primitive::Push,
+        reach.rotations(),
+        |h, side, k, r, c| reach.meets(h, side, k, r, c),
+    )
+}
