@@ -699,7 +699,12 @@ fn record(
         sent_at_ns: 0,
         action: executed,
         explored: decided.choice.explored,
-        predicted_q: decided.choice.q,
+        // A teacher's or an explored action may fall on a cell the decision's restrictions
+        // cut (−∞ in the maps): no prediction there, 0, as for counterfactual grasps. The wire
+        // refuses a non-finite Q.
+        predicted_q: Some(decided.choice.q)
+            .filter(|q| q.is_finite())
+            .unwrap_or(0.0),
         next_best_push_q: next_push,
         next_best_grasp_q: next_grasp,
         next_argmax: next_best.map_or(Action::at(Primitive::Grasp, 0, 0, 0), |b| b.argmax),
