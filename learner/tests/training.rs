@@ -155,7 +155,9 @@ fn a_fixed_small_batch_is_overfit() {
 
 #[test]
 fn the_coordinator_trains_on_grasps_only() {
-    let config = Config::default();
+    // Without counterfactual examples first (the paper's; the default takes them).
+    let mut config = Config::default();
+    config.learner.coordinator_counterfactuals = false;
     let mut t = trainer(&config, 5);
     let pushes: Vec<_> = [0, 2, 4].iter().map(|&s| item(s, false)).collect();
     assert!(pushes
