@@ -493,6 +493,8 @@ fn decide<'a>(
                 target: episodes.target,
                 grasp_failures: episodes.grasp_failures,
                 step: episodes.step,
+                // An attempt that ends keeps its scene: no training action is a last one.
+                actions_left: u32::MAX,
             };
             let started = Instant::now();
             let action = t.act(&state).context("the teacher's action")?;

@@ -143,6 +143,14 @@ pub const DEPARTURES: &[Departure] = &[
                  neighbour closes the pads above the target",
     },
     Departure {
+        key: "method.grasp_when_actions_left",
+        default: "1",
+        paper: "0",
+        reason: "an evaluation trial's last action grasps when the target is perceived, for \
+                 every method (the heuristic too): a push there cannot be followed by the \
+                 grasp it enables",
+    },
+    Departure {
         key: "method.grasp_gamma",
         default: "0.0",
         paper: "0.5",

@@ -15,6 +15,7 @@ use opg_common::rewards::{reward, td_target};
 use opg_common::schedule::Stage;
 use opg_common::transition::{Measured, OutcomeFacts};
 use opg_policy::input::states_tensor;
+use opg_policy::net::best_action;
 use opg_policy::restrict::Restrictions;
 use opg_policy::Policy;
 use rand::{Rng, SeedableRng};
@@ -168,6 +169,9 @@ pub struct TrialState<'a> {
     pub grasp_failures: u32,
     /// Actions so far.
     pub step: u32,
+    /// Actions left in the trial's budget, this one included (`u32::MAX` in training, whose
+    /// attempts keep their scene when they end).
+    pub actions_left: u32,
 }
 
 /// A policy under evaluation: one action per state.
@@ -289,6 +293,7 @@ pub fn play(
             target,
             grasp_failures,
             step,
+            actions_left: limits.max_actions - step,
         };
         let action = policy.act(&state)?;
         let outcome = sim.execute(action, &obs.heightmap)?;
@@ -445,7 +450,12 @@ impl TrialPolicy for DqnPlayer<'_> {
         );
         // A hidden target the mask source cannot see: push (crate::decide's rule).
         let c = choose(policy, &q, &features, view.sees_target(), context, || 1.0);
-        let action = c.action;
+        // The budget's last actions: a push there cannot be followed by the grasp it enables.
+        let action = if s.actions_left <= m.grasp_when_actions_left && view.sees_target() {
+            best_action(&q, Primitive::Grasp).action
+        } else {
+            c.action
+        };
         if let Some(guard) = &mut self.guard {
             guard.acted(action, &s.obs.heightmap.height);
         }
@@ -673,6 +683,49 @@ block 4.obj -0.31 -0.1 0.0255 0 0 0
                 "{:?}: {r:?}",
                 masks.mode()
             );
+        }
+    }
+
+    #[test]
+    fn the_trained_player_grasps_on_the_last_actions_of_its_budget() {
+        // T_g = +∞ and no coordinator yet: the greedy rule says push at every action, until
+        // the budget's last `grasp_when_actions_left` actions.
+        let mut config = Config::default();
+        let case = opg_sim::parse_case("fixed", CASE, &config.sim.workspace).unwrap();
+        let mut sim = Simulator::from_case(&config.sim, &case).unwrap();
+        sim.settle();
+        tch::manual_seed(0);
+        let policy = Policy::new(&config.network, config.sim.action_space(), Device::Cpu);
+        let perception = Perception::new(&config.sim);
+        let limits = TrialLimits {
+            max_actions: 4,
+            max_consecutive_failures: 10,
+        };
+        let context = greedy_context(&config, Stage::EpsilonGreedy, false, f32::INFINITY);
+        for (left, expected) in [
+            (0, "pppp"),
+            (1, "pppg"),
+            (2, "ppgg"),
+        ] {
+            config.method.grasp_when_actions_left = left;
+            let scene = TrialScene {
+                sim: sim.clone(),
+                target: 0,
+                initial_occlusion: 0.0,
+            };
+            let mut player = DqnPlayer::new(&config, &policy, &MaskSource::Oracle, context);
+            let r = play(&config, &perception, scene, limits, &mut player).unwrap();
+            let played: String = r
+                .actions
+                .iter()
+                .map(|a| if a.primitive == Primitive::Push { 'p' } else { 'g' })
+                .collect();
+            // A grasp that retrieves the target ends the trial early.
+            assert!(
+                expected.starts_with(&played) && (played.len() == 4 || r.success),
+                "grasp_when_actions_left = {left}: {played} ({r:?})"
+            );
+            assert_eq!(played.matches('g').count() > 0, left > 0, "{left}: {played}");
         }
     }
 

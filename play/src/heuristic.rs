@@ -11,7 +11,8 @@
 //! 3. It grasps along the axis with most clearance when that clearance is at least
 //!    [`MIN_CLEARANCE_M`] below zero (the fingers stop on what they meet; a few millimetres is
 //!    still a grasp), less than [`MAX_COVERED`] of the mask is covered by other objects, and the
-//!    previous action was not a failed grasp.
+//!    previous action was not a failed grasp; and, whatever the clearance, on the last
+//!    `method.grasp_when_actions_left` actions of the trial's budget.
 //! 4. Otherwise it pushes, always from free ground beside the block it moves. The candidates
 //!    are the neighbours that cover most of the mask, then the ones that block the best axis's
 //!    finger footprints, then the target itself; when two candidates lie on opposite sides of
@@ -355,7 +356,10 @@ impl TrialPolicy for Heuristic<'_> {
         let covered = over_mask.iter().map(|c| c.1).sum::<usize>() as f32 / mask.len() as f32;
         let clear = axis.clearance >= -MIN_CLEARANCE_M;
         let uncovered = covered < MAX_COVERED || self.stuck >= 2;
-        if clear && uncovered && !last_grasp_failed {
+        // The budget's last actions grasp (`method.grasp_when_actions_left`), as the learned
+        // policies' do: a push there cannot be followed by the grasp it enables.
+        let last_actions = s.actions_left <= s.config.method.grasp_when_actions_left;
+        if (clear && uncovered && !last_grasp_failed) || last_actions {
             return Ok(Action::at(
                 Primitive::Grasp,
                 axis.point / side,
@@ -741,8 +745,23 @@ mod tests {
         let r = play_case("red 4.obj -0.5 0.0 0.0255 0 0 0\n");
         assert_eq!((r.end, r.attempts()), (TrialEnd::Retrieved, 1), "{r:?}");
         // A flat block lying on the cube (occlusion 0.86): the first action is a push.
-        let r = play_case("red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n");
+        let covered = "red 4.obj -0.5 0.0 0.0255 0 0 0\nblock 0.obj -0.5 0.0 0.075 0 0 0\n";
+        let r = play_case(covered);
         assert_eq!(r.actions[0].primitive, Primitive::Push, "{r:?}");
+        // The same state as the trial's last action grasps (`method.grasp_when_actions_left`
+        // = 1), and pushes with the key at 0.
+        let last = TrialLimits {
+            max_actions: 1,
+            ..limits
+        };
+        for (left, primitive) in [(1, Primitive::Grasp), (0, Primitive::Push)] {
+            let mut config = config.clone();
+            config.method.grasp_when_actions_left = left;
+            let scene = settled_case_scene(&config, covered);
+            let mut heuristic = Heuristic::new(&masks);
+            let r = play(&config, &perception, scene, last, &mut heuristic).unwrap();
+            assert_eq!(r.actions[0].primitive, primitive, "{left}: {r:?}");
+        }
     }
 
     use opg_sim::mesh::MeshLibrary;

@@ -622,6 +622,7 @@ mod tests {
             target,
             grasp_failures: 0,
             step: 0,
+            actions_left: config.eval.max_actions,
         };
         let decide = || {
             let log = CostLog::default();

@@ -103,6 +103,13 @@ pub struct MethodConfig {
     pub grasp_must_clear: bool,
     /// How far above the fingertips' depth the highest cell under a finger may lie, m.
     pub grasp_clear_tolerance_m: f32,
+    /// In an evaluation trial, the last this-many actions of its budget (`eval.max_actions`)
+    /// grasp whenever the policy perceives its target (0: never forced, the paper's). A
+    /// push there cannot retrieve the target before the trial ends, so only a grasp can
+    /// still succeed; the DQNs are trained without the horizon and do not know this. The
+    /// training actors' attempts keep their scene when they end, so there a last push still
+    /// helps, and they ignore the key.
+    pub grasp_when_actions_left: u32,
 }
 
 /// The source of the target mask the policy perceives (`method.amodal`).
@@ -164,6 +171,7 @@ impl Default for MethodConfig {
             push_meet_height_m: 0.01,
             grasp_must_clear: true,
             grasp_clear_tolerance_m: 0.004,
+            grasp_when_actions_left: 1,
         }
     }
 }
@@ -221,6 +229,9 @@ impl MethodConfig {
         }
         if !(0.0..=0.05).contains(&m.grasp_clear_tolerance_m) {
             v.fail("method.grasp_clear_tolerance_m", "must be in [0, 0.05] m");
+        }
+        if m.grasp_when_actions_left > 100 {
+            v.fail("method.grasp_when_actions_left", "must be in 0..=100");
         }
     }
 }

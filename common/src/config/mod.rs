@@ -444,6 +444,7 @@ mod tests {
             ("push_meet_height_m", "nan"),
             ("grasp_clear_tolerance_m", "-0.001"),
             ("grasp_clear_tolerance_m", "0.06"),
+            ("grasp_when_actions_left", "101"),
         ] {
             let text = format!("[method]\n{key} = {bad}\n");
             let err = Config::from_toml_str(&text, "m.toml").unwrap_err();
