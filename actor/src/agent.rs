@@ -385,16 +385,17 @@ pub fn run(
         )?;
         let tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
         let acted = act(&senses, &mut episodes, &decided, &decision)?;
+        let decided_under = (&learner.control, learner.version);
         let transition = record(
             options.actor_id,
             &episodes,
-            &learner,
+            decided_under,
             &decided,
             &decision,
             &acted,
         );
         let labels = tried.iter().map(|(d, a)| {
-            let mut t = record(options.actor_id, &episodes, &learner, d, &decision, a);
+            let mut t = record(options.actor_id, &episodes, decided_under, d, &decision, a);
             t.meta.counterfactual = true;
             t
         });
@@ -663,11 +664,12 @@ fn act(
     })
 }
 
-/// The transition of one action, as replay stores it.
+/// The transition of one action, as replay stores it, decided under the learner's `control`
+/// with weights `policy_version`.
 fn record(
     actor_id: u32,
     episodes: &Episodes,
-    learner: &Learner,
+    (control, policy_version): (&ControlRecord, u64),
     decided: &Decided,
     decision: &Decision,
     acted: &Acted,
@@ -696,8 +698,8 @@ fn record(
         scene_id: episodes.scene_id,
         episode_id: episodes.episode_id,
         step: episodes.step - 1,
-        global_iteration: learner.control.global_iteration,
-        policy_version: learner.version,
+        global_iteration: control.global_iteration,
+        policy_version,
         sent_at_ns: 0,
         action: executed,
         explored: decided.choice.explored,
@@ -934,6 +936,49 @@ mod tests {
             );
         }
         assert!(kept >= 2, "{kept} of 3 burials kept");
+    }
+
+    #[test]
+    fn a_teachers_action_on_a_cell_the_restrictions_cut_still_makes_a_valid_transition() {
+        let config = Config::default();
+        let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
+        let perception = Perception::new(&config.sim);
+        let (masks, metrics) = (MaskSource::Oracle, ActorMetrics::new(0));
+        let senses = Senses {
+            perception: &perception,
+            masks: &masks,
+            policy: &policy,
+            config: &config,
+            metrics: &metrics,
+        };
+        let mut episodes = Episodes::new(&config, 0, &control(), &perception).unwrap();
+        let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
+        // A grasp in the workspace's corner, off the target's mask: `grasp_inside_mask` cuts
+        // it, so its Q in the decision's maps is −∞.
+        let action = Action::at(Primitive::Grasp, 2, 2, 0);
+        let choice = Choice::of(action, &decision.q);
+        assert!(!choice.q.is_finite(), "the cell is cut: {}", choice.q);
+        let decided = Decided {
+            choice,
+            features: coordinator_features(
+                &decision.view.amodal_heightmap,
+                &decision.obs.heightmap.height,
+                decision.obs.heightmap.size,
+                decision.view.occlusion_ratio,
+                0.0,
+                0.0,
+                0,
+                config.method.boundary_strip_px,
+                config.method.occupied_height_m,
+            ),
+            demonstration: Some(Teacher::Planner),
+        };
+        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        let t = record(0, &episodes, (&control(), 1), &decided, &decision, &acted);
+        assert_eq!(t.meta.predicted_q, 0.0, "no prediction on a cut cell");
+        let bytes = opg_ipc::wire::encode_transition(&t).expect("the wire takes it");
+        let back = opg_ipc::wire::decode_transition(&bytes).expect("and gives it back");
+        assert_eq!(back.meta.action, action);
     }
 
     #[test]

@@ -702,11 +702,7 @@ block 4.obj -0.31 -0.1 0.0255 0 0 0
             max_consecutive_failures: 10,
         };
         let context = greedy_context(&config, Stage::EpsilonGreedy, false, f32::INFINITY);
-        for (left, expected) in [
-            (0, "pppp"),
-            (1, "pppg"),
-            (2, "ppgg"),
-        ] {
+        for (left, expected) in [(0, "pppp"), (1, "pppg"), (2, "ppgg")] {
             config.method.grasp_when_actions_left = left;
             let scene = TrialScene {
                 sim: sim.clone(),
@@ -718,14 +714,24 @@ block 4.obj -0.31 -0.1 0.0255 0 0 0
             let played: String = r
                 .actions
                 .iter()
-                .map(|a| if a.primitive == Primitive::Push { 'p' } else { 'g' })
+                .map(|a| {
+                    if a.primitive == Primitive::Push {
+                        'p'
+                    } else {
+                        'g'
+                    }
+                })
                 .collect();
             // A grasp that retrieves the target ends the trial early.
             assert!(
                 expected.starts_with(&played) && (played.len() == 4 || r.success),
                 "grasp_when_actions_left = {left}: {played} ({r:?})"
             );
-            assert_eq!(played.matches('g').count() > 0, left > 0, "{left}: {played}");
+            assert_eq!(
+                played.matches('g').count() > 0,
+                left > 0,
+                "{left}: {played}"
+            );
         }
     }
 

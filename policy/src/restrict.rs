@@ -95,9 +95,13 @@ fn single(state: &Tensor) -> Tensor {
     }
 }
 
-/// `q` with the push head replaced by `push` (channel order as [`head_index`]: push 0, grasp 1).
-fn with_push(q: &Tensor, push: &Tensor) -> Tensor {
-    Tensor::stack(&[push, &q.select(1, head_index(Primitive::Grasp))], 1)
+/// `q` with `primitive`'s head replaced by `head` (channel order as [`head_index`]).
+fn with_head(q: &Tensor, primitive: Primitive, head: &Tensor) -> Tensor {
+    let other = q.select(1, 1 - head_index(primitive));
+    match primitive {
+        Primitive::Push => Tensor::stack(&[head, &other], 1),
+        Primitive::Grasp => Tensor::stack(&[&other, head], 1),
+    }
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -112,7 +116,7 @@ pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
     let grasp = q
         .select(1, head_index(Primitive::Grasp))
         .masked_fill(&outside, f64::NEG_INFINITY);
-    Tensor::stack(&[q.select(1, head_index(Primitive::Push)), grasp], 1)
+    with_head(q, Primitive::Grasp, &grasp)
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -137,7 +141,7 @@ pub fn pushes_near_mask(q: &Tensor, state: &Tensor, cells: i64) -> Tensor {
     let push = q
         .select(1, head_index(Primitive::Push))
         .masked_fill(&near.logical_not(), f64::NEG_INFINITY);
-    with_push(q, &push)
+    with_head(q, Primitive::Push, &push)
 }
 
 /// Points of a push's footprint and path are taken this many cells apart, along the push and
@@ -358,11 +362,7 @@ fn keep_allowed(
         .view([rotations as i64, side as i64, side as i64])
         .to_device(q.device());
     let head = head.masked_fill(&keep.logical_not(), f64::NEG_INFINITY);
-    let other = q.select(1, 1 - head_index(primitive));
-    match primitive {
-        Primitive::Push => Tensor::stack(&[&head, &other], 1),
-        Primitive::Grasp => Tensor::stack(&[&other, &head], 1),
-    }
+    with_head(q, primitive, &head)
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with

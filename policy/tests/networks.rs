@@ -347,6 +347,11 @@ fn state_with_blocks(blocks: &[(std::ops::Range<i64>, std::ops::Range<i64>, f64)
     state
 }
 
+/// The height plane of a `[1, 5, S, S]` state, row-major, in the plane's units.
+fn height_plane(state: &Tensor) -> Vec<f32> {
+    Vec::try_from(state.get(0).get(3).flatten(0, -1)).unwrap()
+}
+
 #[test]
 fn a_push_meets_what_stands_above_its_start_on_its_path_at_its_rotation() {
     // Default push: 2 cm tip (10 cells), 10 cm long (50 cells), 16 rotations, θ from +col
@@ -354,7 +359,7 @@ fn a_push_meets_what_stands_above_its_start_on_its_path_at_its_rotation() {
     let sim = opg_common::config::SimConfig::default();
     let reach = PushReach::new(&sim, 0.01, 0.1);
     let state = state_with_blocks(&[(100..112, 130..142, 0.025), (100..112, 160..170, 0.05)]);
-    let height: Vec<f32> = Vec::try_from(state.get(0).get(3).flatten(0, -1)).unwrap();
+    let height = height_plane(&state);
     let meets = |k, row, col| reach.meets(&height, 224, k, row, col);
     assert!(
         meets(0, 106, 110),
@@ -381,7 +386,7 @@ fn a_push_meets_what_stands_above_its_start_on_its_path_at_its_rotation() {
     );
     // Something lower than the margin above the start is not met.
     let low = state_with_blocks(&[(100..112, 130..142, 0.008)]);
-    let low: Vec<f32> = Vec::try_from(low.get(0).get(3).flatten(0, -1)).unwrap();
+    let low = height_plane(&low);
     assert!(!reach.meets(&low, 224, 0, 106, 110));
 }
 
@@ -430,7 +435,7 @@ fn a_grasp_clears_when_neither_finger_lands_on_a_neighbour() {
     let sim = opg_common::config::SimConfig::default();
     let clearance = GraspClearance::new(&sim, 0.004, 0.1);
     let state = state_with_blocks(&[(100..120, 100..112, 0.025), (100..120, 125..136, 0.025)]);
-    let height: Vec<f32> = Vec::try_from(state.get(0).get(3).flatten(0, -1)).unwrap();
+    let height = height_plane(&state);
     let clears = |k, row, col| clearance.clears(&height, 224, k, row, col);
     assert!(
         !clears(0, 110, 105),
