@@ -110,8 +110,8 @@ struct Senses<'a> {
     metrics: &'a ActorMetrics,
 }
 
-/// Observes the scene for `target` and infers its Q maps (grasps restricted to the target's
-/// mask under `method.grasp_inside_mask`), booking render, amodal and inference time.
+/// Observes the scene for `target` and infers its Q maps with the decision rules' restrictions
+/// ([`Restrictions`]), booking render, amodal, inference and restriction time.
 fn observe(
     sim: &opg_sim::Simulator,
     target: usize,
@@ -134,9 +134,17 @@ fn observe(
     metrics.seconds("amodal").inc_by(t.elapsed().as_secs_f64());
     let t = Instant::now();
     let x = states_tensor(&[&state], config.network.depth_scale_m, policy.device());
-    let q = policy.dqn().restricted_maps(&x, &Restrictions::of(config));
+    let restrictions = Restrictions::of(config);
+    let q = policy
+        .dqn()
+        .infer_within(&x, restrictions.region(&x).as_ref());
     metrics
         .seconds("inference")
+        .inc_by(t.elapsed().as_secs_f64());
+    let t = Instant::now();
+    let q = restrictions.apply(&q, &x);
+    metrics
+        .seconds("restrictions")
         .inc_by(t.elapsed().as_secs_f64());
     Ok(Decision {
         obs,

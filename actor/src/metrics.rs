@@ -68,6 +68,7 @@ impl ActorMetrics {
             "render",
             "amodal",
             "inference",
+            "restrictions",
             "paced",
             "counterfactual",
             "teacher",

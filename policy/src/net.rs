@@ -463,6 +463,31 @@ impl QNetwork {
         cells: &[Vec<Action>],
         train: bool,
     ) -> Tensor {
+        let values = self.both_heads_cropped(states, rotations, cells, train);
+        let most = values.size()[3];
+        let index: Vec<i64> = cells
+            .iter()
+            .enumerate()
+            .flat_map(|(n, row)| {
+                row.iter()
+                    .enumerate()
+                    .map(move |(j, a)| (n as i64 * 2 + head_index(a.primitive)) * most + j as i64)
+            })
+            .collect();
+        values
+            .flatten(0, -1)
+            .index_select(0, &Tensor::from_slice(&index).to_device(values.device()))
+    }
+
+    /// Both heads' Q at `cells[n]` of row `n` (`[N, 2, 1, M]`, M the longest row; a shorter
+    /// row repeats its last cell), each row's network run on the crop those cells depend on.
+    fn both_heads_cropped(
+        &self,
+        states: &Tensor,
+        rotations: &[i64],
+        cells: &[Vec<Action>],
+        train: bool,
+    ) -> Tensor {
         let NetShape {
             side,
             padded,
@@ -516,19 +541,7 @@ impl QNetwork {
             .view([cells.len() as i64, 1, most as i64, 2])
             .to_device(coarse.device())
             .to_kind(coarse.kind());
-        let values = coarse.grid_sampler(&grid, 0, 0, false); // [N, 2, 1, most]
-        let index: Vec<i64> = cells
-            .iter()
-            .enumerate()
-            .flat_map(|(n, row)| {
-                row.iter().enumerate().map(move |(j, a)| {
-                    (n as i64 * 2 + head_index(a.primitive)) * most as i64 + j as i64
-                })
-            })
-            .collect();
-        values
-            .flatten(0, -1)
-            .index_select(0, &Tensor::from_slice(&index).to_device(values.device()))
+        coarse.grid_sampler(&grid, 0, 0, false) // [N, 2, 1, most]
     }
 
     /// Inference for one state `[5, S, S]` (or `[1, 5, S, S]`) at every rotation, batched:
@@ -547,7 +560,71 @@ impl QNetwork {
     /// The Q maps a decision reads for one state `[1, 5, S, S]`: every rotation, both heads,
     /// with `restrictions` applied ([`Restrictions::apply`]). No gradients, eval mode.
     pub fn restricted_maps(&self, state: &Tensor, restrictions: &Restrictions) -> Tensor {
-        restrictions.apply(&self.infer(state), state)
+        let q = self.infer_within(state, restrictions.region(state).as_ref());
+        restrictions.apply(&q, state)
+    }
+
+    /// [`QNetwork::infer`] where only the cells of `region` (`[S, S]`, bool) can be chosen: the
+    /// same maps at those cells, to float rounding, and −∞ at every other. With the light
+    /// trunk and affine normalisation ([`QNetwork::crop_exact`]) each rotation's network runs
+    /// on the crop of its rotated input that the region depends on, as the learner's loss
+    /// does; a region around a target is a fraction of the map, and inference was the largest
+    /// phase of an actor's action. Otherwise, or without a region, the whole map.
+    pub fn infer_within(&self, state: &Tensor, region: Option<&Tensor>) -> Tensor {
+        let Some(region) = region else {
+            return self.infer(state);
+        };
+        let side = self.shape.side;
+        let outside = region.logical_not().to_device(state.device());
+        if !self.crop_exact() {
+            return self.infer(state).masked_fill(&outside, f64::NEG_INFINITY);
+        }
+        let flat: Vec<i64> = Vec::try_from(
+            region
+                .flatten(0, -1)
+                .nonzero()
+                .squeeze_dim(1)
+                .to_device(tch::Device::Cpu),
+        )
+        .expect("cell indices");
+        if flat.is_empty() {
+            return self.infer(state).masked_fill(&outside, f64::NEG_INFINITY);
+        }
+        let state = if state.dim() == 3 {
+            state.unsqueeze(0)
+        } else {
+            state.shallow_clone()
+        };
+        let r = self.shape.rotations;
+        let rotations: Vec<i64> = (0..r).collect();
+        let cells: Vec<Vec<Action>> = rotations
+            .iter()
+            .map(|&k| {
+                flat.iter()
+                    .map(|&i| {
+                        let (row, col) = ((i / side) as usize, (i % side) as usize);
+                        Action::at(Primitive::Push, row, col, k as usize)
+                    })
+                    .collect()
+            })
+            .collect();
+        let values = tch::no_grad(|| {
+            self.both_heads_cropped(
+                &state.expand([r, -1, -1, -1], false),
+                &rotations,
+                &cells,
+                false,
+            )
+        })
+        .squeeze_dim(2); // [R, 2, C]
+        let index = Tensor::from_slice(&flat).to_device(values.device());
+        let mut maps = Tensor::full(
+            [r, 2, side * side],
+            f64::NEG_INFINITY,
+            (values.kind(), values.device()),
+        );
+        let _ = maps.index_copy_(2, &index, &values);
+        maps.view([r, 2, side, side])
     }
 
     /// Best (push, grasp) Q over every rotation and every cell, for each of `states`

@@ -67,20 +67,37 @@ impl Restrictions {
         }
     }
 
+    /// The cells either head can still choose on `state` (`[S, S]`, bool), when both heads are
+    /// confined near the perceived mask (`grasp_inside_mask` and `push_near_mask_cells`) and
+    /// the mask holds a cell; `None` when every cell may be chosen. Q outside it need not be
+    /// computed ([`crate::net::QNetwork::infer_within`]): [`Restrictions::apply`] cuts it.
+    pub fn region(&self, state: &Tensor) -> Option<Tensor> {
+        if !self.grasp_inside_mask || self.push_near_mask_cells == 0 {
+            return None;
+        }
+        let mask = single(state).get(MASK_PLANE).gt(0.5);
+        if mask.any().int64_value(&[]) == 0 {
+            return None;
+        }
+        Some(dilate(&mask, i64::from(self.push_near_mask_cells)))
+    }
+
     /// `q` (`[R, 2, S, S]`, the maps of `state`, `[5, S, S]` or `[1, 5, S, S]`) restricted.
     pub fn apply(&self, q: &Tensor, state: &Tensor) -> Tensor {
-        let mut q = q.shallow_clone();
+        // One copy, then each restriction cuts its head in place: a decision's maps are
+        // 16 × 2 × 224² floats, and a copy per restriction was a visible share of an actor's time.
+        let q = q.copy();
         if self.grasp_inside_mask {
-            q = grasps_inside_mask(&q, state);
+            cut_grasps_outside_mask(&q, state);
         }
         if self.push_near_mask_cells > 0 {
-            q = pushes_near_mask(&q, state, i64::from(self.push_near_mask_cells));
+            cut_pushes_far_from_mask(&q, state, i64::from(self.push_near_mask_cells));
         }
         if let Some(reach) = &self.push_reach {
-            q = pushes_that_meet(&q, state, reach);
+            reach.cut(&q, state);
         }
         if let Some(clearance) = &self.grasp_clearance {
-            q = grasps_that_clear(&q, state, clearance);
+            clearance.cut(&q, state);
         }
         q
     }
@@ -95,13 +112,12 @@ fn single(state: &Tensor) -> Tensor {
     }
 }
 
-/// `q` with `primitive`'s head replaced by `head` (channel order as [`head_index`]).
-fn with_head(q: &Tensor, primitive: Primitive, head: &Tensor) -> Tensor {
-    let other = q.select(1, 1 - head_index(primitive));
-    match primitive {
-        Primitive::Push => Tensor::stack(&[head, &other], 1),
-        Primitive::Grasp => Tensor::stack(&[&other, head], 1),
-    }
+/// Sets `primitive`'s head of `q` to −∞ where `cut` (`[S, S]` or `[R, S, S]`, broadcast over
+/// rotations) holds, in place: `q` is the caller's own copy.
+fn cut_head(q: &Tensor, primitive: Primitive, cut: &Tensor) {
+    let _ = q
+        .select(1, head_index(primitive))
+        .masked_fill_(&cut.to_device(q.device()), f64::NEG_INFINITY);
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -109,14 +125,17 @@ fn with_head(q: &Tensor, primitive: Primitive, head: &Tensor) -> Tensor {
 /// off the target (`method.grasp_inside_mask`). Push maps are untouched; a state with an empty
 /// mask keeps its maps (there is nothing to restrict to).
 pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
+    let q = q.copy();
+    cut_grasps_outside_mask(&q, state);
+    q
+}
+
+/// [`grasps_inside_mask`] on the caller's copy `q`, in place.
+fn cut_grasps_outside_mask(q: &Tensor, state: &Tensor) {
     let outside = single(state).get(MASK_PLANE).le(0.5);
-    if outside.all().int64_value(&[]) != 0 {
-        return q.shallow_clone();
+    if outside.all().int64_value(&[]) == 0 {
+        cut_head(q, Primitive::Grasp, &outside);
     }
-    let grasp = q
-        .select(1, head_index(Primitive::Grasp))
-        .masked_fill(&outside, f64::NEG_INFINITY);
-    with_head(q, Primitive::Grasp, &grasp)
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -125,23 +144,34 @@ pub fn grasps_inside_mask(q: &Tensor, state: &Tensor) -> Tensor {
 /// (`method.push_near_mask_cells`). Grasp maps are untouched; a state with an empty mask (a
 /// target the policy does not perceive) keeps its maps: it pushes to find it.
 pub fn pushes_near_mask(q: &Tensor, state: &Tensor, cells: i64) -> Tensor {
+    let q = q.copy();
+    cut_pushes_far_from_mask(&q, state, cells);
+    q
+}
+
+/// [`pushes_near_mask`] on the caller's copy `q`, in place.
+fn cut_pushes_far_from_mask(q: &Tensor, state: &Tensor, cells: i64) {
     let mask = single(state).get(MASK_PLANE).gt(0.5);
     if mask.any().int64_value(&[]) == 0 {
-        return q.shallow_clone();
+        return;
     }
+    let near = dilate(&mask, cells);
+    cut_head(q, Primitive::Push, &near.logical_not());
+}
+
+/// The cells of `mask` (`[S, S]`, bool) and every cell within `cells` of one in either axis: a
+/// square window's maximum, taken as a column window's then a row window's. The same as one
+/// (2·cells + 1)² pool and 2·(2·cells + 1) comparisons a cell instead of (2·cells + 1)²: at 20
+/// cells the single pool was the largest item of an actor's profile.
+pub fn dilate(mask: &Tensor, cells: i64) -> Tensor {
     let k = 2 * cells + 1;
-    let near = mask
-        .to_kind(Kind::Float)
+    mask.to_kind(Kind::Float)
         .unsqueeze(0)
         .unsqueeze(0)
-        .max_pool2d([k, k], [1, 1], [cells, cells], [1, 1], false)
+        .max_pool2d([k, 1], [1, 1], [cells, 0], [1, 1], false)
+        .max_pool2d([1, k], [1, 1], [0, cells], [1, 1], false)
         .squeeze_dims([0, 1])
         .gt(0.5)
-        .to_device(q.device());
-    let push = q
-        .select(1, head_index(Primitive::Push))
-        .masked_fill(&near.logical_not(), f64::NEG_INFINITY);
-    with_head(q, Primitive::Push, &push)
 }
 
 /// Points of a push's footprint and path are taken this many cells apart, along the push and
@@ -195,6 +225,14 @@ impl PushReach {
     /// Rotations this reach was made for.
     pub fn rotations(&self) -> usize {
         self.start.len()
+    }
+
+    /// [`pushes_that_meet`] on the caller's copy `q`, in place.
+    fn cut(&self, q: &Tensor, state: &Tensor) {
+        let rotations = self.rotations();
+        cut_disallowed(q, state, Primitive::Push, rotations, |h, side, k, r, c| {
+            self.meets(h, side, k, r, c)
+        });
     }
 
     /// Whether the push at rotation `k` from (row, col) meets anything on `height` (the height
@@ -291,6 +329,14 @@ impl GraspClearance {
         self.fingers.len()
     }
 
+    /// [`grasps_that_clear`] on the caller's copy `q`, in place.
+    fn cut(&self, q: &Tensor, state: &Tensor) {
+        let rotations = self.rotations();
+        cut_disallowed(q, state, Primitive::Grasp, rotations, |h, side, k, r, c| {
+            self.clears(h, side, k, r, c)
+        });
+    }
+
     /// Whether the grasp at rotation `k` on (row, col) clears, on `height` (the height plane,
     /// `side` × `side`, row-major). Cells off the map count as table.
     pub fn clears(&self, height: &[f32], side: usize, k: usize, row: usize, col: usize) -> bool {
@@ -319,16 +365,17 @@ fn cell_height(
     inside.then(|| height[r as usize * side + c as usize])
 }
 
-/// `q` with the cells of `primitive`'s head for which `allowed(height, side, k, row, col)`
-/// fails at −∞, examining only cells still open (finite); when no open cell is allowed the
-/// maps are kept as they were. `rotations`: what the geometry behind `allowed` was made for.
-fn keep_allowed(
+/// Sets the cells of `primitive`'s head of `q` (the caller's copy) for which
+/// `allowed(height, side, k, row, col)` fails to −∞, in place, examining only cells still open
+/// (finite); when no open cell is allowed the maps are left as they were. `rotations`: what
+/// the geometry behind `allowed` was made for.
+fn cut_disallowed(
     q: &Tensor,
     state: &Tensor,
     primitive: Primitive,
     rotations: usize,
     allowed: impl Fn(&[f32], usize, usize, usize, usize) -> bool,
-) -> Tensor {
+) {
     let state = single(state);
     let side = state.size()[1] as usize;
     let head = q.select(1, head_index(primitive));
@@ -356,13 +403,10 @@ fn keep_allowed(
         })
         .collect();
     if !keep.iter().any(|&m| m) {
-        return q.shallow_clone();
+        return;
     }
-    let keep = Tensor::from_slice(&keep)
-        .view([rotations as i64, side as i64, side as i64])
-        .to_device(q.device());
-    let head = head.masked_fill(&keep.logical_not(), f64::NEG_INFINITY);
-    with_head(q, primitive, &head)
+    let keep = Tensor::from_slice(&keep).view([rotations as i64, side as i64, side as i64]);
+    cut_head(q, primitive, &keep.logical_not());
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -370,10 +414,9 @@ fn keep_allowed(
 /// (`method.grasp_must_clear`). Push maps are untouched; when no open grasp clears, the maps
 /// are kept as they were.
 pub fn grasps_that_clear(q: &Tensor, state: &Tensor, clearance: &GraspClearance) -> Tensor {
-    let rotations = clearance.rotations();
-    keep_allowed(q, state, Primitive::Grasp, rotations, |h, side, k, r, c| {
-        clearance.clears(h, side, k, r, c)
-    })
+    let q = q.copy();
+    clearance.cut(&q, state);
+    q
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -381,11 +424,7 @@ pub fn grasps_that_clear(q: &Tensor, state: &Tensor, clearance: &GraspClearance)
 /// still open (finite) are examined, so after [`pushes_near_mask`] this costs little. Grasp
 /// maps are untouched; when no open push meets anything the maps are kept as they were.
 pub fn pushes_that_meet(q: &Tensor, state: &Tensor, reach: &PushReach) -> Tensor {
-    keep_allowed(
-        q,
-        state,
-        Primitive::Push,
-        reach.rotations(),
-        |h, side, k, r, c| reach.meets(h, side, k, r, c),
-    )
+    let q = q.copy();
+    reach.cut(&q, state);
+    q
 }

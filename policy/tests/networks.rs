@@ -11,8 +11,8 @@ use opg_policy::densenet::{load_imagenet, DenseNetFeatures};
 use opg_policy::net::best_action;
 use opg_policy::params::to_safetensors;
 use opg_policy::restrict::{
-    grasps_inside_mask, grasps_that_clear, pushes_near_mask, pushes_that_meet, GraspClearance,
-    PushReach,
+    dilate, grasps_inside_mask, grasps_that_clear, pushes_near_mask, pushes_that_meet,
+    GraspClearance, PushReach, Restrictions,
 };
 use opg_policy::rotation::rotate_world_90;
 use opg_policy::Policy;
@@ -330,6 +330,132 @@ fn pushes_kept_near_the_mask_take_their_argmax_within_reach_and_leave_grasps_alo
         best_action(&same, Primitive::Push),
         best_action(&q, Primitive::Push)
     );
+}
+
+#[test]
+fn the_separable_dilation_equals_one_square_window() {
+    // Sparse random masks (isolated cells, clusters, the border) and the reach sizes in use.
+    for (seed, density, cells) in [(1, 0.002, 20), (2, 0.02, 5), (3, 0.2, 1), (4, 0.001, 33)] {
+        tch::manual_seed(seed);
+        let mask = Tensor::rand([224, 224], (Kind::Float, Device::Cpu)).lt(density);
+        let _ = mask.get(0).get(223).fill_(1); // a corner cell: padding at two edges
+        let k = 2 * cells + 1;
+        let square = mask
+            .to_kind(Kind::Float)
+            .view([1, 1, 224, 224])
+            .max_pool2d([k, k], [1, 1], [cells, cells], [1, 1], false)
+            .view([224, 224])
+            .gt(0.5);
+        let separable = dilate(&mask, cells);
+        let differ = separable
+            .logical_xor(&square)
+            .sum(Kind::Int64)
+            .int64_value(&[]);
+        assert_eq!(differ, 0, "seed {seed}, {cells} cells");
+        assert!(square.sum(Kind::Int64).int64_value(&[]) > mask.sum(Kind::Int64).int64_value(&[]));
+    }
+}
+
+#[test]
+fn restrictions_applied_together_equal_each_in_turn_and_leave_the_input_alone() {
+    // A mask block with blocks around it, so that every restriction cuts something.
+    let state = state_with_blocks(&[
+        (100..120, 100..120, 0.03),
+        (95..135, 124..132, 0.05),
+        (60..70, 60..90, 0.02),
+    ]);
+    let _ = state
+        .get(0)
+        .get(4)
+        .narrow(0, 100, 20)
+        .narrow(1, 100, 20)
+        .fill_(1.0);
+    tch::manual_seed(7);
+    let q = Tensor::rand([16, 2, 224, 224], (Kind::Float, Device::Cpu));
+    let before = q.copy();
+    let sim = opg_common::config::SimConfig::default();
+    let reach = PushReach::new(&sim, 0.01, 0.1);
+    let clearance = GraspClearance::new(&sim, 0.004, 0.1);
+    let all = Restrictions {
+        grasp_inside_mask: true,
+        push_near_mask_cells: 20,
+        push_reach: Some(reach.clone()),
+        grasp_clearance: Some(clearance.clone()),
+    }
+    .apply(&q, &state);
+    let in_turn = grasps_that_clear(
+        &pushes_that_meet(
+            &pushes_near_mask(&grasps_inside_mask(&q, &state), &state, 20),
+            &state,
+            &reach,
+        ),
+        &state,
+        &clearance,
+    );
+    let cut = |t: &Tensor, head: i64| t.select(1, head).isinf().sum(Kind::Int64).int64_value(&[]);
+    assert!(
+        all.equal(&in_turn),
+        "the same cells cut, the same values kept"
+    );
+    assert!(q.equal(&before), "the input maps are not written");
+    let open = 16 * 224 * 224;
+    let (pushes_cut, grasps_cut) = (cut(&all, 0), cut(&all, 1));
+    assert!(
+        pushes_cut > 0 && pushes_cut < open,
+        "{pushes_cut} pushes cut"
+    );
+    assert!(
+        grasps_cut > 0 && grasps_cut < open,
+        "{grasps_cut} grasps cut"
+    );
+}
+
+#[test]
+fn inference_within_the_decision_region_gives_the_whole_maps_values_there() {
+    // A random state whose mask plane is a block near an edge, so the region (the mask
+    // dilated by the push reach) is cut by the border at some rotations' crops.
+    let state = random_state(224, 31);
+    let mut mask = state.get(0).get(4);
+    let _ = mask.fill_(0.0);
+    let _ = mask.narrow(0, 150, 24).narrow(1, 190, 18).fill_(1.0);
+    let restrictions = Restrictions {
+        grasp_inside_mask: true,
+        push_near_mask_cells: 20,
+        push_reach: None,
+        grasp_clearance: None,
+    };
+    let region = restrictions.region(&state).expect("a perceived mask");
+    let inside = region.sum(Kind::Int64).int64_value(&[]);
+    // Rows 130–193; cols 170–227 clipped by the border to 170–223.
+    assert_eq!(inside, 64 * 54, "the dilated block, clipped");
+    tch::manual_seed(5);
+    let policy = Policy::new(&light(), SPACE, Device::Cpu);
+    assert!(policy.dqn().crop_exact(), "the default trunk crops");
+    let whole = policy.dqn().infer(&state);
+    let within = policy.dqn().infer_within(&state, Some(&region));
+    assert_eq!(within.size(), whole.size());
+    let region4 = region.view([1, 1, 224, 224]).expand_as(&whole);
+    let outside = within.masked_select(&region4.logical_not());
+    assert!(outside.isinf().all().int64_value(&[]) != 0 && outside.max().double_value(&[]) < 0.0);
+    let (a, b) = (
+        whole.masked_select(&region4),
+        within.masked_select(&region4),
+    );
+    let worst = max_abs(&(&a - &b)) / max_abs(&a).max(1e-3);
+    assert!(worst < 1e-4, "values inside the region differ by {worst}");
+    // The decision reads the same argmax either way.
+    let full = restrictions.apply(&whole, &state);
+    let fast = policy.dqn().restricted_maps(&state, &restrictions);
+    for head in [Primitive::Push, Primitive::Grasp] {
+        assert_eq!(
+            best_action(&fast, head).action,
+            best_action(&full, head).action
+        );
+    }
+    // No region (a target not perceived): the whole map.
+    let empty = Tensor::zeros([1, 5, 224, 224], (Kind::Float, Device::Cpu));
+    assert!(restrictions.region(&empty).is_none());
+    assert!(policy.dqn().infer_within(&state, None).equal(&whole));
 }
 
 /// A 224² state whose height plane holds `blocks` (rows, cols, height in m; plane = height /
