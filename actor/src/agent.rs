@@ -600,13 +600,20 @@ fn try_on_clones(
     // outcome is an unbiased example for the coordinator (`learner.coordinator_counterfactuals`).
     let argmax = opg_policy::net::best_action(&decision.q, Primitive::Grasp);
     let mut tried = Vec::with_capacity(grasps.len());
+    // Without a future term the clone's scene after the grasp is never looked at, so it is
+    // not settled: the label (what the fingers held) is the same either way.
+    let observe_next = config.method.grasp_gamma > 0.0;
     for action in grasps {
         let mut clone = episodes.sim.clone();
-        let outcome = clone
-            .execute(action, &decision.obs.heightmap)
-            .context("a counterfactual grasp")?;
+        let heightmap = &decision.obs.heightmap;
+        let outcome = if observe_next {
+            clone.execute(action, heightmap)
+        } else {
+            clone.execute_and_discard(action, heightmap)
+        }
+        .context("a counterfactual grasp")?;
         let grasped_target = outcome.grasped == Some(target);
-        let future = config.method.grasp_gamma > 0.0 && clone.in_scene().any(|i| i == target);
+        let future = observe_next && clone.in_scene().any(|i| i == target);
         let next = if future {
             Some(observe(&clone, target, senses)?)
         } else {

@@ -495,13 +495,6 @@ impl QNetwork {
             ..
         } = self.shape;
         let angles = rotation::angles(rotations, self.shape.rotations);
-        let x = rotation::resample(
-            states,
-            &angles,
-            Direction::IntoPrimitiveFrame,
-            padded as f64 / side as f64,
-            padded,
-        );
         let windows: Vec<CropWindow> = cells
             .iter()
             .zip(&angles)
@@ -513,15 +506,14 @@ impl QNetwork {
             .max()
             .expect("rows")
             .min(padded);
-        let crops: Vec<Tensor> = windows
-            .iter()
-            .enumerate()
-            .map(|(n, w)| {
-                let (top, left) = w.origin(width, padded);
-                x.get(n as i64).narrow(1, top, width).narrow(2, left, width)
-            })
-            .collect();
-        let coarse = self.forward_canonical(&Tensor::stack(&crops, 0), train);
+        let origins: Vec<(i64, i64)> = windows.iter().map(|w| w.origin(width, padded)).collect();
+        let into_frame = (
+            Direction::IntoPrimitiveFrame,
+            padded as f64 / side as f64,
+            padded,
+        );
+        let crops = rotation::resample_windows(states, &angles, into_frame, &origins, width);
+        let coarse = self.forward_canonical(&crops, train);
         // One bilinear read per cell, at the same coarse position as the whole map's
         // resampling back to the world (grid_sample, align_corners = false, zeros outside).
         let coarse_width = (width / stride) as f64;

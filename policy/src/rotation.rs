@@ -78,6 +78,37 @@ pub fn resample(
     scale: f64,
     out_side: i64,
 ) -> Tensor {
+    // interpolation 0 = bilinear, padding 0 = zeros.
+    x.grid_sampler(&grid(x, angles, direction, scale, out_side), 0, 0, false)
+}
+
+/// The `width`-pixel square windows at `origins[i]` (top, left) of what [`resample`] makes of
+/// item `i`, `[N, C, width, width]`: the same sampling positions, so the same values, at a
+/// window's share of the cost (the learner's loss and a decision's inference need only the
+/// part of the rotated input their cells depend on).
+pub fn resample_windows(
+    x: &Tensor,
+    angles: &[f64],
+    (direction, scale, out_side): (Direction, f64, i64),
+    origins: &[(i64, i64)],
+    width: i64,
+) -> Tensor {
+    assert_eq!(origins.len(), angles.len(), "one window per item");
+    let grid = grid(x, angles, direction, scale, out_side);
+    let windows: Vec<Tensor> = origins
+        .iter()
+        .enumerate()
+        .map(|(n, &(top, left))| {
+            grid.get(n as i64)
+                .narrow(0, top, width)
+                .narrow(1, left, width)
+        })
+        .collect();
+    x.grid_sampler(&Tensor::stack(&windows, 0), 0, 0, false)
+}
+
+/// The sampling grid of [`resample`]: `[N, out_side, out_side, 2]` input positions.
+fn grid(x: &Tensor, angles: &[f64], direction: Direction, scale: f64, out_side: i64) -> Tensor {
     let size = x.size();
     assert_eq!(size.len(), 4, "resample takes [N, C, H, W]");
     assert_eq!(size[0] as usize, angles.len(), "one angle per item");
@@ -101,9 +132,7 @@ pub fn resample(
         .view([size[0], 2, 3])
         .to_device(x.device())
         .to_kind(x.kind());
-    let grid = Tensor::affine_grid_generator(&theta, [size[0], size[1], out_side, out_side], false);
-    // interpolation 0 = bilinear, padding 0 = zeros.
-    x.grid_sampler(&grid, 0, 0, false)
+    Tensor::affine_grid_generator(&theta, [size[0], size[1], out_side, out_side], false)
 }
 
 /// Rotates heightmap-like maps `[.., S, S]` by +90° in the world (x → y): the content at
@@ -127,6 +156,21 @@ mod tests {
         let x = Tensor::zeros([1, 1, side, side], (Kind::Float, Device::Cpu));
         let _ = x.get(0).get(0).get(row).get(col).fill_(1.0);
         x
+    }
+
+    #[test]
+    fn a_window_of_the_resampled_map_is_the_same_values() {
+        tch::manual_seed(3);
+        let x = Tensor::rand([3, 5, 40, 40], (Kind::Float, Device::Cpu));
+        let angles = [0.0, 0.7, 2.9];
+        let whole = resample(&x, &angles, Direction::IntoPrimitiveFrame, 1.5, 64);
+        let origins = [(0, 0), (16, 32), (48, 8)];
+        let into = (Direction::IntoPrimitiveFrame, 1.5, 64);
+        let windows = resample_windows(&x, &angles, into, &origins, 16);
+        for (n, &(top, left)) in origins.iter().enumerate() {
+            let expected = whole.get(n as i64).narrow(1, top, 16).narrow(2, left, 16);
+            assert!(windows.get(n as i64).equal(&expected), "window {n}");
+        }
     }
 
     fn argmax_cell(x: &Tensor) -> (i64, i64) {

@@ -91,6 +91,28 @@ impl Simulator {
     /// Executes a primitive chosen on `heightmap` (the observation the decision was made on;
     /// its height at the pixel is the "local surface").
     pub fn execute(&mut self, action: Action, heightmap: &Heightmap) -> Result<Outcome, SimError> {
+        self.execute_then(action, heightmap, true)
+    }
+
+    /// [`Simulator::execute`] without the settle that follows the primitive, for a clone that
+    /// is dropped right after it (a counterfactual grasp whose label is what it held). The
+    /// primitive itself runs step for step as in `execute`, so `grasped`, `tip_height`,
+    /// `blocked_on_descent` and `fastest_after` are the same; `moved`, `left_workspace` and
+    /// `settled` (false) describe the scene as the tool left it, not at rest.
+    pub fn execute_and_discard(
+        &mut self,
+        action: Action,
+        heightmap: &Heightmap,
+    ) -> Result<Outcome, SimError> {
+        self.execute_then(action, heightmap, false)
+    }
+
+    fn execute_then(
+        &mut self,
+        action: Action,
+        heightmap: &Heightmap,
+        settle: bool,
+    ) -> Result<Outcome, SimError> {
         let projector = HeightmapProjector::new(&self.config.workspace, &self.config.heightmap);
         let (row, col) = action.cell();
         let (x, y) = projector.cell_center(row, col)?;
@@ -135,7 +157,10 @@ impl Simulator {
         if let Some(g) = grasped {
             self.remove_object(g, ObjectStatus::Grasped);
         }
-        let SettleReport { at_rest, .. } = self.settle();
+        let at_rest = settle && {
+            let SettleReport { at_rest, .. } = self.settle();
+            at_rest
+        };
         let mut moved = Vec::new();
         let mut left_workspace = Vec::new();
         for (i, old) in before {

@@ -71,6 +71,51 @@ fn a_clone_repeats_its_original_bit_for_bit() {
 }
 
 #[test]
+fn a_grasp_left_unsettled_holds_what_the_settled_one_holds() {
+    let cfg = config();
+    let perception = Perception::new(&cfg);
+    let mut rng = ChaCha8Rng::seed_from_u64(18);
+    let (mut held, mut saved) = (0, 0u64);
+    for seed in 0..4 {
+        let scene = Simulator::random(&cfg, 30, Palette::Vpg, 700 + seed).unwrap();
+        let obs = perception.observe(&scene);
+        for step in 0..8 {
+            let action = random_action(&mut rng, &obs, Some(Primitive::Grasp));
+            let (mut settled, mut discarded) = (scene.clone(), scene.clone());
+            let a = settled.execute(action, &obs.heightmap).unwrap();
+            let b = discarded
+                .execute_and_discard(action, &obs.heightmap)
+                .unwrap();
+            let at = format!("scene {seed}, grasp {step}, {action:?}");
+            assert_eq!(
+                (
+                    a.grasped,
+                    a.tip_height,
+                    a.blocked_on_descent,
+                    a.fastest_after
+                ),
+                (
+                    b.grasped,
+                    b.tip_height,
+                    b.blocked_on_descent,
+                    b.fastest_after
+                ),
+                "{at}"
+            );
+            assert!(!b.settled, "{at}");
+            assert!(
+                b.physics_steps < a.physics_steps,
+                "{at}: the settle is skipped"
+            );
+            held += a.grasped.is_some() as u32;
+            saved += u64::from(a.physics_steps - b.physics_steps);
+        }
+    }
+    assert!(held > 0, "some grasps held something");
+    assert!(saved > 0);
+}
+
+#[test]
 fn a_clone_taken_while_objects_move_keeps_their_velocities() {
     let cfg = config();
     let mut original = Simulator::random(&cfg, 15, Palette::Vpg, 7).unwrap();
