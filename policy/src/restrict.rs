@@ -194,6 +194,8 @@ pub struct PushReach {
     path: Vec<Vec<(i32, i32)>>,
     /// Met: higher than the start surface by this much, in the height plane's units.
     meet: f32,
+    /// The largest |row| or |col| offset of any point, any rotation.
+    extent: i32,
 }
 
 impl PushReach {
@@ -215,10 +217,18 @@ impl PushReach {
                 )
             })
             .unzip();
+        let extent = [&start, &path]
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|&(dr, dc): &(i32, i32)| dr.abs().max(dc.abs()))
+            .max()
+            .unwrap_or(0);
         PushReach {
             start,
             path,
             meet: meet_height_m / depth_scale_m,
+            extent,
         }
     }
 
@@ -238,6 +248,30 @@ impl PushReach {
     /// Whether the push at rotation `k` from (row, col) meets anything on `height` (the height
     /// plane, `side` × `side`, row-major). Cells off the map count as nothing.
     pub fn meets(&self, height: &[f32], side: usize, k: usize, row: usize, col: usize) -> bool {
+        let reach = self.extent as usize;
+        if (reach..side.saturating_sub(reach)).contains(&row)
+            && (reach..side.saturating_sub(reach)).contains(&col)
+        {
+            // Every point on the map: no bounds to check (most cells near a target).
+            let (base, side) = ((row * side + col) as isize, side as isize);
+            let at = |&(dr, dc): &(i32, i32)| {
+                height[(base + dr as isize * side + dc as isize) as usize]
+            };
+            let surface = self.start[k].iter().map(at).fold(0.0, f32::max);
+            return self.path[k].iter().any(|o| at(o) > surface + self.meet);
+        }
+        self.meets_near_border(height, side, k, row, col)
+    }
+
+    /// [`PushReach::meets`] with every point's bounds checked.
+    fn meets_near_border(
+        &self,
+        height: &[f32],
+        side: usize,
+        k: usize,
+        row: usize,
+        col: usize,
+    ) -> bool {
         let at = |&(dr, dc): &(i32, i32)| cell_height(height, side, row, col, dr, dc);
         let surface = self.start[k].iter().filter_map(at).fold(0.0, f32::max);
         self.path[k]
@@ -394,19 +428,26 @@ fn cut_disallowed(
         .expect("a float tensor")
     };
     let height = cpu(state.get(DEPTH_PLANE));
-    let values = cpu(head.shallow_clone());
+    let values = cpu(head);
     let n = side * side;
-    let keep: Vec<bool> = (0..rotations * n)
-        .map(|i| {
+    let (kept, cut): (Vec<usize>, Vec<usize>) = (0..rotations * n)
+        .filter(|&i| values[i].is_finite())
+        .partition(|&i| {
             let (k, cell) = (i / n, i % n);
-            values[i].is_finite() && allowed(&height, side, k, cell / side, cell % side)
-        })
-        .collect();
-    if !keep.iter().any(|&m| m) {
+            allowed(&height, side, k, cell / side, cell % side)
+        });
+    if kept.is_empty() || cut.is_empty() {
         return;
     }
-    let keep = Tensor::from_slice(&keep).view([rotations as i64, side as i64, side as i64]);
-    cut_head(q, primitive, &keep.logical_not());
+    // Index into the flat [R, 2, S, S] maps: only the cut cells are written.
+    assert!(q.is_contiguous(), "restrictions write into their own copy");
+    let h = head_index(primitive) as usize;
+    let index: Vec<i64> = cut
+        .iter()
+        .map(|&i| ((i / n * 2 + h) * n + i % n) as i64)
+        .collect();
+    let index = Tensor::from_slice(&index).to_device(q.device());
+    let _ = q.view([-1]).index_fill_(0, &index, f64::NEG_INFINITY);
 }
 
 /// `q` (`[R, 2, S, S]`, the maps of one state `state`, `[5, S, S]` or `[1, 5, S, S]`) with
@@ -427,4 +468,45 @@ pub fn pushes_that_meet(q: &Tensor, state: &Tensor, reach: &PushReach) -> Tensor
     let q = q.copy();
     reach.cut(&q, state);
     q
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_unchecked_reach_agrees_with_the_checked_one_everywhere_inside() {
+        let sim = SimConfig::default();
+        let reach = PushReach::new(&sim, 0.01, 0.1);
+        let side = 224;
+        // Blocks of random heights on a table, as the height plane holds them.
+        let mut height = vec![0.0f32; side * side];
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 33) as usize
+        };
+        for _ in 0..40 {
+            let (r, c, h) = (next() % side, next() % side, (next() % 60) as f32 / 100.0);
+            for dr in 0..(5 + next() % 20) {
+                for dc in 0..(5 + next() % 20) {
+                    if r + dr < side && c + dc < side {
+                        height[(r + dr) * side + c + dc] = h;
+                    }
+                }
+            }
+        }
+        let (mut met, mut checked) = (0, 0);
+        for k in 0..reach.rotations() {
+            for row in (0..side).step_by(3) {
+                for col in (0..side).step_by(3) {
+                    let fast = reach.meets(&height, side, k, row, col);
+                    assert_eq!(fast, reach.meets_near_border(&height, side, k, row, col));
+                    met += fast as u32;
+                    checked += 1;
+                }
+            }
+        }
+        assert!(met > 0 && met < checked, "{met} of {checked} pushes meet something");
+    }
 }
