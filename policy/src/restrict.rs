@@ -254,9 +254,8 @@ impl PushReach {
         {
             // Every point on the map: no bounds to check (most cells near a target).
             let (base, side) = ((row * side + col) as isize, side as isize);
-            let at = |&(dr, dc): &(i32, i32)| {
-                height[(base + dr as isize * side + dc as isize) as usize]
-            };
+            let at =
+                |&(dr, dc): &(i32, i32)| height[(base + dr as isize * side + dc as isize) as usize];
             let surface = self.start[k].iter().map(at).fold(0.0, f32::max);
             return self.path[k].iter().any(|o| at(o) > surface + self.meet);
         }
@@ -483,7 +482,9 @@ mod tests {
         let mut height = vec![0.0f32; side * side];
         let mut state = 12345u64;
         let mut next = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (state >> 33) as usize
         };
         for _ in 0..40 {
@@ -507,6 +508,9 @@ mod tests {
                 }
             }
         }
-        assert!(met > 0 && met < checked, "{met} of {checked} pushes meet something");
+        assert!(
+            met > 0 && met < checked,
+            "{met} of {checked} pushes meet something"
+        );
     }
 }
