@@ -94,11 +94,12 @@ impl Simulator {
         self.execute_then(action, heightmap, true)
     }
 
-    /// [`Simulator::execute`] without the settle that follows the primitive, for a clone that
-    /// is dropped right after it (a counterfactual grasp whose label is what it held). The
-    /// primitive itself runs step for step as in `execute`, so `grasped`, `tip_height`,
-    /// `blocked_on_descent` and `fastest_after` are the same; `moved`, `left_workspace` and
-    /// `settled` (false) describe the scene as the tool left it, not at rest.
+    /// [`Simulator::execute`] for a clone that is dropped right after it (a counterfactual
+    /// grasp, whose label is what it held): no settle after the primitive, and a grasp whose
+    /// fingers closed onto each other ends before the lift, which could not make them hold
+    /// anything. `grasped`, `tip_height` and `blocked_on_descent` are `execute`'s; `moved`,
+    /// `left_workspace`, `fastest_after` and `settled` (false) describe the scene as the tool
+    /// left it, not at rest.
     pub fn execute_and_discard(
         &mut self,
         action: Action,
@@ -144,7 +145,7 @@ impl Simulator {
                 let (tip, blocked) = self.run_push(x, y, theta, local);
                 (tip, blocked, None)
             }
-            Primitive::Grasp => self.run_grasp(x, y, theta, local),
+            Primitive::Grasp => self.run_grasp(x, y, theta, local, settle),
         };
         let fastest_after = self
             .in_scene()
@@ -266,7 +267,17 @@ impl Simulator {
     }
 
     /// Returns (tip height, whether the descent stopped on an object, the held object).
-    fn run_grasp(&mut self, x: f32, y: f32, theta: f32, local: f32) -> (f32, bool, Option<usize>) {
+    /// Returns (tip height above the table, whether it stopped on an object, what it held).
+    /// Without `keep_scene` (the scene is dropped after), fingers that closed onto each other
+    /// end the grasp there: nothing can be held, so the lift is not simulated.
+    fn run_grasp(
+        &mut self,
+        x: f32,
+        y: f32,
+        theta: f32,
+        local: f32,
+        keep_scene: bool,
+    ) -> (f32, bool, Option<usize>) {
         let cfg = self.config.grasp.clone();
         let table = self.config.workspace.z[0];
         let rotation = Quat::from_rotation_z(theta);
@@ -340,6 +351,17 @@ impl Simulator {
         for _ in 0..self.steps_for(cfg.opening / 2.0 / cfg.close_speed + 0.1) {
             self.step();
         }
+        let closed_on_nothing = || {
+            let gap = self.pad_gap(&fingers, RPose::from_parts(palm_start, rotation));
+            gap <= MIN_HELD_GAP
+        };
+        if !keep_scene && closed_on_nothing() {
+            for finger in fingers {
+                self.world.remove_body(finger);
+            }
+            self.world.remove_body(palm);
+            return (bottom - table, blocked, None);
+        }
         let heights_before: Vec<(usize, f32)> = self
             .in_scene()
             .map(|i| (i, self.pose(i).expect("in scene").position.z))
@@ -359,15 +381,7 @@ impl Simulator {
         // Held: lifted at least half the lift height, between the finger pads. Fingers that closed
         // onto each other hold nothing, whatever rose with them.
         let palm_pose = RPose::from_parts(palm_end, rotation);
-        let pads: Vec<f32> = fingers
-            .iter()
-            .map(|&f| {
-                palm_pose
-                    .inverse_transform_point(self.world.bodies[f].translation())
-                    .x
-            })
-            .collect();
-        let gap = (pads[0] - pads[1]) - cfg.finger_thickness;
+        let gap = self.pad_gap(&fingers, palm_pose);
         let mut held: Option<(usize, f32)> = None;
         if gap > MIN_HELD_GAP {
             for (i, z0) in heights_before {
@@ -391,5 +405,19 @@ impl Simulator {
         }
         self.world.remove_body(palm);
         (bottom - table, blocked, held.map(|(i, _)| i))
+    }
+
+    /// The free gap between the two fingers' pads (finger bodies `fingers`, +x side first)
+    /// seen from the palm at `palm_pose`, m.
+    fn pad_gap(&self, fingers: &[RigidBodyHandle], palm_pose: RPose) -> f32 {
+        let pads: Vec<f32> = fingers
+            .iter()
+            .map(|&f| {
+                palm_pose
+                    .inverse_transform_point(self.world.bodies[f].translation())
+                    .x
+            })
+            .collect();
+        (pads[0] - pads[1]) - self.config.grasp.finger_thickness
     }
 }

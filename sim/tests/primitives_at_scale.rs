@@ -75,11 +75,11 @@ fn a_grasp_left_unsettled_holds_what_the_settled_one_holds() {
     let cfg = config();
     let perception = Perception::new(&cfg);
     let mut rng = ChaCha8Rng::seed_from_u64(18);
-    let (mut held, mut saved) = (0, 0u64);
-    for seed in 0..4 {
+    let (mut held, mut saved, mut cut_short) = (0, 0u64, 0);
+    for seed in 0..6 {
         let scene = Simulator::random(&cfg, 30, Palette::Vpg, 700 + seed).unwrap();
         let obs = perception.observe(&scene);
-        for step in 0..8 {
+        for step in 0..10 {
             let action = random_action(&mut rng, &obs, Some(Primitive::Grasp));
             let (mut settled, mut discarded) = (scene.clone(), scene.clone());
             let a = settled.execute(action, &obs.heightmap).unwrap();
@@ -88,18 +88,8 @@ fn a_grasp_left_unsettled_holds_what_the_settled_one_holds() {
                 .unwrap();
             let at = format!("scene {seed}, grasp {step}, {action:?}");
             assert_eq!(
-                (
-                    a.grasped,
-                    a.tip_height,
-                    a.blocked_on_descent,
-                    a.fastest_after
-                ),
-                (
-                    b.grasped,
-                    b.tip_height,
-                    b.blocked_on_descent,
-                    b.fastest_after
-                ),
+                (a.grasped, a.tip_height, a.blocked_on_descent),
+                (b.grasped, b.tip_height, b.blocked_on_descent),
                 "{at}"
             );
             assert!(!b.settled, "{at}");
@@ -109,10 +99,13 @@ fn a_grasp_left_unsettled_holds_what_the_settled_one_holds() {
             );
             held += a.grasped.is_some() as u32;
             saved += u64::from(a.physics_steps - b.physics_steps);
+            // Closed on nothing: the lift and hold (96 steps at 240 Hz) are not simulated.
+            cut_short += (a.physics_steps - b.physics_steps > 90) as u32;
         }
     }
     assert!(held > 0, "some grasps held something");
-    assert!(saved > 0);
+    assert!(cut_short > 0 && saved > 0, "{cut_short} grasps cut short");
+    eprintln!("{held} of 60 grasps held something, {cut_short} cut short, {saved} steps saved");
 }
 
 #[test]
