@@ -356,10 +356,7 @@ impl Simulator {
             gap <= MIN_HELD_GAP
         };
         if !keep_scene && closed_on_nothing() {
-            for finger in fingers {
-                self.world.remove_body(finger);
-            }
-            self.world.remove_body(palm);
+            self.remove_tool(palm, &fingers);
             return (bottom - table, blocked, None);
         }
         let heights_before: Vec<(usize, f32)> = self
@@ -400,11 +397,16 @@ impl Simulator {
                 }
             }
         }
-        for finger in fingers {
+        self.remove_tool(palm, &fingers);
+        (bottom - table, blocked, held.map(|(i, _)| i))
+    }
+
+    /// Takes the gripper (its palm and the fingers jointed to it) out of the world.
+    fn remove_tool(&mut self, palm: RigidBodyHandle, fingers: &[RigidBodyHandle]) {
+        for &finger in fingers {
             self.world.remove_body(finger);
         }
         self.world.remove_body(palm);
-        (bottom - table, blocked, held.map(|(i, _)| i))
     }
 
     /// The free gap between the two fingers' pads (finger bodies `fingers`, +x side first)
