@@ -539,11 +539,7 @@ impl QNetwork {
     /// Inference for one state `[5, S, S]` (or `[1, 5, S, S]`) at every rotation, batched:
     /// `[R, 2, S, S]` (rotation, primitive, row, col). No gradients, batch norm in eval mode.
     pub fn infer(&self, state: &Tensor) -> Tensor {
-        let state = if state.dim() == 3 {
-            state.unsqueeze(0)
-        } else {
-            state.shallow_clone()
-        };
+        let state = as_batch_of_one(state);
         let r = self.shape.rotations;
         let ks: Vec<i64> = (0..r).collect();
         tch::no_grad(|| self.q_maps(&state.expand([r, -1, -1, -1], false), &ks, false))
@@ -582,11 +578,7 @@ impl QNetwork {
         if flat.is_empty() {
             return self.infer(state).masked_fill(&outside, f64::NEG_INFINITY);
         }
-        let state = if state.dim() == 3 {
-            state.unsqueeze(0)
-        } else {
-            state.shallow_clone()
-        };
+        let state = as_batch_of_one(state);
         let r = self.shape.rotations;
         let rotations: Vec<i64> = (0..r).collect();
         let cells: Vec<Vec<Action>> = rotations
@@ -651,6 +643,15 @@ impl QNetwork {
             })
             .collect();
         Tensor::cat(&parts, 0)
+    }
+}
+
+/// One state `[5, S, S]` as `[1, 5, S, S]`; `[1, 5, S, S]` as it is.
+fn as_batch_of_one(state: &Tensor) -> Tensor {
+    if state.dim() == 3 {
+        state.unsqueeze(0)
+    } else {
+        state.shallow_clone()
     }
 }
 

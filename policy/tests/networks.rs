@@ -302,12 +302,7 @@ fn pushes_kept_near_the_mask_take_their_argmax_within_reach_and_leave_grasps_alo
     let ramp = Tensor::arange(side * side, (Kind::Float, Device::Cpu)).view([1, 1, side, side]);
     let q = Tensor::cat(&[ramp.shallow_clone(), &ramp * 0.5], 1).repeat([4, 1, 1, 1]);
     let state = Tensor::zeros([1, 5, side, side], (Kind::Float, Device::Cpu));
-    let _ = state
-        .get(0)
-        .get(4)
-        .narrow(0, 2, 3)
-        .narrow(1, 5, 3)
-        .fill_(1.0);
+    fill_mask(&state, 2..5, 5..8);
     let near = pushes_near_mask(&q, &state, 2);
     let best = best_action(&near, Primitive::Push);
     // Within 2 cells of the block in either axis: rows 0–6, cols 3–9.
@@ -364,12 +359,7 @@ fn restrictions_applied_together_equal_each_in_turn_and_leave_the_input_alone() 
         (95..135, 124..132, 0.05),
         (60..70, 60..90, 0.02),
     ]);
-    let _ = state
-        .get(0)
-        .get(4)
-        .narrow(0, 100, 20)
-        .narrow(1, 100, 20)
-        .fill_(1.0);
+    fill_mask(&state, 100..120, 100..120);
     tch::manual_seed(7);
     let q = Tensor::rand([16, 2, 224, 224], (Kind::Float, Device::Cpu));
     let before = q.copy();
@@ -415,9 +405,8 @@ fn inference_within_the_decision_region_gives_the_whole_maps_values_there() {
     // A random state whose mask plane is a block near an edge, so the region (the mask
     // dilated by the push reach) is cut by the border at some rotations' crops.
     let state = random_state(224, 31);
-    let mut mask = state.get(0).get(4);
-    let _ = mask.fill_(0.0);
-    let _ = mask.narrow(0, 150, 24).narrow(1, 190, 18).fill_(1.0);
+    let _ = state.get(0).get(4).fill_(0.0);
+    fill_mask(&state, 150..174, 190..208);
     let restrictions = Restrictions {
         grasp_inside_mask: true,
         push_near_mask_cells: 20,
@@ -456,6 +445,16 @@ fn inference_within_the_decision_region_gives_the_whole_maps_values_there() {
     let empty = Tensor::zeros([1, 5, 224, 224], (Kind::Float, Device::Cpu));
     assert!(restrictions.region(&empty).is_none());
     assert!(policy.dqn().infer_within(&state, None).equal(&whole));
+}
+
+/// Sets the mask plane of the first state of `state` (`[N, 5, S, S]`) to 1 on `rows` × `cols`.
+fn fill_mask(state: &Tensor, rows: std::ops::Range<i64>, cols: std::ops::Range<i64>) {
+    let _ = state
+        .get(0)
+        .get(4)
+        .narrow(0, rows.start, rows.end - rows.start)
+        .narrow(1, cols.start, cols.end - cols.start)
+        .fill_(1.0);
 }
 
 /// A 224² state whose height plane holds `blocks` (rows, cols, height in m; plane = height /
@@ -600,12 +599,7 @@ fn grasps_restricted_to_the_mask_take_their_argmax_inside_it_and_leave_pushes_al
     let ramp = Tensor::arange(side * side, (Kind::Float, Device::Cpu)).view([1, 1, side, side]);
     let q = Tensor::cat(&[&ramp * 0.5, ramp.shallow_clone()], 1).repeat([4, 1, 1, 1]);
     let state = Tensor::zeros([1, 5, side, side], (Kind::Float, Device::Cpu));
-    let _ = state
-        .get(0)
-        .get(4)
-        .narrow(0, 2, 3)
-        .narrow(1, 5, 3)
-        .fill_(1.0);
+    fill_mask(&state, 2..5, 5..8);
     let restricted = grasps_inside_mask(&q, &state);
     let best = best_action(&restricted, Primitive::Grasp);
     let value = best.q;
