@@ -897,10 +897,12 @@ mod tests {
             assert!(d.choice.explored && d.demonstration.is_none());
             // With grasp_gamma = 0 a grasp's target is its reward: no next state is observed.
             assert!(a.next.is_none());
-            // The clone's outcome is what executing there on another clone gives.
-            let again = episodes.sim.clone().execute(action, &heightmap).unwrap();
-            assert_eq!(again.grasped, a.outcome.grasped, "{action:?}");
-            assert_eq!(again.moved, a.outcome.moved, "{action:?}");
+            // The clone's outcome is what the same grasp on another clone gives, and it held
+            // what a grasp on the scene itself (settled after) holds.
+            let again = episodes.sim.clone().execute_and_discard(action, &heightmap);
+            assert_eq!(again.unwrap(), a.outcome, "{action:?}");
+            let settled = episodes.sim.clone().execute(action, &heightmap).unwrap();
+            assert_eq!(settled.grasped, a.outcome.grasped, "{action:?}");
         }
     }
 
