@@ -563,19 +563,15 @@ impl QNetwork {
             return self.infer(state);
         };
         let side = self.shape.side;
-        let outside = region.logical_not().to_device(state.device());
-        if !self.crop_exact() {
-            return self.infer(state).masked_fill(&outside, f64::NEG_INFINITY);
-        }
-        let flat: Vec<i64> = Vec::try_from(
-            region
-                .flatten(0, -1)
-                .nonzero()
-                .squeeze_dim(1)
-                .to_device(tch::Device::Cpu),
-        )
-        .expect("cell indices");
+        // The region's flat cell indices; none when the network cannot be cropped exactly.
+        let flat: Vec<i64> = if self.crop_exact() {
+            let cells = region.flatten(0, -1).nonzero().squeeze_dim(1);
+            Vec::try_from(cells.to_device(tch::Device::Cpu)).expect("cell indices")
+        } else {
+            Vec::new()
+        };
         if flat.is_empty() {
+            let outside = region.logical_not().to_device(state.device());
             return self.infer(state).masked_fill(&outside, f64::NEG_INFINITY);
         }
         let state = as_batch_of_one(state);

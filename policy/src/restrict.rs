@@ -429,13 +429,17 @@ fn cut_disallowed(
     let height = cpu(state.get(DEPTH_PLANE));
     let values = cpu(head);
     let n = side * side;
-    let (kept, cut): (Vec<usize>, Vec<usize>) = (0..rotations * n)
+    let mut any_kept = false;
+    let cut: Vec<usize> = (0..rotations * n)
         .filter(|&i| values[i].is_finite())
-        .partition(|&i| {
+        .filter(|&i| {
             let (k, cell) = (i / n, i % n);
-            allowed(&height, side, k, cell / side, cell % side)
-        });
-    if kept.is_empty() || cut.is_empty() {
+            let kept = allowed(&height, side, k, cell / side, cell % side);
+            any_kept |= kept;
+            !kept
+        })
+        .collect();
+    if !any_kept || cut.is_empty() {
         return;
     }
     // Index into the flat [R, 2, S, S] maps: only the cut cells are written.

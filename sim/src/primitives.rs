@@ -112,7 +112,7 @@ impl Simulator {
         &mut self,
         action: Action,
         heightmap: &Heightmap,
-        settle: bool,
+        keep_scene: bool,
     ) -> Result<Outcome, SimError> {
         let projector = HeightmapProjector::new(&self.config.workspace, &self.config.heightmap);
         let (row, col) = action.cell();
@@ -145,7 +145,7 @@ impl Simulator {
                 let (tip, blocked) = self.run_push(x, y, theta, local);
                 (tip, blocked, None)
             }
-            Primitive::Grasp => self.run_grasp(x, y, theta, local, settle),
+            Primitive::Grasp => self.run_grasp(x, y, theta, local, keep_scene),
         };
         let fastest_after = self
             .in_scene()
@@ -158,7 +158,7 @@ impl Simulator {
         if let Some(g) = grasped {
             self.remove_object(g, ObjectStatus::Grasped);
         }
-        let at_rest = settle && {
+        let at_rest = keep_scene && {
             let SettleReport { at_rest, .. } = self.settle();
             at_rest
         };
