@@ -337,7 +337,8 @@ pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
     md
 }
 
-/// `opg-eval compare`: one Table I row per results directory, then every suite and group.
+/// `opg-eval compare`: one Table I row per results directory, then every suite and group,
+/// then each later directory paired with the first on the trials they share.
 pub fn compare_table(runs: &[(String, Results)]) -> String {
     let mut out = String::new();
     let versions: std::collections::BTreeSet<u32> =
@@ -380,16 +381,16 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
     out += "\n|---|---|";
     out += &"---|".repeat(runs.len());
     out += "\n";
-    for (suite, group) in keys {
+    for (suite, group) in &keys {
         out += &format!("| {suite} | {group} |");
         for (_, r) in runs {
-            let f = r.suites.iter().find(|s| s.suite == suite).and_then(|s| {
+            let f = r.suites.iter().find(|s| &s.suite == suite).and_then(|s| {
                 if group == "all" {
                     Some(&s.figures)
                 } else {
                     s.groups
                         .iter()
-                        .find(|g| g.group == group)
+                        .find(|g| &g.group == group)
                         .map(|g| &g.figures)
                 }
             });
@@ -400,7 +401,7 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
         }
         out += "\n";
     }
-    out
+    out + &crate::paired::table(runs, &keys)
 }
 
 /// Draws `success.png` and `attempts.png`: one bar per suite and group.

@@ -439,6 +439,11 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
     );
     let table = String::from_utf8_lossy(&o.stdout);
     assert!(table.contains("| random-15 | all |"), "{table}");
+    // The same trials paired with themselves: no difference, none won or lost.
+    assert!(
+        table.contains("| +0.0 | 0.0 | +0.0 | 0 / 0 | 3 |"),
+        "{table}"
+    );
 
     // Refused, exit 2: an existing results.json, a learned method without a checkpoint, a
     // malformed case directory (file and line named), an unknown suite, no --policy.
