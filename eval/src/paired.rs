@@ -161,12 +161,11 @@ pub fn table(runs: &[(String, Results)], keys: &[(String, String)]) -> String {
             continue;
         }
         for (suite, group) in keys {
-            let find = |r: &Results| r.suites.iter().find(|s| &s.suite == suite).cloned();
-            let (Some(a), Some(b)) = (find(run), find(base)) else {
+            let (Some(a), Some(b)) = (suite_of(run, suite), suite_of(base, suite)) else {
                 continue;
             };
             let g = (group != "all").then_some(group.as_str());
-            out += &match difference(&a, &b, g) {
+            out += &match difference(a, b, g) {
                 Ok(d) => format!(
                     "| {suite} | {group} | {label} | {:+.1} | {:.1} | {} | {} / {} | {} |\n",
                     100.0 * d.mean,
@@ -181,6 +180,10 @@ pub fn table(runs: &[(String, Results)], keys: &[(String, String)]) -> String {
         }
     }
     out
+}
+
+fn suite_of<'a>(r: &'a Results, name: &str) -> Option<&'a SuiteResult> {
+    r.suites.iter().find(|s| s.suite == name)
 }
 
 fn format_z(z: f64) -> String {
