@@ -14,10 +14,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use opg_common::action::Primitive;
 use opg_common::config::{Config, TeacherChoice};
-use opg_common::coordinator::{coordinator_features, CoordinatorFeatures};
-use opg_common::transition::{
-    Heightmaps, Measured, OutcomeFacts, Teacher, Transition, TransitionMeta,
-};
+use opg_common::coordinator::{features_for, CoordinatorFeatures};
+use opg_common::transition::{Heightmaps, OutcomeFacts, Teacher, Transition, TransitionMeta};
 use opg_ipc::broadcast::{ActionReporter, PolicyListener};
 use opg_ipc::learner_protocol::{ActionReport, ControlRecord};
 use opg_policy::input::states_tensor;
@@ -31,6 +29,7 @@ use crate::episode::{AttemptEnd, Episodes};
 use crate::metrics::ActorMetrics;
 use opg_play::decide::{best_qs, choose, explore_grasp, next_state_best, Choice, DecisionContext};
 use opg_play::evaluate::{TrialPolicy, TrialState};
+use opg_play::explorer::Explorer;
 use opg_sim::{Action, ObjectMasks, Observation, Outcome, Perception};
 
 use opg_play::repeat_guard::RepeatGuard;
@@ -278,33 +277,32 @@ struct Teaching<'a> {
     drawn_for: Option<u64>,
 }
 
-/// `method.repeat_guard`: the policy's memory of its actions that changed nothing, one
-/// episode long, as the evaluator keeps it for one trial.
-struct Guarding {
+/// What the policy remembers over one episode, as the evaluator does over one trial: the
+/// actions that changed nothing (`method.repeat_guard`) and the explorer's push end points
+/// (`method.hidden_target = "explore"`).
+struct EpisodeMemory {
     episode: u64,
     guard: Option<RepeatGuard>,
+    explorer: Option<Explorer>,
 }
 
-impl Guarding {
+impl EpisodeMemory {
     fn new() -> Self {
-        Guarding {
+        EpisodeMemory {
             episode: u64::MAX,
             guard: None,
+            explorer: None,
         }
     }
 
-    /// The guard of `episode` (a fresh one when the episode is new), if the key is on.
-    fn of(
-        &mut self,
-        method: &opg_common::config::MethodConfig,
-        episode: u64,
-    ) -> Option<&mut RepeatGuard> {
+    /// Starts afresh when `episode` is new.
+    fn refresh(&mut self, config: &Config, episode: u64) {
         if self.episode != episode {
+            let m = &config.method;
             self.episode = episode;
-            let radius = method.repeat_guard_cells as usize;
-            self.guard = RepeatGuard::new(method.repeat_guard.then_some(radius));
+            self.guard = RepeatGuard::new(m.repeat_guard.then_some(m.repeat_guard_cells as usize));
+            self.explorer = Explorer::for_method(m, config.sim.heightmap_side());
         }
-        self.guard.as_mut()
     }
 }
 
@@ -363,7 +361,7 @@ pub fn run(
         teacher: None,
         drawn_for: None,
     };
-    let mut guarding = Guarding::new();
+    let mut memory = EpisodeMemory::new();
     // The previous action's next state, reused while target and weights are unchanged.
     let mut cached: Option<(Decision, u64)> = None;
 
@@ -388,34 +386,32 @@ pub fn run(
             &senses,
             &learner.control,
             &mut episodes,
-            (&mut teaching, &mut guarding),
+            (&mut teaching, &mut memory),
             &decision,
         )?;
         let tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
+        // GTI's augmented replay needs the scene as it was before a grasp.
+        let before_grasp = (config.actor.relabel_other_grasps
+            && decided.choice.action.primitive == Primitive::Grasp)
+            .then(|| episodes.sim.clone());
         let acted = act(&senses, &mut episodes, &decided, &decision)?;
         let decided_under = (&learner.control, learner.version);
-        let transition = record(
-            options.actor_id,
-            &episodes,
+        let step = (&decided, &decision, &acted);
+        let sent = transitions_of(
+            &senses,
+            (options.actor_id, &episodes),
             decided_under,
-            &decided,
-            &decision,
-            &acted,
-        );
-        let labels = tried.iter().map(|(d, a)| {
-            let mut t = record(options.actor_id, &episodes, decided_under, d, &decision, a);
-            t.meta.counterfactual = true;
-            t
-        });
-        if !send(
-            &mut adder,
-            std::iter::once(transition.clone()).chain(labels),
-        )? {
+            step,
+            &tried,
+            before_grasp.as_ref(),
+        )?;
+        let executed = sent[0].meta;
+        if !send(&mut adder, sent.into_iter())? {
             break;
         }
         summary.actions += 1;
         let kind = decided.choice.action.primitive;
-        learner.report(options.actor_id, summary.actions, &transition.meta)?;
+        learner.report(options.actor_id, summary.actions, &executed)?;
         metrics.actions.inc();
         if kind == Primitive::Grasp {
             count_grasp(&metrics, &decided, &decision, &acted);
@@ -450,7 +446,7 @@ fn decide<'a>(
     senses: &Senses<'a>,
     control: &ControlRecord,
     episodes: &mut Episodes,
-    (teaching, guarding): (&mut Teaching<'a>, &mut Guarding),
+    (teaching, memory): (&mut Teaching<'a>, &mut EpisodeMemory),
     decision: &Decision,
 ) -> anyhow::Result<Decided> {
     let (config, a, m) = (senses.config, &senses.config.actor, &senses.config.method);
@@ -458,8 +454,8 @@ fn decide<'a>(
     let height = &decision.obs.heightmap.height;
     // The maps the policy decides on: the guard's exclusions cut out (a copy; the recorded
     // Q of the chosen action is the same either way).
-    let mut guard = guarding.of(m, episodes.episode_id);
-    let guarded = guard.as_mut().and_then(|g| {
+    memory.refresh(config, episodes.episode_id);
+    let guarded = memory.guard.as_mut().and_then(|g| {
         g.observe(height, side);
         (!g.excluded().is_empty()).then(|| {
             let mut q = decision.q.copy();
@@ -468,17 +464,14 @@ fn decide<'a>(
         })
     });
     let q = guarded.as_ref().unwrap_or(&decision.q);
-    let (best_push, best_grasp) = best_qs(q);
-    let features = coordinator_features(
+    let features = features_for(
+        m,
         &decision.view.amodal_heightmap,
-        &decision.obs.heightmap.height,
+        height,
         side,
         decision.view.occlusion_ratio,
-        best_push,
-        best_grasp,
+        best_qs(q),
         episodes.grasp_failures,
-        m.boundary_strip_px,
-        m.occupied_height_m,
     );
     if a.teacher != TeacherChoice::None && teaching.drawn_for != Some(episodes.episode_id) {
         teaching.drawn_for = Some(episodes.episode_id);
@@ -523,11 +516,15 @@ fn decide<'a>(
                 control.epsilon,
                 control.t_g,
             );
-            // An empty perceived mask (a hidden target) pushes: opg_play::decide's rule.
+            // An empty perceived mask (a hidden target) pushes: opg_play::decide's rule, or
+            // the explorer's push.
             let seen = decision.view.sees_target();
-            let mut choice = choose(senses.policy, q, &features, seen, context, || {
-                episodes.uniform()
-            });
+            let mut choice = match memory.explorer.as_mut().filter(|_| !seen) {
+                Some(e) => e.explore(q, height, config.sim.push_length_cells(), &m.gti),
+                None => choose(senses.policy, q, &features, seen, context, || {
+                    episodes.uniform()
+                }),
+            };
             if choice.action.primitive == Primitive::Grasp
                 && a.grasp_exploration > 0.0
                 && episodes.uniform() < a.grasp_exploration
@@ -542,7 +539,7 @@ fn decide<'a>(
             choice
         }
     };
-    if let Some(g) = guard {
+    if let Some(g) = memory.guard.as_mut() {
         g.acted(choice.action, height);
     }
     Ok(Decided {
@@ -550,6 +547,42 @@ fn decide<'a>(
         features,
         demonstration,
     })
+}
+
+/// The transitions of one action, the executed one first, then its labels: the grasps tried
+/// on clones (`actor.counterfactual_grasps`) and, when the grasp lifted another object than
+/// the target, GTI's relabelled copy (`actor.relabel_other_grasps`; `before_grasp` is the
+/// scene before it).
+fn transitions_of(
+    senses: &Senses<'_>,
+    (actor_id, episodes): (u32, &Episodes),
+    decided_under: (&ControlRecord, u64),
+    (decided, decision, acted): (&Decided, &Decision, &Acted),
+    tried: &[(Decided, Acted)],
+    before_grasp: Option<&opg_sim::Simulator>,
+) -> anyhow::Result<Vec<Transition>> {
+    let config = senses.config;
+    let transition = record(
+        config,
+        actor_id,
+        episodes,
+        decided_under,
+        decided,
+        decision,
+        acted,
+    );
+    let mut sent = Vec::with_capacity(1 + tried.len());
+    for (d, a) in tried {
+        let mut t = record(config, actor_id, episodes, decided_under, d, decision, a);
+        t.meta.counterfactual = true;
+        sent.push(t);
+    }
+    let other = acted.outcome.grasped.filter(|_| !acted.grasped_target);
+    if let (Some(sim), Some(other)) = (before_grasp, other) {
+        sent.push(relabelled(senses, sim, decision, &transition, other)?);
+    }
+    sent.insert(0, transition);
+    Ok(sent)
 }
 
 /// Sends transitions to replay in order; false when told to stop while replay (stopping too)
@@ -682,6 +715,7 @@ fn act(
 /// The transition of one action, as replay stores it, decided under the learner's `control`
 /// with weights `policy_version`.
 fn record(
+    config: &Config,
     actor_id: u32,
     episodes: &Episodes,
     (control, policy_version): (&ControlRecord, u64),
@@ -698,13 +732,13 @@ fn record(
     // The reward's facts are the simulator's, whatever mask the policy perceives.
     let facts = OutcomeFacts::of(
         executed.primitive,
-        Measured {
-            target_grasped: acted.grasped_target,
-            inside_amodal: decision.truth.amodal_heightmap.bits[executed.flat_cell(side)],
-            occlusion_before: decision.truth.occlusion_ratio,
-            // A target pushed out of view counts as fully occluded.
-            occlusion_after: next.map_or(1.0, |d| d.truth.occlusion_ratio),
-        },
+        opg_play::facts::measured(
+            config,
+            executed,
+            acted.grasped_target,
+            (&decision.truth, decision.obs.heightmap.height.as_slice()),
+            next.map(|d| (&d.truth, d.obs.heightmap.height.as_slice())),
+        ),
     );
     // No future term once the target is gone: grasped (the paper's case) or lost.
     let terminal = next.is_none();
@@ -737,12 +771,57 @@ fn record(
             .demonstration
             .map(|_| opg_policy::net::best_action(&decision.q, executed.primitive).action),
         counterfactual: false,
+        relabelled: false,
     };
     Transition {
         meta,
         state: decision.state.clone(),
         next_state: next.map(|d| d.state.clone()),
     }
+}
+
+/// GTI's augmented replay (`actor.relabel_other_grasps`): `executed`, a grasp at `decision`
+/// that lifted object `other` instead of the target, as a successful grasp of `other`. Its
+/// state's mask planes show what the policy would perceive of `other` there (`before` is the
+/// scene before the grasp); it is terminal, rewarded as a target grasp under either family,
+/// and flagged `relabelled`.
+fn relabelled(
+    senses: &Senses<'_>,
+    before: &opg_sim::Simulator,
+    decision: &Decision,
+    executed: &Transition,
+    other: usize,
+) -> anyhow::Result<Transition> {
+    let truth = senses
+        .perception
+        .masks(before, &decision.obs, other)
+        .context("the grasped object's masks")?;
+    let view = senses
+        .masks
+        .view(senses.perception, &decision.obs, &truth)?;
+    let mut t = executed.clone();
+    t.state = view.wire_heightmaps(&decision.obs);
+    t.next_state = None;
+    let gti = opg_common::transition::GtiFacts {
+        cells_on_target: 1,
+        ..*executed.meta.outcome.gti()
+    };
+    t.meta.outcome = OutcomeFacts::Grasp {
+        target_grasped: true,
+        inside_amodal: true,
+        gti,
+    };
+    t.meta.terminal = true;
+    t.meta.has_next_state = false;
+    // A terminal transition records zeros for its next state, as `record` does.
+    t.meta.next_best_push_q = 0.0;
+    t.meta.next_best_grasp_q = 0.0;
+    t.meta.next_argmax = Action::at(Primitive::Grasp, 0, 0, 0);
+    // Not a demonstration of grasping `other`: the student's best was for the target.
+    t.meta.teacher = None;
+    t.meta.student_best = None;
+    t.meta.relabelled = true;
+    Ok(t)
 }
 
 /// Counts a grasp by what it did and who placed it.
@@ -819,6 +898,51 @@ mod tests {
         assert_eq!(at(200, 700, 150), at(200, 700, 120));
     }
 
+    /// What an actor senses with, on the CPU with the exact masks: an untrained policy.
+    struct Kit {
+        policy: Policy,
+        perception: Perception,
+        masks: MaskSource,
+        metrics: ActorMetrics,
+    }
+
+    impl Kit {
+        fn new(config: &Config) -> Self {
+            Kit {
+                policy: Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu),
+                perception: Perception::new(&config.sim),
+                masks: MaskSource::Oracle,
+                metrics: ActorMetrics::new(0),
+            }
+        }
+
+        fn senses<'a>(&'a self, config: &'a Config) -> Senses<'a> {
+            Senses {
+                perception: &self.perception,
+                masks: &self.masks,
+                policy: &self.policy,
+                config,
+                metrics: &self.metrics,
+            }
+        }
+    }
+
+    /// The coordinator's features at `decision` with best push Q 0 and best grasp Q `grasp_q`.
+    fn features_at(config: &Config, decision: &Decision, grasp_q: f32) -> CoordinatorFeatures {
+        let view = &decision.view;
+        let heightmap = &decision.obs.heightmap;
+        let (mask, size) = (&view.amodal_heightmap, heightmap.size);
+        features_for(
+            &config.method,
+            mask,
+            &heightmap.height,
+            size,
+            view.occlusion_ratio,
+            (0.0, grasp_q),
+            0,
+        )
+    }
+
     /// The grasps tried on clones, under `grasp_gamma`, at the first state of actor 0's first
     /// scene; and the scene afterwards.
     fn tried(grasp_gamma: f32) -> (Vec<(Decided, Acted)>, Episodes, Action) {
@@ -833,32 +957,14 @@ mod tests {
         let mut config = Config::default();
         config.actor.counterfactual_grasps = 6;
         config.method.grasp_gamma = grasp_gamma;
-        let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
-        let perception = Perception::new(&config.sim);
-        let (masks, metrics) = (MaskSource::Oracle, ActorMetrics::new(0));
-        let senses = Senses {
-            perception: &perception,
-            masks: &masks,
-            policy: &policy,
-            config: &config,
-            metrics: &metrics,
-        };
-        let episodes = Episodes::new(&config, 0, &control(), &perception).unwrap();
+        let kit = Kit::new(&config);
+        let (senses, perception) = (kit.senses(&config), &kit.perception);
+        let episodes = Episodes::new(&config, 0, &control(), perception).unwrap();
         let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
         let executed = opg_policy::net::best_action(&decision.q, executed);
         let decided = Decided {
             choice: Choice::greedy(executed),
-            features: coordinator_features(
-                &decision.view.amodal_heightmap,
-                &decision.obs.heightmap.height,
-                decision.obs.heightmap.size,
-                decision.view.occlusion_ratio,
-                0.0,
-                executed.q,
-                0,
-                config.method.boundary_strip_px,
-                config.method.occupied_height_m,
-            ),
+            features: features_at(&config, &decision, executed.q),
             demonstration: None,
         };
         let tried = try_on_clones(&senses, &episodes, &decided, &decision).unwrap();
@@ -958,17 +1064,9 @@ mod tests {
     #[test]
     fn a_teachers_action_on_a_cell_the_restrictions_cut_still_makes_a_valid_transition() {
         let config = Config::default();
-        let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
-        let perception = Perception::new(&config.sim);
-        let (masks, metrics) = (MaskSource::Oracle, ActorMetrics::new(0));
-        let senses = Senses {
-            perception: &perception,
-            masks: &masks,
-            policy: &policy,
-            config: &config,
-            metrics: &metrics,
-        };
-        let mut episodes = Episodes::new(&config, 0, &control(), &perception).unwrap();
+        let kit = Kit::new(&config);
+        let (senses, perception) = (kit.senses(&config), &kit.perception);
+        let mut episodes = Episodes::new(&config, 0, &control(), perception).unwrap();
         let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
         // A grasp in the workspace's corner, off the target's mask: `grasp_inside_mask` cuts
         // it, so its Q in the decision's maps is −∞.
@@ -977,25 +1075,82 @@ mod tests {
         assert!(!choice.q.is_finite(), "the cell is cut: {}", choice.q);
         let decided = Decided {
             choice,
-            features: coordinator_features(
-                &decision.view.amodal_heightmap,
-                &decision.obs.heightmap.height,
-                decision.obs.heightmap.size,
-                decision.view.occlusion_ratio,
-                0.0,
-                0.0,
-                0,
-                config.method.boundary_strip_px,
-                config.method.occupied_height_m,
-            ),
+            features: features_at(&config, &decision, 0.0),
             demonstration: Some(Teacher::Planner),
         };
         let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
-        let t = record(0, &episodes, (&control(), 1), &decided, &decision, &acted);
+        let t = record(
+            &config,
+            0,
+            &episodes,
+            (&control(), 1),
+            &decided,
+            &decision,
+            &acted,
+        );
         assert_eq!(t.meta.predicted_q, 0.0, "no prediction on a cut cell");
         let bytes = opg_ipc::wire::encode_transition(&t).expect("the wire takes it");
         let back = opg_ipc::wire::decode_transition(&bytes).expect("and gives it back");
         assert_eq!(back.meta.action, action);
+    }
+
+    #[test]
+    fn a_relabelled_grasp_shows_the_other_objects_mask_and_is_no_action() {
+        let config = Config::default();
+        let kit = Kit::new(&config);
+        let (senses, perception) = (kit.senses(&config), &kit.perception);
+        let mut episodes = Episodes::new(&config, 0, &control(), perception).unwrap();
+        let decision = observe(&episodes.sim, episodes.target, &senses).unwrap();
+        let before = episodes.sim.clone();
+        let other = before.in_scene().find(|&i| i != episodes.target).unwrap();
+        let best = opg_policy::net::best_action(&decision.q, Primitive::Grasp);
+        let decided = Decided {
+            choice: Choice::greedy(best),
+            features: features_at(&config, &decision, best.q),
+            demonstration: None,
+        };
+        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        let t = record(
+            &config,
+            0,
+            &episodes,
+            (&control(), 1),
+            &decided,
+            &decision,
+            &acted,
+        );
+        let r = relabelled(&senses, &before, &decision, &t, other).unwrap();
+        // The state as it was, its mask planes the other object's (the oracle's exact ones).
+        let truth = perception.masks(&before, &decision.obs, other).unwrap();
+        let bits = |plane: &[u8]| plane.iter().map(|&b| b == 1).collect::<Vec<_>>();
+        assert_eq!(bits(&r.state.amodal), truth.amodal_heightmap.bits);
+        assert_eq!(bits(&r.state.visible), truth.visible_heightmap.bits);
+        assert_ne!(r.state.amodal, t.state.amodal, "not the target's mask");
+        assert_eq!(
+            (&r.state.color, &r.state.height),
+            (&t.state.color, &t.state.height)
+        );
+        assert_eq!(r.meta.action, t.meta.action);
+        assert!(matches!(
+            r.meta.outcome,
+            OutcomeFacts::Grasp {
+                target_grasped: true,
+                ..
+            }
+        ));
+        assert!(r.meta.terminal && r.next_state.is_none() && !r.meta.is_action());
+        assert!(t.meta.is_action());
+        let back = opg_ipc::wire::decode_transition(&opg_ipc::wire::encode_transition(&r).unwrap())
+            .expect("the wire takes a relabelled grasp");
+        assert!(back.meta.relabelled);
+        // The wire refuses a relabelled transition that is not a terminal target grasp.
+        let mut bad = t.clone();
+        bad.meta.relabelled = true;
+        if let OutcomeFacts::Grasp { target_grasped, .. } = &mut bad.meta.outcome {
+            *target_grasped = false;
+        }
+        let bytes = opg_ipc::wire::encode_transition(&bad).unwrap();
+        assert!(opg_ipc::wire::decode_transition(&bytes).is_err());
     }
 
     #[test]

@@ -5,7 +5,7 @@ use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use opg_common::transition::{Measured, OutcomeFacts};
+use opg_common::transition::OutcomeFacts;
 use opg_common::Config;
 use opg_ipc::wire::{encode_transition, fixtures};
 use opg_sim::primitives::rotation_angle;
@@ -85,14 +85,18 @@ pub fn export_wire(config: &Config, args: &ExportArgs) -> Result<usize> {
         t.meta.teacher = None;
         t.meta.student_best = None;
         t.meta.counterfactual = false;
+        t.meta.relabelled = false;
         t.meta.outcome = OutcomeFacts::of(
             primitive,
-            Measured {
+            opg_play::facts::measured(
+                config,
+                action,
                 target_grasped,
-                inside_amodal: before.amodal_heightmap.bits[row * obs.heightmap.size + col],
-                occlusion_before: before.occlusion_ratio,
-                occlusion_after: after_masks.as_ref().map_or(1.0, |m| m.occlusion_ratio),
-            },
+                (&before, obs.heightmap.height.as_slice()),
+                after_masks
+                    .as_ref()
+                    .map(|m| (m, after.heightmap.height.as_slice())),
+            ),
         );
         t.state = obs.wire_heightmaps(Some(&before));
         t.next_state = (!target_grasped).then(|| after.wire_heightmaps(after_masks.as_ref()));

@@ -10,6 +10,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::config::{GtiConfig, MethodConfig, MethodFamily};
+
 /// The coordinator's inputs (q_p, q_g, o, a_b, a_n, f_c) at the state (ARCHITECTURE §5).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CoordinatorFeatures {
@@ -126,6 +128,58 @@ pub fn coordinator_features(
     }
 }
 
+/// GTI's five coordinator inputs in OPG's record: the best push and grasp Q, the target's
+/// margin occupancy ratio and its occupied margin per mask cell measured GTI's way
+/// ([`crate::gti::margin_occupancy`]), and the grasp failures. The occlusion input is held at
+/// 0 (GTI has none), so the same network reads GTI's five inputs.
+pub fn gti_coordinator_features(
+    mask: &[bool],
+    heights_m: &[f32],
+    side: usize,
+    (best_push_q, best_grasp_q): (f32, f32),
+    grasp_failures: u32,
+    g: &GtiConfig,
+) -> CoordinatorFeatures {
+    let margin = crate::gti::margin_occupancy(mask, heights_m, side, g);
+    CoordinatorFeatures {
+        best_push_q,
+        best_grasp_q,
+        occlusion: 0.0,
+        boundary_occupancy: margin.ratio,
+        boundary_to_mask: margin.per_mask_cell,
+        grasp_failures,
+    }
+}
+
+/// The coordinator's inputs under `m.family`: [`coordinator_features`] with `m`'s strip
+/// (OPG), or [`gti_coordinator_features`] (GTI), on the perceived `mask`.
+pub fn features_for(
+    m: &MethodConfig,
+    mask: &[bool],
+    heights_m: &[f32],
+    side: usize,
+    occlusion: f32,
+    best_qs: (f32, f32),
+    grasp_failures: u32,
+) -> CoordinatorFeatures {
+    match m.family {
+        MethodFamily::Opg => coordinator_features(
+            mask,
+            heights_m,
+            side,
+            occlusion,
+            best_qs.0,
+            best_qs.1,
+            grasp_failures,
+            m.boundary_strip_px,
+            m.occupied_height_m,
+        ),
+        MethodFamily::Gti => {
+            gti_coordinator_features(mask, heights_m, side, best_qs, grasp_failures, &m.gti)
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -209,5 +263,38 @@ mod tests {
             0.005,
         );
         assert_eq!((f.boundary_occupancy, f.boundary_to_mask), (0.0, 0.0));
+    }
+
+    #[test]
+    fn gti_features_hold_occlusion_at_zero_and_measure_the_margin_its_way() {
+        let side = 41;
+        let mut mask = vec![false; side * side];
+        mask[20 * side + 20] = true;
+        // 1 cm everywhere off the target: occupied for OPG (> 5 mm), free for GTI (< 2 cm).
+        let heights = vec![0.01; side * side];
+        let gti = MethodConfig {
+            family: MethodFamily::Gti,
+            ..MethodConfig::default()
+        };
+        let f = features_for(&gti, &mask, &heights, side, 0.7, (0.2, 0.6), 3);
+        assert_eq!(
+            (f.best_push_q, f.best_grasp_q, f.occlusion, f.grasp_failures),
+            (0.2, 0.6, 0.0, 3)
+        );
+        assert_eq!((f.boundary_occupancy, f.boundary_to_mask), (0.0, 0.0));
+        let opg = features_for(
+            &MethodConfig::default(),
+            &mask,
+            &heights,
+            side,
+            0.7,
+            (0.2, 0.6),
+            3,
+        );
+        assert_eq!((opg.occlusion, opg.boundary_occupancy), (0.7, 1.0));
+        assert_eq!(
+            opg.boundary_to_mask, 316.0,
+            "every strip cell of the lattice disk"
+        );
     }
 }

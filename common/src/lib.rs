@@ -28,6 +28,7 @@ pub mod coordinator;
 pub mod departures;
 pub mod error;
 pub mod files;
+pub mod gti;
 pub mod memory;
 pub mod rewards;
 pub mod schedule;

@@ -6,15 +6,22 @@
 //! trial (`eval.test_time_learning_rate`) trains on the same targets.
 
 use crate::action::Primitive;
-use crate::config::MethodConfig;
+use crate::config::{MethodConfig, MethodFamily};
 use crate::transition::OutcomeFacts;
 
-/// The reward of a transition.
+/// The reward of a transition under `method.family`.
+///
+/// OPG's (`opg`):
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
 ///   if the grasp point lay inside its amodal mask, else 0.
 /// - Push: `reward_push_enables_grasp` if the next best grasp Q exceeds T_g, else
 ///   `reward_push_reveals` if the occlusion ratio fell by at least `occlusion_drop`, else 0.
+///
+/// GTI's (`gti`, [`gti_reward`]).
 pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &MethodConfig) -> f32 {
+    if m.family == MethodFamily::Gti {
+        return gti_reward(facts, m);
+    }
     match *facts {
         OutcomeFacts::Grasp {
             target_grasped: true,
@@ -30,9 +37,43 @@ pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &Method
         OutcomeFacts::Push {
             occlusion_before,
             occlusion_after,
+            ..
         } if occlusion_before - occlusion_after >= m.occlusion_drop - 1e-6 => m.reward_push_reveals,
         OutcomeFacts::Push { .. } => 0.0,
     }
+}
+
+/// GTI's reward (`method.gti`, `opg_common::gti`):
+/// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_on_target` if
+///   the grasp cell lay in the convex hull of the target's mask, else 0.
+/// - Push: `reward_push_margin` if the target's margin occupancy fell by more than
+///   `margin_drop`, else `reward_push_on_target` if more than `line_cells_on_target` cells of
+///   the push line lay in that hull, else 0.
+pub fn gti_reward(facts: &OutcomeFacts, m: &MethodConfig) -> f32 {
+    let g = &m.gti;
+    let f = facts.gti();
+    match *facts {
+        OutcomeFacts::Grasp {
+            target_grasped: true,
+            ..
+        } => g.reward_grasp_target,
+        OutcomeFacts::Grasp { .. } if f.cells_on_target > 0 => g.reward_grasp_on_target,
+        OutcomeFacts::Grasp { .. } => 0.0,
+        OutcomeFacts::Push { .. } if f.margin_before - f.margin_after > g.margin_drop => {
+            g.reward_push_margin
+        }
+        OutcomeFacts::Push { .. } if f.cells_on_target > g.line_cells_on_target => {
+            g.reward_push_on_target
+        }
+        OutcomeFacts::Push { .. } => 0.0,
+    }
+}
+
+/// Whether a transition's TD target has a future term beyond being non-terminal: always under
+/// OPG; under GTI only when the scene changed (more than `gti.change_cells` cells moved),
+/// since an action that changed nothing leads back to the state it was taken in.
+pub fn has_future(facts: &OutcomeFacts, m: &MethodConfig) -> bool {
+    m.family != MethodFamily::Gti || facts.gti().changed_cells > m.gti.change_cells
 }
 
 /// The adaptive push threshold T_g.
@@ -76,14 +117,17 @@ impl GraspThreshold {
 /// The largest return any policy can earn: the largest reward every step, discounted,
 /// max r / (1 − γ) (2 with the paper's rewards and γ = 0.5).
 pub fn value_ceiling(m: &MethodConfig) -> f32 {
-    let r_max = [
-        m.reward_grasp_target,
-        m.reward_grasp_inside_amodal,
-        m.reward_push_enables_grasp,
-        m.reward_push_reveals,
-    ]
-    .into_iter()
-    .fold(0.0f32, f32::max);
+    let r_max = match m.family {
+        MethodFamily::Opg => [
+            m.reward_grasp_target,
+            m.reward_grasp_inside_amodal,
+            m.reward_push_enables_grasp,
+            m.reward_push_reveals,
+        ]
+        .into_iter()
+        .fold(0.0f32, f32::max),
+        MethodFamily::Gti => m.gti.largest_reward(),
+    };
     r_max / (1.0 - m.gamma.max(m.grasp_gamma))
 }
 
@@ -114,6 +158,7 @@ pub fn td_target(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gti::GtiFacts;
 
     fn m() -> MethodConfig {
         MethodConfig::default()
@@ -124,6 +169,7 @@ mod tests {
         let g = |target_grasped, inside_amodal| OutcomeFacts::Grasp {
             target_grasped,
             inside_amodal,
+            gti: GtiFacts::default(),
         };
         assert_eq!(reward(&g(true, true), 0.0, 0.5, &m()), 1.0);
         assert_eq!(
@@ -140,6 +186,7 @@ mod tests {
         let p = |before, after| OutcomeFacts::Push {
             occlusion_before: before,
             occlusion_after: after,
+            gti: GtiFacts::default(),
         };
         // Next best grasp Q above T_g wins regardless of occlusion.
         assert_eq!(reward(&p(0.5, 0.5), 0.61, 0.6, &m()), 1.0);
@@ -207,5 +254,101 @@ mod tests {
             ..m()
         };
         assert_eq!(value_ceiling(&bigger), 12.0);
+    }
+
+    fn gti() -> MethodConfig {
+        MethodConfig {
+            family: MethodFamily::Gti,
+            gamma: 0.5,
+            grasp_gamma: 0.5,
+            ..m()
+        }
+    }
+
+    fn facts(grasp: bool, target_grasped: bool, gti: GtiFacts) -> OutcomeFacts {
+        if grasp {
+            OutcomeFacts::Grasp {
+                target_grasped,
+                inside_amodal: false,
+                gti,
+            }
+        } else {
+            OutcomeFacts::Push {
+                occlusion_before: 0.9,
+                occlusion_after: 0.1,
+                gti,
+            }
+        }
+    }
+
+    #[test]
+    fn every_gti_reward_case() {
+        let f = |cells_on_target, margin_before, margin_after| GtiFacts {
+            cells_on_target,
+            margin_before,
+            margin_after,
+            changed_cells: 1000,
+        };
+        let g = gti();
+        // Grasps: the target, on its hull, elsewhere. OPG's inside-the-mask flag is not read.
+        assert_eq!(
+            reward(&facts(true, true, f(0, 0.5, 0.5)), 0.0, 0.5, &g),
+            1.0
+        );
+        assert_eq!(
+            reward(&facts(true, false, f(1, 0.5, 0.5)), 0.0, 0.5, &g),
+            0.5
+        );
+        assert_eq!(
+            reward(&facts(true, false, f(0, 0.5, 0.5)), 9.0, 0.5, &g),
+            0.0
+        );
+        // Pushes: the margin freed by more than 0.1 wins over a line on the target; exactly
+        // 0.1 is not more; six cells of the line on the hull are more than five, five are not.
+        assert_eq!(
+            reward(&facts(false, false, f(6, 0.6, 0.45)), 0.0, 0.5, &g),
+            0.5
+        );
+        assert_eq!(
+            reward(&facts(false, false, f(0, 0.6, 0.45)), 0.0, 0.5, &g),
+            0.5
+        );
+        assert_eq!(
+            reward(&facts(false, false, f(6, 0.5, 0.4)), 0.0, 0.5, &g),
+            0.25
+        );
+        assert_eq!(
+            reward(&facts(false, false, f(5, 0.5, 0.5)), 0.0, 0.5, &g),
+            0.0
+        );
+        // Neither T_g nor the occlusion drop (0.9 → 0.1 here) count under GTI.
+        assert_eq!(
+            reward(&facts(false, false, f(0, 0.5, 0.5)), 5.0, 0.1, &g),
+            0.0
+        );
+        assert_eq!(
+            reward(&facts(false, false, f(0, 0.5, 0.5)), 5.0, 0.1, &m()),
+            1.0
+        );
+        assert_eq!(value_ceiling(&g), 2.0, "GTI's largest reward 1 / (1 − 0.5)");
+    }
+
+    #[test]
+    fn gti_has_no_future_term_when_the_scene_did_not_change() {
+        let changed = |changed_cells| GtiFacts {
+            changed_cells,
+            ..GtiFacts::default()
+        };
+        let g = gti();
+        assert!(
+            !has_future(&facts(false, false, changed(300)), &g),
+            "300 is not more"
+        );
+        assert!(has_future(&facts(false, false, changed(301)), &g));
+        assert!(!has_future(&facts(true, false, changed(0)), &g));
+        assert!(
+            has_future(&facts(true, false, changed(0)), &m()),
+            "OPG always has one"
+        );
     }
 }

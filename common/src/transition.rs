@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 pub use crate::action::{Action, Primitive};
 pub use crate::coordinator::CoordinatorFeatures;
+pub use crate::gti::GtiFacts;
 
 /// Heights travel as unsigned tenths of a millimetre: 0.1 mm resolution up to 6.55 m.
 pub const HEIGHT_QUANTUM_M: f32 = 1e-4;
@@ -25,24 +26,29 @@ pub enum Teacher {
     Heuristic,
 }
 
-/// The facts the learner turns into a reward with its current `T_g` (ARCHITECTURE §5).
+/// The facts the learner turns into a reward with its current `T_g` (ARCHITECTURE §5). Both
+/// families' facts travel on every transition; `method.family` says which the reward reads.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum OutcomeFacts {
     /// A grasp: reward 1 if the target was grasped, else 0.25 if the grasp point lay inside the
-    /// target's amodal mask, else 0.
+    /// target's amodal mask, else 0 (OPG's).
     Grasp {
         /// The target was lifted out.
         target_grasped: bool,
         /// The grasp pixel lies inside the target's amodal mask.
         inside_amodal: bool,
+        /// What GTI's reward reads.
+        gti: GtiFacts,
     },
     /// A push: reward 1 if the next best grasp Q exceeds `T_g`, else 0.5 if the occlusion ratio
-    /// fell by at least 0.1, else 0.
+    /// fell by at least 0.1, else 0 (OPG's).
     Push {
         /// Target occlusion ratio before the push.
         occlusion_before: f32,
         /// Target occlusion ratio after it.
         occlusion_after: f32,
+        /// What GTI's reward reads.
+        gti: GtiFacts,
     },
 }
 
@@ -58,6 +64,8 @@ pub struct Measured {
     pub occlusion_before: f32,
     /// Target occlusion ratio after it (1 when the target is out of view or gone).
     pub occlusion_after: f32,
+    /// GTI's facts (`opg_common::gti`).
+    pub gti: GtiFacts,
 }
 
 impl OutcomeFacts {
@@ -67,11 +75,27 @@ impl OutcomeFacts {
             Primitive::Grasp => OutcomeFacts::Grasp {
                 target_grasped: m.target_grasped,
                 inside_amodal: m.inside_amodal,
+                gti: m.gti,
             },
             Primitive::Push => OutcomeFacts::Push {
                 occlusion_before: m.occlusion_before,
                 occlusion_after: m.occlusion_after,
+                gti: m.gti,
             },
+        }
+    }
+
+    /// GTI's facts of either primitive.
+    pub fn gti(&self) -> &GtiFacts {
+        match self {
+            OutcomeFacts::Grasp { gti, .. } | OutcomeFacts::Push { gti, .. } => gti,
+        }
+    }
+
+    /// The same, to change.
+    pub fn gti_mut(&mut self) -> &mut GtiFacts {
+        match self {
+            OutcomeFacts::Grasp { gti, .. } | OutcomeFacts::Push { gti, .. } => gti,
         }
     }
 }
@@ -130,6 +154,20 @@ pub struct TransitionMeta {
     /// `learner.coordinator_counterfactuals`. No action report goes with it, so T_g and the
     /// iteration count never see it.
     pub counterfactual: bool,
+    /// An executed grasp that lifted another object, sent again relabelled as a successful
+    /// grasp of that object (GTI's augmented replay, `actor.relabel_other_grasps`): the
+    /// state's mask planes show that object, the outcome is a target grasp, terminal. Like a
+    /// counterfactual label it is no action of its own.
+    pub relabelled: bool,
+}
+
+impl TransitionMeta {
+    /// Whether this transition is an action an actor took (counted by replay's ratio and
+    /// reported to the learner), not a label made beside one (a grasp tried on a clone, or a
+    /// relabelled copy).
+    pub fn is_action(&self) -> bool {
+        !self.counterfactual && !self.relabelled
+    }
 }
 
 /// The heightmaps of one state: colour I, depth D, amodal mask A and visible mask.

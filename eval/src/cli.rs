@@ -1,14 +1,15 @@
 //! The `opg-eval` command line.
 //!
 //! ```text
-//! opg-eval --policy opg|opg-no-coordinator|opg-visible|heuristic|planner [--checkpoint CKPT]
+//! opg-eval --policy opg|opg-no-coordinator|opg-visible|gti|gti-amodal|heuristic|planner
+//!          [--checkpoint CKPT]
 //!          --suite SUITE[,SUITE…]|all [--trials N] [--seed S] --out DIR [--workers W]
 //!          [--amodal oracle|learned|visible] [--amodal-checkpoint FILE]
 //! opg-eval --policy P --suite SUITES --retry-failed DIR [--retry-max 20] --out DIR2
-//! opg-eval compare DIR...
+//! opg-eval compare DIR... [--charts DIR]
 //! ```
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
@@ -44,11 +45,15 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// One table across result directories.
+    /// One table across result directories (and, with --charts, one chart per metric).
     Compare {
         /// Directories holding a results.json.
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
+        /// Also draw compare-success.png and compare-attempts.png here: every method's bar
+        /// per suite and group, with standard-error whiskers.
+        #[arg(long)]
+        charts: Option<PathBuf>,
     },
 }
 
@@ -109,7 +114,7 @@ struct BadInput(String);
 /// Runs the command; the process exit code (2 for bad input).
 pub fn main_with_args(cli: Cli) -> i32 {
     let result = match cli.command {
-        Some(Command::Compare { dirs }) => compare(&dirs),
+        Some(Command::Compare { dirs, charts }) => compare(&dirs, charts.as_deref()),
         None => run(&cli.config, cli.run),
     };
     exit_code("opg-eval", result, is_bad_input)
@@ -152,6 +157,7 @@ fn resolve_config(
     }
     let config = method.configure(config);
     config.validate()?;
+    method.check(&config)?;
     if config_args.print_config {
         print!("{}", config.to_toml_string());
         std::process::exit(0);
@@ -168,7 +174,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     let method = args.policy.ok_or_else(|| {
         required(
             "--policy",
-            "opg, opg-no-coordinator, opg-visible, heuristic or planner",
+            "opg, opg-no-coordinator, opg-visible, gti, gti-amodal, heuristic or planner",
         )
     })?;
     let suites = args
@@ -430,7 +436,7 @@ fn planner_costs(costs: &[DecisionCost]) -> CostSummary {
     }
 }
 
-fn compare(dirs: &[PathBuf]) -> anyhow::Result<()> {
+fn compare(dirs: &[PathBuf], charts: Option<&Path>) -> anyhow::Result<()> {
     let runs = dirs
         .iter()
         .map(|d| {
@@ -440,5 +446,12 @@ fn compare(dirs: &[PathBuf]) -> anyhow::Result<()> {
         })
         .collect::<Result<Vec<_>, _>>()?;
     print!("{}", report::compare_table(&runs));
+    if let Some(out) = charts {
+        std::fs::create_dir_all(out)
+            .with_context(|| format!("--charts: creating {}", out.display()))?;
+        for file in crate::compare_chart::draw_comparison(out, &runs).map_err(anyhow::Error::msg)? {
+            eprintln!("wrote {}", file.display());
+        }
+    }
     Ok(())
 }

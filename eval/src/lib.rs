@@ -10,7 +10,8 @@
 //! functions of those); [`method`] loads what a method needs (a checkpoint, the run's
 //! configuration) and gives each worker its own copy; [`runner`] plays the specs on worker
 //! threads through `opg_play::evaluate`; [`report`] writes `results.json`, `report.md` and the
-//! plots, and compares runs, with [`paired`]'s trial-by-trial differences between methods;
+//! plots, and compares runs, with [`paired`]'s trial-by-trial differences between methods and
+//! [`compare_chart`]'s charts of every method side by side;
 //! [`curve`] is the learning curve's protocol, CSV and plot. The players themselves (the trained policy, the heuristic, the planner) live in `opg-play`,
 //! where training actors use the scripted ones as teachers. The diagnostics are this crate's
 //! examples (`cargo run --release -p opg-eval --example NAME`).
@@ -19,6 +20,7 @@
 //! neither any IPC nor the learner.
 
 pub mod cli;
+pub mod compare_chart;
 pub mod curve;
 pub mod diagnostics;
 pub mod method;

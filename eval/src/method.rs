@@ -10,6 +10,10 @@
 //! - `opg-visible`: the visible mask where OPG feeds the amodal one (`amodal = "visible"`);
 //!   meant for a checkpoint trained with `method.amodal = "visible"` (the paper's ablation);
 //!   results.json records what the checkpoint's run was trained with.
+//! - `gti`: GTI (Yang et al. 2020) as `configs/gti.toml` trains it, fed the visible mask as
+//!   published; its checkpoint must come from a `method.family = "gti"` run.
+//! - `gti-amodal`: the same checkpoint fed the amodal mask (`--amodal learned` for the
+//!   paper's GTI-amodal), as the OPG paper compares it.
 //! - `heuristic`: the scripted baseline (`opg_play::heuristic`), no checkpoint.
 //! - `planner`: the privileged search on cloned simulators (`opg_play::planner`), with the
 //!   heuristic's action always among its candidates; no checkpoint. Its figures are a lower
@@ -17,7 +21,7 @@
 
 use std::path::{Path, PathBuf};
 
-use opg_common::config::{ActionTypeRule, AmodalMode, Config};
+use opg_common::config::{ActionTypeRule, AmodalMode, Config, MethodFamily};
 use opg_common::schedule::Stage;
 use opg_play::decide::DecisionContext;
 use opg_play::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
@@ -40,6 +44,10 @@ pub enum Method {
     OpgNoCoordinator,
     /// OPG fed the visible mask.
     OpgVisible,
+    /// GTI, fed the visible mask.
+    Gti,
+    /// GTI fed the amodal mask.
+    GtiAmodal,
     /// The scripted baseline.
     Heuristic,
     /// The privileged search on cloned simulators.
@@ -53,6 +61,8 @@ impl Method {
             Method::Opg => "opg",
             Method::OpgNoCoordinator => "opg-no-coordinator",
             Method::OpgVisible => "opg-visible",
+            Method::Gti => "gti",
+            Method::GtiAmodal => "gti-amodal",
             Method::Heuristic => "heuristic",
             Method::Planner => "planner",
         }
@@ -67,10 +77,50 @@ impl Method {
     pub fn configure(self, mut config: Config) -> Config {
         match self {
             Method::OpgNoCoordinator => config.method.action_type = ActionTypeRule::HigherQ,
-            Method::OpgVisible => config.method.amodal = AmodalMode::Visible,
-            Method::Opg | Method::Heuristic | Method::Planner => {}
+            Method::OpgVisible | Method::Gti => config.method.amodal = AmodalMode::Visible,
+            Method::Opg | Method::GtiAmodal | Method::Heuristic | Method::Planner => {}
         }
         config
+    }
+
+    /// The family a learned method's checkpoint must have been trained as.
+    pub fn family(self) -> Option<MethodFamily> {
+        match self {
+            Method::Opg | Method::OpgNoCoordinator | Method::OpgVisible => Some(MethodFamily::Opg),
+            Method::Gti | Method::GtiAmodal => Some(MethodFamily::Gti),
+            Method::Heuristic | Method::Planner => None,
+        }
+    }
+
+    /// Refuses a configuration this method cannot run: a checkpoint trained as the other
+    /// family (its run's `method.family`), or GTI-amodal fed the visible mask.
+    pub fn check(self, config: &Config) -> Result<(), MethodError> {
+        if let Some(family) = self.family() {
+            if config.method.family != family {
+                return Err(MethodError::Checkpoint(format!(
+                    "--policy {} needs a checkpoint trained with method.family = \"{}\"; this \
+                     configuration has \"{}\"",
+                    self.name(),
+                    family_name(family),
+                    family_name(config.method.family)
+                )));
+            }
+        }
+        if self == Method::GtiAmodal && config.method.amodal == AmodalMode::Visible {
+            return Err(MethodError::Usage(
+                "--policy gti-amodal feeds an amodal mask: use --amodal learned (or oracle); \
+                 the visible mask is --policy gti"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+fn family_name(f: MethodFamily) -> &'static str {
+    match f {
+        MethodFamily::Opg => "opg",
+        MethodFamily::Gti => "gti",
     }
 }
 

@@ -5,6 +5,8 @@
 
 use std::path::Path;
 
+use plotters::coord::ranged1d::SegmentedCoord;
+use plotters::coord::types::{RangedCoordf64, RangedCoordusize};
 use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -358,22 +360,7 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
         out += &(table_row(&format!("{} ({dir})", r.method), r) + "\n");
     }
     out += &paper_rows();
-    let mut keys: Vec<(String, String)> = Vec::new();
-    for (_, r) in runs {
-        for s in &r.suites {
-            for g in std::iter::once("all".to_string()).chain(
-                s.groups
-                    .iter()
-                    .filter(|_| s.groups.len() > 1)
-                    .map(|g| g.group.clone()),
-            ) {
-                let k = (s.suite.clone(), g);
-                if !keys.contains(&k) {
-                    keys.push(k);
-                }
-            }
-        }
-    }
+    let keys = crate::compare_chart::compared_keys(runs);
     out += "\n| suite | group |";
     for (dir, r) in runs {
         out += &format!(" {} ({dir}) |", r.method);
@@ -384,17 +371,7 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
     for (suite, group) in &keys {
         out += &format!("| {suite} | {group} |");
         for (_, r) in runs {
-            let f = r.suites.iter().find(|s| &s.suite == suite).and_then(|s| {
-                if group == "all" {
-                    Some(&s.figures)
-                } else {
-                    s.groups
-                        .iter()
-                        .find(|g| &g.group == group)
-                        .map(|g| &g.figures)
-                }
-            });
-            out += &match f {
+            out += &match crate::compare_chart::figures_at(r, suite, group) {
                 Some(f) => format!(" {} % · {:.2} |", pct(f), f.mean_attempts),
                 None => " – |".into(),
             };
@@ -402,6 +379,43 @@ pub fn compare_table(runs: &[(String, Results)]) -> String {
         out += "\n";
     }
     out + &crate::paired::table(runs, &keys)
+}
+
+/// A horizontal bar chart's frame on `root`: x from 0 to `x_max`, one segment per label
+/// (`labels[i]` names segment i, counted from the bottom), in a `label_width`-pixel margin.
+pub(crate) fn bar_frame<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, plotters::coord::Shift>,
+    caption: &str,
+    x_max: f64,
+    labels: &[String],
+    label_width: u32,
+) -> Result<
+    ChartContext<
+        'a,
+        BitMapBackend<'b>,
+        Cartesian2d<RangedCoordf64, SegmentedCoord<RangedCoordusize>>,
+    >,
+    String,
+> {
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", 18))
+        .margin(12)
+        .x_label_area_size(30)
+        .y_label_area_size(label_width)
+        .build_cartesian_2d(0.0..x_max, (0..labels.len()).into_segmented())
+        .map_err(|x| x.to_string())?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .y_labels(2 * labels.len() + 1)
+        .y_label_formatter(&|y| match y {
+            SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+            _ => String::new(),
+        })
+        .label_style(("sans-serif", 13))
+        .draw()
+        .map_err(|x| x.to_string())?;
+    Ok(chart)
 }
 
 /// Draws `success.png` and `attempts.png`: one bar per suite and group.
@@ -440,27 +454,11 @@ pub fn draw_plots(out: &Path, r: &Results) -> Result<(), String> {
         let root = BitMapBackend::new(&path, (900, height)).into_drawing_area();
         let e = |e: &dyn std::fmt::Display| format!("{}: {e}", path.display());
         root.fill(&WHITE).map_err(|x| e(&x))?;
-        let mut chart = ChartBuilder::on(&root)
-            .caption(format!("{}: {title}", r.method), ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(30)
-            .y_label_area_size(260)
-            .build_cartesian_2d(0.0..y_max, (0..bars.len()).into_segmented())
-            .map_err(|x| e(&x))?;
         // The first bar on top: bar i sits in segment n − 1 − i.
         let n = bars.len();
         let labels: Vec<String> = bars.iter().rev().map(|b| b.0.clone()).collect();
-        chart
-            .configure_mesh()
-            .disable_y_mesh()
-            .y_labels(2 * n + 1)
-            .y_label_formatter(&|y| match y {
-                SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
-                _ => String::new(),
-            })
-            .label_style(("sans-serif", 13))
-            .draw()
-            .map_err(|x| e(&x))?;
+        let caption = format!("{}: {title}", r.method);
+        let mut chart = bar_frame(&root, &caption, y_max, &labels, 260).map_err(|x| e(&x))?;
         chart
             .draw_series(bars.iter().enumerate().map(|(i, (name, f))| {
                 let color = if name.starts_with(' ') {

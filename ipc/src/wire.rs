@@ -27,7 +27,7 @@ use opg_common::transition::{
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 6;
+pub const WIRE_VERSION: u16 = 7;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -289,6 +289,18 @@ fn validate_meta(meta: &TransitionMeta, header: &WireHeader) -> Result<(), Decod
             ));
         }
     }
+    if meta.relabelled
+        && !(meta.terminal
+            && matches!(
+                meta.outcome,
+                OutcomeFacts::Grasp {
+                    target_grasped: true,
+                    ..
+                }
+            ))
+    {
+        return bad("a relabelled transition is a terminal grasp of its object".into());
+    }
     if meta.terminal == meta.has_next_state {
         return bad("a transition carries a next state exactly when it is not terminal".into());
     }
@@ -306,9 +318,17 @@ fn validate_meta(meta: &TransitionMeta, header: &WireHeader) -> Result<(), Decod
     if floats.iter().any(|x| !x.is_finite()) {
         return bad("non-finite Q value or feature".into());
     }
+    let g = meta.outcome.gti();
+    if !(0.0..=1.0).contains(&g.margin_before) || !(0.0..=1.0).contains(&g.margin_after) {
+        return bad(format!(
+            "margin occupancy {}, {} outside [0, 1]",
+            g.margin_before, g.margin_after
+        ));
+    }
     if let OutcomeFacts::Push {
         occlusion_before,
         occlusion_after,
+        ..
     } = meta.outcome
     {
         if !(0.0..=1.0).contains(&occlusion_before) || !(0.0..=1.0).contains(&occlusion_after) {
@@ -363,7 +383,7 @@ pub fn decode_transition(bytes: &[u8]) -> Result<Transition, DecodeError> {
 /// simulator's (a gray table, flat-coloured blocks, sparse masks).
 pub mod fixtures {
     use super::*;
-    use opg_common::transition::{Action, CoordinatorFeatures, Primitive, Teacher};
+    use opg_common::transition::{Action, CoordinatorFeatures, GtiFacts, Primitive, Teacher};
 
     /// A deterministic synthetic transition.
     pub fn transition(side: u16, seed: u64, terminal: bool) -> Transition {
@@ -402,11 +422,23 @@ pub mod fixtures {
                 OutcomeFacts::Push {
                     occlusion_before: 0.6,
                     occlusion_after: 0.4,
+                    gti: GtiFacts {
+                        cells_on_target: (seed % 13) as u32,
+                        margin_before: 0.5,
+                        margin_after: 0.3,
+                        changed_cells: (seed % 700) as u32,
+                    },
                 }
             } else {
                 OutcomeFacts::Grasp {
                     target_grasped: terminal,
                     inside_amodal: true,
+                    gti: GtiFacts {
+                        cells_on_target: (seed % 2) as u32,
+                        margin_before: 0.25,
+                        margin_after: 0.25,
+                        changed_cells: 0,
+                    },
                 }
             },
             coordinator: CoordinatorFeatures {
@@ -432,6 +464,7 @@ pub mod fixtures {
                 ..action
             }),
             counterfactual: seed % 4 == 3,
+            relabelled: false,
         };
         Transition {
             meta,

@@ -12,7 +12,7 @@
 
 use opg_common::action::Action;
 use opg_common::action::Primitive;
-use opg_common::config::{Config, LearnerConfig, MethodConfig, NextQSource};
+use opg_common::config::{Config, LearnerConfig, MethodConfig, MethodFamily, NextQSource};
 use opg_common::transition::{Heightmaps, OutcomeFacts, TransitionMeta};
 use opg_ipc::replay_protocol::Batch;
 use opg_ipc::wire;
@@ -22,7 +22,7 @@ use opg_policy::Policy;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::optimizer::{Optimizer, OptimizerSettings};
-use opg_common::rewards::{reward, td_target};
+use opg_common::rewards::{has_future, reward, td_target};
 
 /// Rotations evaluated per forward pass when the learner recomputes max Q(s′).
 const RECOMPUTE_CHUNK: i64 = 16;
@@ -298,7 +298,7 @@ impl Trainer {
             .collect();
         let coordinator_loss = self.coordinator_step(items);
         let (coordinator_positives, coordinator_examples) =
-            coordinator_counts(items, self.learner.coordinator_counterfactuals);
+            coordinator_counts(items, &self.learner, &self.method);
         StepReport {
             loss: loss.double_value(&[]),
             margin_rows: rows.margin_rows,
@@ -326,7 +326,9 @@ impl Trainer {
             let best_next = next.map_or(0.0, |n| n.value);
             rewards.push(r);
             let primitive = item.meta.action.primitive;
-            targets.push(td_target(r, best_next, next.is_none(), primitive, m));
+            // GTI's scheme also drops the future term of an action that changed nothing.
+            let no_future = next.is_none() || !has_future(&item.meta.outcome, m);
+            targets.push(td_target(r, best_next, no_future, primitive, m));
         }
         (rewards, targets)
     }
@@ -502,7 +504,7 @@ impl Trainer {
                 // Explored grasps did not go where the features' best grasp Q points.
                 OutcomeFacts::Grasp { target_grasped, .. }
                     if i.meta.action.primitive == Primitive::Grasp
-                        && coordinator_example(i, self.learner.coordinator_counterfactuals) =>
+                        && coordinator_example(i, &self.learner, &self.method) =>
                 {
                     Some((i.meta.coordinator, if target_grasped { 1.0 } else { 0.0 }))
                 }
@@ -547,11 +549,15 @@ struct LossRows {
 
 /// The grasps the coordinator learns from (argmax grasps, not explored ones): (successes,
 /// examples), counted per sampled item.
-fn coordinator_counts(items: &[TrainingItem], counterfactuals: bool) -> (u64, u64) {
+fn coordinator_counts(
+    items: &[TrainingItem],
+    learner: &LearnerConfig,
+    method: &MethodConfig,
+) -> (u64, u64) {
     let learned = || {
         items
             .iter()
-            .filter(move |i| coordinator_example(i, counterfactuals))
+            .filter(move |i| coordinator_example(i, learner, method))
     };
     let examples = learned()
         .filter(|i| i.meta.action.primitive == Primitive::Grasp)
@@ -571,10 +577,16 @@ fn coordinator_counts(items: &[TrainingItem], counterfactuals: bool) -> (u64, u6
 }
 
 /// Whether the coordinator learns from this item (if it is a grasp): the policy's own argmax
-/// grasps, executed or, with `counterfactuals` (`learner.coordinator_counterfactuals`), tried
-/// on a clone.
-fn coordinator_example(i: &TrainingItem, counterfactuals: bool) -> bool {
-    !i.meta.explored && (counterfactuals || !i.meta.counterfactual)
+/// grasps, executed or, with `learner.coordinator_counterfactuals`, tried on a clone; under
+/// GTI (`method.family`) only those that were target-oriented (their cell in the convex hull
+/// of the target's mask), as GTI's coordinator collects its data.
+fn coordinator_example(i: &TrainingItem, learner: &LearnerConfig, method: &MethodConfig) -> bool {
+    let oriented = method.family != MethodFamily::Gti || i.meta.outcome.gti().cells_on_target > 0;
+    // A relabelled copy carries the original target's features, not its grasped object's.
+    !i.meta.explored
+        && !i.meta.relabelled
+        && (learner.coordinator_counterfactuals || !i.meta.counterfactual)
+        && oriented
 }
 
 /// The rows an update trains: every executed action, then with `twins` each grasp's twin

@@ -8,7 +8,7 @@ use support::at;
 use std::path::Path;
 
 use opg_common::action::Primitive;
-use opg_common::config::{Config, OptimizerKind};
+use opg_common::config::{Config, MethodFamily, OptimizerKind};
 use opg_common::transition::OutcomeFacts;
 use opg_ipc::learner_protocol::ActionReport;
 use opg_ipc::wire::fixtures;
@@ -53,11 +53,13 @@ fn rewards_use_the_current_t_g_and_terminal_items_have_no_future_term() {
     grasp_inside.meta.outcome = OutcomeFacts::Grasp {
         target_grasped: false,
         inside_amodal: true,
+        gti: Default::default(),
     };
     let mut grasp_miss = item(5, false);
     grasp_miss.meta.outcome = OutcomeFacts::Grasp {
         target_grasped: false,
         inside_amodal: false,
+        gti: Default::default(),
     };
     let mut items = vec![push.clone(), grasp_hit, grasp_inside, grasp_miss];
     for i in &mut items {
@@ -84,6 +86,53 @@ fn rewards_use_the_current_t_g_and_terminal_items_have_no_future_term() {
     let r = t.step(&[push], 0.7);
     assert_eq!(r.rewards, vec![0.5]);
     assert_eq!(r.targets, vec![0.8]);
+}
+
+#[test]
+fn gti_rewards_and_its_future_term_reach_the_targets() {
+    let mut config = Config::default();
+    config.learner.target_network_every = 0;
+    config.method.family = MethodFamily::Gti;
+    config.method.grasp_gamma = 0.5;
+    let mut t = trainer(&config, 1);
+    // Fixture push (seed 0): the target's margin occupancy 0.5 → 0.3, freed by more than 0.1.
+    let mut moved = item(0, false);
+    moved.meta.outcome.gti_mut().changed_cells = 301;
+    let mut still = moved.clone();
+    still.meta.outcome.gti_mut().changed_cells = 300;
+    // Fixture grasp (seed 5): its cell on the target's hull, not the target lifted.
+    let mut oriented = item(5, false);
+    oriented.meta.outcome.gti_mut().changed_cells = 1000;
+    let mut items = vec![moved, still, oriented];
+    for i in &mut items {
+        i.meta.next_best_push_q = 0.2;
+        i.meta.next_best_grasp_q = 0.6;
+    }
+    let r = t.step(&items, 0.5);
+    assert_eq!(r.rewards, vec![0.5, 0.5, 0.5]);
+    // γ = 0.5 times max Q(s′) = 0.6 where more than 300 cells changed; nothing where not.
+    assert_eq!(r.targets, vec![0.8, 0.5, 0.8]);
+}
+
+#[test]
+fn gtis_coordinator_learns_from_target_oriented_grasps_only() {
+    let on_hull = item(5, false);
+    assert!(!on_hull.meta.explored && on_hull.meta.outcome.gti().cells_on_target == 1);
+    let mut off_hull = on_hull.clone();
+    off_hull.meta.outcome.gti_mut().cells_on_target = 0;
+    let mut relabelled = on_hull.clone();
+    relabelled.meta.relabelled = true;
+    let items = [on_hull, off_hull, relabelled];
+    let mut config = Config::default();
+    assert_eq!(
+        trainer(&config, 1).step(&items, 0.5).coordinator_examples,
+        2
+    );
+    config.method.family = MethodFamily::Gti;
+    assert_eq!(
+        trainer(&config, 1).step(&items, 0.5).coordinator_examples,
+        1
+    );
 }
 
 #[test]

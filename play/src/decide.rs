@@ -26,7 +26,7 @@
 //! for the training actors and the evaluator alike.
 
 use opg_common::action::{Action, BestAction, Primitive};
-use opg_common::config::ActionTypeRule;
+use opg_common::config::{ActionTypeRule, MethodFamily};
 use opg_common::coordinator::CoordinatorFeatures;
 use opg_common::schedule::Stage;
 use opg_policy::net::{best_action, q_at};
@@ -87,6 +87,9 @@ pub struct DecisionContext {
     pub rule: ActionTypeRule,
     /// The coordinator's grasp threshold (`method.coordinator_grasp_probability`).
     pub grasp_probability: f32,
+    /// Whose greedy rule the first stage follows (`method.family`): OPG's T_g rule or GTI's
+    /// higher best Q.
+    pub family: MethodFamily,
 }
 
 impl DecisionContext {
@@ -105,7 +108,26 @@ impl DecisionContext {
             t_g,
             rule: config.action_type,
             grasp_probability: config.coordinator_grasp_probability,
+            family: config.family,
         }
+    }
+
+    /// The greedy action type without the coordinator: OPG's "best grasp Q > T_g"
+    /// ([`greedy_primitive`]) or GTI's "the higher best Q" (grasp on a tie).
+    fn greedy(&self, features: &CoordinatorFeatures) -> Primitive {
+        match self.family {
+            MethodFamily::Opg => greedy_primitive(features.best_grasp_q, self.t_g),
+            MethodFamily::Gti => higher_q(features),
+        }
+    }
+}
+
+/// The head whose best Q is higher; grasp on a tie.
+fn higher_q(features: &CoordinatorFeatures) -> Primitive {
+    if features.best_grasp_q >= features.best_push_q {
+        Primitive::Grasp
+    } else {
+        Primitive::Push
     }
 }
 
@@ -164,6 +186,7 @@ pub fn choose(
         t_g,
         rule,
         grasp_probability,
+        ..
     } = context;
     let coordinator_says_grasp = || {
         policy
@@ -182,16 +205,10 @@ pub fn choose(
             }
         }
         // The ablation without a coordinator compares the heads in either stage.
-        _ if rule == ActionTypeRule::HigherQ => {
-            if features.best_grasp_q >= features.best_push_q {
-                Primitive::Grasp
-            } else {
-                Primitive::Push
-            }
-        }
-        Stage::EpsilonGreedy => greedy_primitive(features.best_grasp_q, t_g),
+        _ if rule == ActionTypeRule::HigherQ => higher_q(features),
+        Stage::EpsilonGreedy => context.greedy(features),
         // Until the coordinator has seen successful grasps it would only ever say "push".
-        Stage::Coordinator if !coordinator_ready => greedy_primitive(features.best_grasp_q, t_g),
+        Stage::Coordinator if !coordinator_ready => context.greedy(features),
         Stage::Coordinator => {
             let grasp = match rule {
                 ActionTypeRule::Coordinator => coordinator_says_grasp(),
@@ -470,5 +487,26 @@ mod tests {
         }
         assert!(seen.len() >= 3, "draws reach different cells: {seen:?}");
         assert!(explore_grasp(&q, &vec![false; side * side], side, || 0.5).is_none());
+    }
+
+    #[test]
+    fn gti_greedy_rule_compares_the_heads_where_opg_compares_with_t_g() {
+        // Best grasp 0.6 above T_g 0.5 but below the best push 0.8.
+        let (policy, q, f) = fixture(((2, 7, 8), 0.6), ((4, 9, 3), 0.8), [0.5, 0.4, 0.2], 0);
+        let decide = |family, stage, ready| {
+            let method = MethodConfig {
+                family,
+                action_type: ActionTypeRule::Coordinator,
+                ..MethodConfig::default()
+            };
+            let context = DecisionContext::new(&method, stage, ready, 0.0, 0.5);
+            choose(&policy, &q, &f, true, context, || 1.0)
+                .action
+                .primitive
+        };
+        for (stage, ready) in [(Stage::EpsilonGreedy, false), (Stage::Coordinator, false)] {
+            assert_eq!(decide(MethodFamily::Opg, stage, ready), Primitive::Grasp);
+            assert_eq!(decide(MethodFamily::Gti, stage, ready), Primitive::Push);
+        }
     }
 }

@@ -10,7 +10,7 @@
 //! `opg-eval` every method on every suite.
 
 use opg_common::config::Config;
-use opg_common::coordinator::coordinator_features;
+use opg_common::coordinator::features_for;
 use opg_common::rewards::{reward, td_target};
 use opg_common::schedule::Stage;
 use opg_common::transition::{Measured, OutcomeFacts};
@@ -24,6 +24,7 @@ use serde::Serialize;
 use tch::Tensor;
 
 use crate::decide::{best_qs, choose, DecisionContext};
+use crate::explorer::Explorer;
 use crate::repeat_guard::RepeatGuard;
 use crate::target_mask::MaskSource;
 use crate::test_time::TestTimeLearner;
@@ -370,6 +371,7 @@ pub struct DqnPlayer<'a> {
     context: DecisionContext,
     pending: Option<Pending>,
     guard: Option<RepeatGuard>,
+    explorer: Option<Explorer>,
 }
 
 impl<'a> DqnPlayer<'a> {
@@ -395,6 +397,7 @@ impl<'a> DqnPlayer<'a> {
                     .repeat_guard
                     .then_some(config.method.repeat_guard_cells as usize),
             ),
+            explorer: Explorer::for_method(&config.method, config.sim.heightmap_side()),
         }
     }
 }
@@ -424,6 +427,8 @@ impl TrialPolicy for DqnPlayer<'_> {
                     inside_amodal: p.inside_amodal,
                     occlusion_before: p.occlusion_before,
                     occlusion_after: s.truth.occlusion_ratio,
+                    // Test-time learning forms OPG's targets; GTI's facts are not measured here.
+                    gti: Default::default(),
                 },
             );
             let r = reward(&facts, next_grasp, context.t_g, m);
@@ -436,20 +441,25 @@ impl TrialPolicy for DqnPlayer<'_> {
             guard.observe(&s.obs.heightmap.height, side);
             guard.exclude(&mut q);
         }
-        let (best_push, best_grasp) = best_qs(&q);
-        let features = coordinator_features(
+        let features = features_for(
+            m,
             &view.amodal_heightmap,
             &s.obs.heightmap.height,
             side,
             view.occlusion_ratio,
-            best_push,
-            best_grasp,
+            best_qs(&q),
             s.grasp_failures,
-            m.boundary_strip_px,
-            m.occupied_height_m,
         );
-        // A hidden target the mask source cannot see: push (crate::decide's rule).
-        let c = choose(policy, &q, &features, view.sees_target(), context, || 1.0);
+        // A hidden target the mask source cannot see: push (crate::decide's rule), or explore.
+        let c = match self.explorer.as_mut().filter(|_| !view.sees_target()) {
+            Some(e) => e.explore(
+                &q,
+                &s.obs.heightmap.height,
+                config.sim.push_length_cells(),
+                &m.gti,
+            ),
+            None => choose(policy, &q, &features, view.sees_target(), context, || 1.0),
+        };
         // The budget's last actions: a push there cannot be followed by the grasp it enables.
         let action = if s.actions_left <= m.grasp_when_actions_left && view.sees_target() {
             best_action(&q, Primitive::Grasp).action

@@ -25,6 +25,8 @@
 
 pub mod decide;
 pub mod evaluate;
+pub mod explorer;
+pub mod facts;
 mod grid;
 pub mod heuristic;
 pub mod planner;

@@ -500,10 +500,10 @@ impl Replay {
                 Ok((_, meta)) => {
                     self.store.insert(meta, Arc::from(bytes));
                     drop(sample);
-                    // The ratio counts actions: a counterfactual label (a grasp tried on a
-                    // clone) is stored and sampled but was never taken, as the actors' pacing
-                    // and `replay.samples_per_insert` count it.
-                    if !meta.counterfactual {
+                    // The ratio counts actions: a label (a grasp tried on a clone, a
+                    // relabelled copy) is stored and sampled but was never taken, as the
+                    // actors' pacing and `replay.samples_per_insert` count it.
+                    if meta.is_action() {
                         self.limiter.inserted();
                     }
                     self.metrics.inserts.inc();

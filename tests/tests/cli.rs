@@ -444,6 +444,17 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
         table.contains("| +0.0 | 0.0 | +0.0 | 0 / 0 | 3 |"),
         "{table}"
     );
+    let charts = dir.path().join("charts");
+    let (one_s, two_s) = (one.to_str().unwrap(), two.to_str().unwrap());
+    let line = "compare {} {} --charts {}";
+    run_ok(
+        "opg-eval",
+        &argv(line, &[one_s, two_s, charts.to_str().unwrap()]),
+    );
+    for f in ["compare-success.png", "compare-attempts.png"] {
+        let png = std::fs::read(charts.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+        assert_eq!(&png[1..4], b"PNG", "{f}");
+    }
 
     // Refused, exit 2: an existing results.json, a learned method without a checkpoint, a
     // malformed case directory (file and line named), an unknown suite, no --policy.
@@ -455,6 +466,17 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
         &["--policy", "opg", "--suite", "random-15", "--out", "x"],
     );
     assert!(err.contains("--checkpoint"), "{err}");
+    // A checkpoint of the other method family: the shipped OPG policy is no GTI checkpoint.
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
+    let opg = Path::new(&manifest).join("../models/recipe-90m-v1");
+    let line = "--policy gti --checkpoint {} --suite random-15 --out {}";
+    let gti_out = dir.path().join("gti");
+    let err = refused(
+        "opg-eval",
+        &argv(line, &[opg.to_str().unwrap(), gti_out.to_str().unwrap()]),
+    );
+    assert!(err.contains("method.family = \"gti\""), "{err}");
+    assert!(!gti_out.exists(), "a refused run writes nothing");
     let cases = dir.path().join("cases");
     std::fs::create_dir_all(&cases).unwrap();
     write_file(&cases, "a-good.txt", ONE_CUBE);

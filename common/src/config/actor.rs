@@ -52,6 +52,12 @@ pub struct ActorConfig {
     /// grasp's target is its own reward, so these are exact labels; otherwise each also
     /// renders its next state. 0: off (the paper's one executed grasp per state); default 8.
     pub counterfactual_grasps: usize,
+    /// GTI's augmented replay: an executed grasp that lifted another object instead of the
+    /// target is also sent relabelled as a successful grasp of that object (its perceived
+    /// mask in the state's planes, reward and terminal as a target grasp), flagged so that
+    /// replay's ratio, T_g and the coordinator never count it. Default false (OPG has none;
+    /// `configs/gti.toml` turns it on).
+    pub relabel_other_grasps: bool,
     /// Prometheus endpoint address. Default "127.0.0.1:0" (loopback, any free port).
     pub metrics_addr: String,
 }
@@ -84,6 +90,7 @@ impl Default for ActorConfig {
             teacher_share: 0.5,
             teacher_until: 4000,
             counterfactual_grasps: 8,
+            relabel_other_grasps: false,
             metrics_addr: "127.0.0.1:0".into(),
         }
     }

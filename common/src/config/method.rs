@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::gti::GtiConfig;
 use super::Validator;
 
 /// The constants of OPG-Policy. The paper fixes γ, β, the reward values and the 0.1 occlusion
@@ -110,6 +111,42 @@ pub struct MethodConfig {
     /// training actors' attempts keep their scene when they end, so there a last push still
     /// helps, and they ignore the key.
     pub grasp_when_actions_left: u32,
+    /// Whose method the rewards, the TD target's future term, the coordinator's inputs and
+    /// examples and the first stage's greedy rule follow: `opg` (this paper's) or `gti`
+    /// (Yang et al. 2020, constants in `[method.gti]`; `configs/gti.toml`).
+    pub family: MethodFamily,
+    /// What a policy does when it perceives none of its target: `push` at the push head's
+    /// argmax (`opg_play::decide`), or `explore` with GTI's Bayesian explorer
+    /// (`opg_play::explorer`: the push Q map times a prior for pushes into height steps,
+    /// damped around the last pushes' end points).
+    pub hidden_target: HiddenTarget,
+    /// GTI's constants: read under `family = "gti"` and by the explorer.
+    pub gti: GtiConfig,
+}
+
+/// Whose method a run trains (`method.family`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MethodFamily {
+    /// OPG-Policy: rewards from the amodal mask, occlusion and T_g; the coordinator's six
+    /// inputs; "best grasp Q > T_g" as the first stage's greedy rule.
+    Opg,
+    /// GTI: rewards for target-oriented actions (the convex hull of the target's mask) and
+    /// effective pushes (its margin occupancy), no future term when the scene did not change,
+    /// the coordinator's five inputs (OPG's without the occlusion ratio, its margin measured
+    /// GTI's way) trained on target-oriented grasps only, and "the higher best Q" as the first
+    /// stage's greedy rule.
+    Gti,
+}
+
+/// What a policy does when it perceives none of its target (`method.hidden_target`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HiddenTarget {
+    /// Push at the push head's argmax.
+    Push,
+    /// GTI's Bayesian explorer.
+    Explore,
 }
 
 /// The source of the target mask the policy perceives (`method.amodal`).
@@ -172,6 +209,9 @@ impl Default for MethodConfig {
             grasp_must_clear: true,
             grasp_clear_tolerance_m: 0.004,
             grasp_when_actions_left: 1,
+            family: MethodFamily::Opg,
+            hidden_target: HiddenTarget::Push,
+            gti: GtiConfig::default(),
         }
     }
 }
@@ -233,5 +273,6 @@ impl MethodConfig {
         if m.grasp_when_actions_left > 100 {
             v.fail("method.grasp_when_actions_left", "must be in 0..=100");
         }
+        m.gti.validate(v);
     }
 }

@@ -15,6 +15,7 @@ use crate::error::{ConfigError, Problem};
 mod actor;
 mod bridge;
 mod eval;
+mod gti;
 mod ipc;
 mod learner;
 mod method;
@@ -28,9 +29,10 @@ mod sim;
 pub use actor::{ActorConfig, TeacherChoice};
 pub use bridge::{BridgeConfig, MAX_BRIDGE_BATCH_BYTES};
 pub use eval::EvalConfig;
+pub use gti::GtiConfig;
 pub use ipc::{namespace_for_run_dir, IpcConfig, STANDALONE_NAMESPACE};
 pub use learner::{LearnerConfig, NextQSource, OptimizerKind, MAX_SAMPLE_HOLD_MS};
-pub use method::{ActionTypeRule, AmodalMode, MethodConfig};
+pub use method::{ActionTypeRule, AmodalMode, HiddenTarget, MethodConfig, MethodFamily};
 pub use network::{NetworkConfig, Normalisation, TrunkKind};
 pub use planner::PlannerConfig;
 pub use replay::{ReplayConfig, SamplerKind};
@@ -199,6 +201,12 @@ impl Config {
         self.ipc.validate(v);
         self.replay.validate(v);
         self.bridge.validate(v);
+        if self.method.family == MethodFamily::Gti && self.eval.test_time_learning_rate > 0.0 {
+            v.fail(
+                "eval.test_time_learning_rate",
+                "must be 0 under method.family = \"gti\": test-time learning forms OPG's targets",
+            );
+        }
     }
 }
 

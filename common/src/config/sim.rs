@@ -61,6 +61,11 @@ impl SimConfig {
     pub fn heightmap_side(&self) -> usize {
         ((self.workspace.x[1] - self.workspace.x[0]) / self.heightmap.resolution).round() as usize
     }
+
+    /// A push's length in heightmap cells (50 at the defaults).
+    pub fn push_length_cells(&self) -> f64 {
+        f64::from(self.push.length) / f64::from(self.heightmap.resolution)
+    }
 }
 
 /// The workspace box. Objects whose centre leaves it leave the scene.

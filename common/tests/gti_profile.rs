@@ -1,0 +1,60 @@
+//! `configs/gti.toml`, GTI's profile (issue #21): it loads, it is GTI's method with none of
+//! OPG's training aids, and a wrong GTI constant is refused by name.
+
+use std::path::PathBuf;
+
+use opg_common::config::{AmodalMode, HiddenTarget, MethodFamily, TeacherChoice};
+use opg_common::Config;
+
+fn gti() -> Config {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/gti.toml");
+    Config::from_file(&path).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+#[test]
+fn the_gti_profile_is_gtis_method_without_opgs_training_aids() {
+    let c = gti();
+    let m = &c.method;
+    assert_eq!(m.family, MethodFamily::Gti);
+    assert_eq!(m.amodal, AmodalMode::Visible);
+    assert_eq!(m.hidden_target, HiddenTarget::Explore);
+    assert_eq!((m.gamma, m.grasp_gamma), (0.5, 0.5));
+    assert!(!m.grasp_inside_mask && !m.repeat_guard && !m.push_must_meet && !m.grasp_must_clear);
+    assert_eq!((m.push_near_mask_cells, m.grasp_when_actions_left), (0, 0));
+    let a = &c.actor;
+    assert_eq!(a.teacher, TeacherChoice::None);
+    assert_eq!((a.counterfactual_grasps, a.grasp_exploration), (0, 0.0));
+    assert!(a.relabel_other_grasps);
+    assert!(!c.network.mask_to_heads);
+    assert_eq!(c.learner.target_network_every, 0);
+    // The same scenes, trunk and learner as OPG's CPU runs.
+    let d = Config::embedded_default();
+    assert_eq!(c.schedule.curriculum, d.schedule.curriculum);
+    assert_eq!(c.network.trunk, d.network.trunk);
+    assert_eq!(c.learner.batch_size, d.learner.batch_size);
+    assert_eq!(m.gti, d.method.gti, "GTI's constants are the defaults");
+}
+
+#[test]
+fn a_wrong_gti_constant_is_refused_by_name() {
+    for (key, value) in [
+        ("margin_px", "0"),
+        ("explorer_dip", "1.0"),
+        ("occupied_band_m", "[0.3, 0.02]"),
+        ("reward_push_margin", "-0.5"),
+    ] {
+        let text = format!("[method.gti]\n{key} = {value}\n");
+        let err = Config::from_toml_str(&text, "g.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(&format!("method.gti.{key}")), "{key}: {err}");
+    }
+    let err = Config::from_toml_str("[method]\nfamily = \"vpg\"\n", "f.toml").unwrap_err();
+    assert!(err.to_string().contains("method.family"), "{err}");
+    let text = "[method]\nfamily = \"gti\"\n[eval]\ntest_time_learning_rate = 0.01\n";
+    let err = Config::from_toml_str(text, "t.toml").unwrap_err();
+    assert!(
+        err.to_string().contains("eval.test_time_learning_rate"),
+        "{err}"
+    );
+}

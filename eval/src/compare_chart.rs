@@ -1,0 +1,266 @@
+//! The comparison people look at first (`opg-eval compare DIR... --charts OUT`): one chart per
+//! metric — `compare-success.png` and `compare-attempts.png` — with one bar per method for
+//! every suite and group the runs played, and standard-error whiskers: √(p(1 − p)/n) on the
+//! success rate, s/√n on the mean attempts.
+
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use crate::report::{Figures, Results};
+
+/// The (suite, group) rows of a comparison, in the order the runs first played them: each
+/// suite's `all`, then its groups when it has more than one.
+pub fn compared_keys(runs: &[(String, Results)]) -> Vec<(String, String)> {
+    let mut keys: Vec<(String, String)> = Vec::new();
+    for (_, r) in runs {
+        for s in &r.suites {
+            let groups = s
+                .groups
+                .iter()
+                .filter(|_| s.groups.len() > 1)
+                .map(|g| g.group.clone());
+            for g in std::iter::once("all".to_string()).chain(groups) {
+                let k = (s.suite.clone(), g);
+                if !keys.contains(&k) {
+                    keys.push(k);
+                }
+            }
+        }
+    }
+    keys
+}
+
+/// A run's figures on one (suite, group) row, if it played it.
+pub fn figures_at<'a>(r: &'a Results, suite: &str, group: &str) -> Option<&'a Figures> {
+    let s = r.suites.iter().find(|s| s.suite == suite)?;
+    if group == "all" {
+        Some(&s.figures)
+    } else {
+        s.groups
+            .iter()
+            .find(|g| g.group == group)
+            .map(|g| &g.figures)
+    }
+}
+
+/// A metric: its file, its axis title, its value and its standard error.
+struct Metric {
+    file: &'static str,
+    title: &'static str,
+    value: fn(&Figures) -> f64,
+    stderr: fn(&Figures) -> f64,
+}
+
+const METRICS: [Metric; 2] = [
+    Metric {
+        file: "compare-success.png",
+        title: "success rate (%), ± one standard error",
+        value: |f| 100.0 * f.success_rate,
+        stderr: |f| 100.0 * f.success_stderr,
+    },
+    Metric {
+        file: "compare-attempts.png",
+        title: "attempts per trial, ± one standard error",
+        value: |f| f.mean_attempts,
+        stderr: |f| f.std_attempts / (f.trials.max(1) as f64).sqrt(),
+    },
+];
+
+/// Draws both charts into `out` (which must exist); the files written.
+pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<PathBuf>, String> {
+    crate::curve::register_chart_font();
+    let keys = compared_keys(runs);
+    let names: Vec<String> = runs
+        .iter()
+        .map(|(dir, r)| {
+            let leaf = Path::new(dir)
+                .file_name()
+                .map_or_else(|| dir.clone(), |f| f.to_string_lossy().into_owned());
+            format!("{} ({leaf})", r.method)
+        })
+        .collect();
+    // Segments top to bottom: per row, one per run and a spacer.
+    let per_row = runs.len() + 1;
+    let segments = keys.len() * per_row;
+    let mut written = Vec::new();
+    for metric in &METRICS {
+        let path = out.join(metric.file);
+        let e = |x: &dyn std::fmt::Display| format!("{}: {x}", path.display());
+        let x_max = if metric.file == "compare-success.png" {
+            100.0
+        } else {
+            runs.iter()
+                .flat_map(|(_, r)| keys.iter().filter_map(|(s, g)| figures_at(r, s, g)))
+                .map(|f| (metric.value)(f) + (metric.stderr)(f))
+                .fold(1.0, f64::max)
+                .ceil()
+        };
+        let height = 140 + 18 * segments as u32 + 20 * runs.len() as u32;
+        let root = BitMapBackend::new(&path, (1000, height)).into_drawing_area();
+        root.fill(&WHITE).map_err(|x| e(&x))?;
+        // Row k's run j sits in segment (number of segments − 1 − (k · per_row + j)), the
+        // first row on top; the row's label goes beside its first bar.
+        let segment = |k: usize, j: usize| segments - 1 - (k * per_row + j);
+        let labels: Vec<String> = (0..segments)
+            .map(|s| {
+                let from_top = segments - 1 - s;
+                let (k, j) = (from_top / per_row, from_top % per_row);
+                if j == 0 {
+                    let (suite, group) = &keys[k];
+                    if group == "all" {
+                        suite.clone()
+                    } else {
+                        format!("{suite} · {group}")
+                    }
+                } else {
+                    String::new()
+                }
+            })
+            .collect();
+        let mut chart = crate::report::bar_frame(&root, metric.title, x_max, &labels, 240)
+            .map_err(|x| e(&x))?;
+        for (j, ((_, r), name)) in runs.iter().zip(&names).enumerate() {
+            let color = Palette99::pick(j).mix(0.85);
+            let bars: Vec<(usize, f64, f64)> = keys
+                .iter()
+                .enumerate()
+                .filter_map(|(k, (s, g))| {
+                    figures_at(r, s, g).map(|f| (k, (metric.value)(f), (metric.stderr)(f)))
+                })
+                .collect();
+            chart
+                .draw_series(bars.iter().map(|&(k, v, _)| {
+                    let mut bar = Rectangle::new(
+                        [
+                            (0.0, SegmentValue::Exact(segment(k, j))),
+                            (v, SegmentValue::Exact(segment(k, j) + 1)),
+                        ],
+                        color.filled(),
+                    );
+                    bar.set_margin(2, 2, 0, 0);
+                    bar
+                }))
+                .map_err(|x| e(&x))?
+                .label(name.clone())
+                .legend(move |(x, y)| {
+                    Rectangle::new([(x, y - 5), (x + 12, y + 5)], color.filled())
+                });
+            chart
+                .draw_series(bars.iter().map(|&(k, v, se)| {
+                    let y = SegmentValue::CenterOf(segment(k, j));
+                    PathElement::new(
+                        vec![((v - se).max(0.0), y.clone()), (v + se, y)],
+                        BLACK.stroke_width(2),
+                    )
+                }))
+                .map_err(|x| e(&x))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.9))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()
+            .map_err(|x| e(&x))?;
+        root.present().map_err(|x| e(&x))?;
+        written.push(path.clone());
+    }
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::report::{GroupResult, SuiteResult};
+
+    fn figures(p: f64, n: usize) -> Figures {
+        Figures {
+            trials: n,
+            success_rate: p,
+            success_stderr: (p * (1.0 - p) / n as f64).sqrt(),
+            mean_attempts: 2.0,
+            std_attempts: 1.0,
+        }
+    }
+
+    fn suite(name: &str, groups: &[&str]) -> SuiteResult {
+        SuiteResult {
+            suite: name.into(),
+            max_actions: 5,
+            max_consecutive_failures: 5,
+            trials_per_group: 10,
+            figures: figures(0.5, 10 * groups.len().max(1)),
+            groups: groups
+                .iter()
+                .map(|g| GroupResult {
+                    group: (*g).into(),
+                    figures: figures(0.4, 10),
+                })
+                .collect(),
+            records: vec![],
+        }
+    }
+
+    fn results(method: &str, suites: Vec<SuiteResult>) -> Results {
+        Results {
+            format: crate::report::RESULTS_FORMAT.into(),
+            method: method.into(),
+            checkpoint: None,
+            amodal: "oracle".into(),
+            seed: 0,
+            suite_version: crate::report::SUITE_VERSION,
+            suites,
+        }
+    }
+
+    #[test]
+    fn rows_cover_every_suite_and_group_once_and_both_charts_are_pngs() {
+        let runs = vec![
+            (
+                "runs/a".to_string(),
+                results(
+                    "opg",
+                    vec![
+                        suite("random-15", &["all"]),
+                        suite("occlusion", &["o1", "o2"]),
+                    ],
+                ),
+            ),
+            (
+                "runs/b".to_string(),
+                results(
+                    "gti",
+                    vec![suite("random-15", &["all"]), suite("random-30", &["all"])],
+                ),
+            ),
+        ];
+        let keys = compared_keys(&runs);
+        let k = |s: &str, g: &str| (s.to_string(), g.to_string());
+        assert_eq!(
+            keys,
+            vec![
+                k("random-15", "all"),
+                k("occlusion", "all"),
+                k("occlusion", "o1"),
+                k("occlusion", "o2"),
+                k("random-30", "all")
+            ]
+        );
+        assert!(figures_at(&runs[1].1, "occlusion", "all").is_none());
+        assert_eq!(
+            figures_at(&runs[0].1, "occlusion", "o2")
+                .unwrap()
+                .success_rate,
+            0.4
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let files = draw_comparison(dir.path(), &runs).unwrap();
+        assert_eq!(files.len(), 2);
+        for f in files {
+            let bytes = std::fs::read(&f).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{}", f.display());
+        }
+    }
+}
