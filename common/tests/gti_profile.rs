@@ -1,14 +1,27 @@
 //! `configs/gti.toml`, GTI's profile (issue #21): it loads, it is GTI's method with none of
-//! OPG's training aids, and a wrong GTI constant is refused by name.
+//! OPG's training aids, `configs/gti-amodal.toml` differs from it in the mask alone, and a
+//! wrong GTI constant is refused by name.
 
 use std::path::PathBuf;
 
 use opg_common::config::{AmodalMode, HiddenTarget, MethodFamily, TeacherChoice};
 use opg_common::Config;
 
-fn gti() -> Config {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/gti.toml");
+fn profile(name: &str) -> Config {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(format!("../configs/{name}"));
     Config::from_file(&path).unwrap_or_else(|e| panic!("{e:#}"))
+}
+
+fn gti() -> Config {
+    profile("gti.toml")
+}
+
+#[test]
+fn the_gti_amodal_profile_is_gti_on_the_amodal_mask() {
+    let mut expected = gti();
+    expected.run.name = "gti-amodal".into();
+    expected.method.amodal = AmodalMode::Oracle;
+    assert_eq!(profile("gti-amodal.toml"), expected);
 }
 
 #[test]

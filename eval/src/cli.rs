@@ -21,7 +21,7 @@ use opg_common::Config;
 use opg_policy::PolicyError;
 use opg_sim::SimError;
 
-use crate::method::{load_checkpoint, CheckpointInfo, Method, MethodError, Worker};
+use crate::method::{Method, MethodError, Trained, Worker};
 use crate::report::{self, Results, SuiteResult, RESULTS_FORMAT};
 use crate::suite::{self, SuiteKind};
 use opg_play::planner::{CostLog, DecisionCost};
@@ -174,7 +174,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     let method = args.policy.ok_or_else(|| {
         required(
             "--policy",
-            "opg, opg-no-coordinator, opg-visible, gti, gti-amodal, heuristic or planner",
+            "opg, opg-no-coordinator, opg-visible, gti, gti-amodal, ge-grasp, heuristic or planner",
         )
     })?;
     let suites = args
@@ -190,7 +190,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         config_args,
         &args,
         method,
-        checkpoint.as_ref().and_then(|c| c.run_config.as_ref()),
+        checkpoint.as_ref().and_then(Trained::run_config),
     )?;
     if out.join("results.json").exists() {
         return Err(BadInput(format!(
@@ -282,9 +282,9 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
 }
 
 /// The checkpoint a learned method plays, refused where the method takes none.
-fn checkpoint_for(method: Method, args: &RunArgs) -> anyhow::Result<Option<CheckpointInfo>> {
+fn checkpoint_for(method: Method, args: &RunArgs) -> anyhow::Result<Option<Trained>> {
     match (&args.checkpoint, method.learned()) {
-        (Some(path), true) => Ok(Some(load_checkpoint(path)?)),
+        (Some(path), true) => Ok(Some(Trained::load(method, path)?)),
         (None, true) => {
             Err(BadInput(format!("--policy {} needs --checkpoint", method.name())).into())
         }

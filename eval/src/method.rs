@@ -14,6 +14,9 @@
 //!   published; its checkpoint must come from a `method.family = "gti"` run.
 //! - `gti-amodal`: the same checkpoint fed the amodal mask (`--amodal learned` for the
 //!   paper's GTI-amodal), as the OPG paper compares it.
+//! - `ge-grasp`: GE-Grasp (Liu et al. 2022): its candidate generator, the two evaluators
+//!   `opg-ge-grasp train` fitted (`--checkpoint` names that folder) and its decision rule, fed
+//!   the visible mask as published.
 //! - `heuristic`: the scripted baseline (`opg_play::heuristic`), no checkpoint.
 //! - `planner`: the privileged search on cloned simulators (`opg_play::planner`), with the
 //!   heuristic's action always among its candidates; no checkpoint. Its figures are a lower
@@ -25,8 +28,10 @@ use opg_common::config::{ActionTypeRule, AmodalMode, Config, MethodFamily};
 use opg_common::schedule::Stage;
 use opg_play::decide::DecisionContext;
 use opg_play::evaluate::{play, DqnPlayer, TrialLimits, TrialRecord, TrialScene};
+use opg_play::ge_grasp::GeGraspPlayer;
 use opg_play::planner::{CostLog, Planner};
 use opg_play::target_mask::MaskSource;
+use opg_policy::candidate_evaluator::CandidateEvaluators;
 use opg_policy::checkpoint;
 use opg_policy::Policy;
 use opg_sim::{Perception, SimError};
@@ -48,6 +53,8 @@ pub enum Method {
     Gti,
     /// GTI fed the amodal mask.
     GtiAmodal,
+    /// GE-Grasp: generated candidates, scored by its evaluators.
+    GeGrasp,
     /// The scripted baseline.
     Heuristic,
     /// The privileged search on cloned simulators.
@@ -63,6 +70,7 @@ impl Method {
             Method::OpgVisible => "opg-visible",
             Method::Gti => "gti",
             Method::GtiAmodal => "gti-amodal",
+            Method::GeGrasp => "ge-grasp",
             Method::Heuristic => "heuristic",
             Method::Planner => "planner",
         }
@@ -77,7 +85,9 @@ impl Method {
     pub fn configure(self, mut config: Config) -> Config {
         match self {
             Method::OpgNoCoordinator => config.method.action_type = ActionTypeRule::HigherQ,
-            Method::OpgVisible | Method::Gti => config.method.amodal = AmodalMode::Visible,
+            Method::OpgVisible | Method::Gti | Method::GeGrasp => {
+                config.method.amodal = AmodalMode::Visible
+            }
             Method::Opg | Method::GtiAmodal | Method::Heuristic | Method::Planner => {}
         }
         config
@@ -88,7 +98,7 @@ impl Method {
         match self {
             Method::Opg | Method::OpgNoCoordinator | Method::OpgVisible => Some(MethodFamily::Opg),
             Method::Gti | Method::GtiAmodal => Some(MethodFamily::Gti),
-            Method::Heuristic | Method::Planner => None,
+            Method::GeGrasp | Method::Heuristic | Method::Planner => None,
         }
     }
 
@@ -189,6 +199,62 @@ pub fn load_checkpoint(path: &Path) -> Result<CheckpointInfo, MethodError> {
     })
 }
 
+/// A GE-Grasp checkpoint folder (`opg-ge-grasp train`), checked by loading it once.
+#[derive(Debug, Clone, Serialize)]
+pub struct GeGraspCheckpoint {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Its `training.json`: the dataset, the split and the kept measurement.
+    pub training: serde_json::Value,
+    /// The configuration it was trained under (its `config.toml`).
+    #[serde(skip)]
+    pub run_config: Config,
+}
+
+/// Reads the GE-Grasp checkpoint folder `path`.
+pub fn load_ge_grasp_checkpoint(path: &Path) -> Result<GeGraspCheckpoint, MethodError> {
+    let (run_config, _) = opg_ge_grasp::checkpoint::load(path, tch::Device::Cpu)
+        .map_err(|e| MethodError::Checkpoint(e.to_string()))?;
+    let record = path.join(opg_ge_grasp::checkpoint::RECORD_FILE);
+    let training = std::fs::read(&record)
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or(serde_json::Value::Null);
+    Ok(GeGraspCheckpoint {
+        dir: path.to_path_buf(),
+        training,
+        run_config,
+    })
+}
+
+/// The trained parameters a learned method plays.
+#[derive(Debug, Clone, Serialize)]
+#[serde(untagged)]
+pub enum Trained {
+    /// A learner checkpoint (OPG's or GTI's networks).
+    Learner(CheckpointInfo),
+    /// GE-Grasp's evaluators.
+    GeGrasp(GeGraspCheckpoint),
+}
+
+impl Trained {
+    /// What `method` plays from `path`.
+    pub fn load(method: Method, path: &Path) -> Result<Self, MethodError> {
+        match method {
+            Method::GeGrasp => load_ge_grasp_checkpoint(path).map(Trained::GeGrasp),
+            _ => load_checkpoint(path).map(Trained::Learner),
+        }
+    }
+
+    /// The configuration it was trained under, when known.
+    pub fn run_config(&self) -> Option<&Config> {
+        match self {
+            Trained::Learner(c) => c.run_config.as_ref(),
+            Trained::GeGrasp(c) => Some(&c.run_config),
+        }
+    }
+}
+
 /// One worker's copy of a method, ready to play trials.
 pub enum Worker {
     /// A learned method: its networks and mask source.
@@ -200,6 +266,13 @@ pub enum Worker {
         /// The greedy decision context.
         context: DecisionContext,
     },
+    /// GE-Grasp: its evaluators (built as its checkpoint's configuration says) and mask source.
+    GeGrasp {
+        /// The evaluators (this worker's own copy).
+        evaluators: Box<CandidateEvaluators>,
+        /// The perceived mask.
+        masks: MaskSource,
+    },
     /// The scripted baseline and its mask source.
     Heuristic(MaskSource),
     /// The planner (reading the exact masks) and where its decisions' costs go.
@@ -210,6 +283,7 @@ impl std::fmt::Debug for Worker {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Worker::Learned { masks, .. } => write!(f, "Worker::Learned({:?})", masks.mode()),
+            Worker::GeGrasp { masks, .. } => write!(f, "Worker::GeGrasp({:?})", masks.mode()),
             Worker::Heuristic(m) => write!(f, "Worker::Heuristic({:?})", m.mode()),
             Worker::Planner(_) => write!(f, "Worker::Planner"),
         }
@@ -226,7 +300,7 @@ impl Worker {
     pub fn new(
         method: Method,
         config: &Config,
-        checkpoint: Option<&CheckpointInfo>,
+        checkpoint: Option<&Trained>,
     ) -> anyhow::Result<Self> {
         if method == Method::Planner {
             return Ok(Worker::Planner(CostLog::default()));
@@ -235,9 +309,28 @@ impl Worker {
         if method == Method::Heuristic {
             return Ok(Worker::Heuristic(masks));
         }
-        let ckpt = checkpoint.ok_or_else(|| {
+        let trained = checkpoint.ok_or_else(|| {
             MethodError::Usage(format!("--policy {} needs --checkpoint", method.name()))
         })?;
+        let ckpt = match trained {
+            Trained::GeGrasp(ge) => {
+                let (_, evaluators) = opg_ge_grasp::checkpoint::load(&ge.dir, tch::Device::Cpu)
+                    .map_err(|e| MethodError::Checkpoint(e.to_string()))?;
+                return Ok(Worker::GeGrasp {
+                    evaluators: Box::new(evaluators),
+                    masks,
+                });
+            }
+            Trained::Learner(ckpt) => ckpt,
+        };
+        if method == Method::GeGrasp {
+            return Err(MethodError::Checkpoint(format!(
+                "{}: --policy ge-grasp plays a GE-Grasp checkpoint folder (opg-ge-grasp train), \
+                 not a learner checkpoint",
+                ckpt.dir.display()
+            ))
+            .into());
+        }
         let policy = Policy::new(&config.network, config.sim.action_space(), tch::Device::Cpu);
         policy
             .load_safetensors(&ckpt.weights, &ckpt.dir.display().to_string())
@@ -271,6 +364,10 @@ impl Worker {
                 context,
             } => {
                 let mut player = DqnPlayer::new(config, policy, masks, *context);
+                play(config, perception, scene, limits, &mut player)
+            }
+            Worker::GeGrasp { evaluators, masks } => {
+                let mut player = GeGraspPlayer::new(config, evaluators, masks);
                 play(config, perception, scene, limits, &mut player)
             }
             Worker::Heuristic(masks) => {

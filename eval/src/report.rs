@@ -287,7 +287,23 @@ pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
         "Seed {}, target mask `{}`; {:.0} s on {workers} worker(s).\n",
         r.seed, r.amodal, seconds
     );
-    if let Some(c) = &r.checkpoint {
+    if let Some(c) = r
+        .checkpoint
+        .as_ref()
+        .filter(|c| c.get("training").is_some())
+    {
+        let t = &c["training"];
+        md += &format!(
+            "GE-Grasp evaluators `{}`: {} updates on {} labelled states ({} push and {} grasp \
+             candidates).\n",
+            c["dir"].as_str().unwrap_or("?"),
+            t["updates"],
+            t["states"],
+            t["push"]["train"].as_u64().unwrap_or(0) + t["push"]["held_out"].as_u64().unwrap_or(0),
+            t["grasp"]["train"].as_u64().unwrap_or(0)
+                + t["grasp"]["held_out"].as_u64().unwrap_or(0),
+        );
+    } else if let Some(c) = &r.checkpoint {
         md += &format!(
             "Checkpoint `{}`: {} updates, global iteration {}, T_g {:.3}, coordinator {}; \
              trained with the `{}` mask.\n",

@@ -4,6 +4,8 @@
 
 use std::path::PathBuf;
 
+/// `--max-duration`'s parser, shared by every binary that takes a time budget.
+pub use opg_common::cli::parse_duration;
 use opg_common::cli::{ConfigArgs, EXIT_BAD_INPUT};
 use opg_common::config::Config;
 use opg_ipc::shutdown::shutdown_on_signals;
@@ -384,41 +386,6 @@ fn launch(
     println!("{summary}");
     let gave_up = outcome.reason.contains("exceeded");
     Ok(if gave_up { 1 } else { 0 })
-}
-
-/// A duration as `--max-duration` takes it: whole numbers with units `h`, `m`, `s`, largest
-/// first, e.g. `2h`, `45m`, `1h30m`, `90s`.
-pub fn parse_duration(text: &str) -> Result<std::time::Duration, String> {
-    let bad = || format!("`{text}` is not a duration such as 2h, 45m, 1h30m or 90s");
-    let mut seconds = 0u64;
-    let mut digits = String::new();
-    let mut last_unit = u64::MAX;
-    for ch in text.trim().chars() {
-        if ch.is_ascii_digit() {
-            digits.push(ch);
-            continue;
-        }
-        let unit = match ch {
-            'h' => 3600,
-            'm' => 60,
-            's' => 1,
-            _ => return Err(bad()),
-        };
-        if digits.is_empty() || unit >= last_unit {
-            return Err(bad());
-        }
-        let n: u64 = digits.parse().map_err(|_| bad())?;
-        seconds = n
-            .checked_mul(unit)
-            .and_then(|s| s.checked_add(seconds))
-            .ok_or_else(bad)?;
-        digits.clear();
-        last_unit = unit;
-    }
-    if !digits.is_empty() || last_unit == u64::MAX || seconds == 0 {
-        return Err(bad());
-    }
-    Ok(std::time::Duration::from_secs(seconds))
 }
 
 /// `1h30m`, `45m`, `90s`: a duration as `--max-duration` writes it.

@@ -22,11 +22,14 @@
 //! - [`planner`]: the privileged search on cloned simulators (a lower bound on what a suite
 //!   allows, and a teacher); `grid`: the heightmap geometry both scripted players use.
 //! - [`teacher`]: the planner or the heuristic acting in a share of training episodes.
+//! - [`ge_grasp`]: GE-Grasp's candidate generator, labels and decision rule around its
+//!   evaluators (a baseline of the paper's Table I).
 
 pub mod decide;
 pub mod evaluate;
 pub mod explorer;
 pub mod facts;
+pub mod ge_grasp;
 mod grid;
 pub mod heuristic;
 pub mod planner;

@@ -22,8 +22,11 @@
 //! - [`checkpoint`]: the on-disk checkpoint format; reading a checkpoint's weights.
 //! - [`device`]: `auto | cpu | cuda[:N]` resolution and a runtime report.
 //! - [`amodal`]: the window around a target's visible part and the amodal completion network.
+//! - [`candidate_evaluator`]: GE-Grasp's evaluators, scoring one action candidate each from
+//!   (height, target mask, action mask) — a baseline of the paper's Table I.
 
 pub mod amodal;
+pub mod candidate_evaluator;
 pub mod checkpoint;
 pub mod coordinator;
 pub mod densenet;

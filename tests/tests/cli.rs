@@ -204,6 +204,7 @@ fn every_binary_prints_its_config_and_rejects_a_bad_one_with_exit_2() {
         "opg-amodal",
         "opg-eval",
         "opg-actor",
+        "opg-ge-grasp",
     ] {
         let o = run_ok(bin, &["--print-config"]);
         let printed = String::from_utf8(o.stdout).unwrap();
@@ -564,4 +565,77 @@ fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried
     let line = "--policy planner --suite random-15 --retry-failed {} --out {}";
     let err = refused("opg-eval", &argv(line, &[heuristic_s, x.to_str().unwrap()]));
     assert!(err.contains("holds no suite random-15"), "{err}");
+}
+
+#[test]
+fn ge_grasp_labels_trains_and_plays_a_trial_end_to_end_and_refuses_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let ckpt = dir.path().join("ckpt");
+    let (data_s, ckpt_s) = (data.to_str().unwrap(), ckpt.to_str().unwrap());
+    // Small scenes, two states: seconds of labelling on clones.
+    let small = write_file(
+        dir.path(),
+        "small.toml",
+        "[method.ge_grasp]\ndata_objects = [4, 6]\ndata_actions_per_scene = 2\n",
+    );
+    let small_s = small.to_str().unwrap();
+    let o = run_ok(
+        "opg-ge-grasp",
+        &argv(
+            "--config {} generate --out {} --states 2 --seed 3",
+            &[small_s, data_s],
+        ),
+    );
+    let summary: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(summary["states"].as_u64().unwrap() >= 2, "{summary}");
+    assert!(summary["grasps"].as_u64().unwrap() + summary["pushes"].as_u64().unwrap() > 0);
+    let err = refused(
+        "opg-ge-grasp",
+        &argv(
+            "--config {} generate --out {} --states 2",
+            &[small_s, data_s],
+        ),
+    );
+    assert!(err.contains("never overwritten"), "{err}");
+
+    let line = "--config {} train --data {} --out {} --max-updates 6 --validate-every 3";
+    let o = run_ok("opg-ge-grasp", &argv(line, &[small_s, data_s, ckpt_s]));
+    let record: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(record["updates"], 6, "{record}");
+    for f in [
+        "push-evaluator.safetensors",
+        "grasp-evaluator.safetensors",
+        "config.toml",
+        "training.json",
+    ] {
+        assert!(ckpt.join(f).is_file(), "{f} missing");
+    }
+
+    let out = dir.path().join("eval");
+    let line = "--policy ge-grasp --checkpoint {} --suite random-15 --trials 1 --out {}";
+    run_ok("opg-eval", &argv(line, &[ckpt_s, out.to_str().unwrap()]));
+    let results = read_json(&out.join("results.json"));
+    assert_eq!(results["method"], "ge-grasp");
+    assert_eq!(results["amodal"], "visible");
+    assert!(!results["suites"][0]["records"][0]["actions"]
+        .as_array()
+        .unwrap()
+        .is_empty());
+
+    // Refused, exit 2: a learner checkpoint given to ge-grasp, a dataset that is not one.
+    let err = refused(
+        "opg-eval",
+        &argv(line, &[data_s, dir.path().join("e2").to_str().unwrap()]),
+    );
+    assert!(err.contains("GE-Grasp checkpoint"), "{err}");
+    let junk = write_file(dir.path(), "junk.bin", b"not a dataset at all");
+    let err = refused(
+        "opg-ge-grasp",
+        &argv(
+            "train --data {} --out {}",
+            &[junk.to_str().unwrap(), ckpt_s],
+        ),
+    );
+    assert!(err.contains("not a GE-Grasp candidate dataset"), "{err}");
 }

@@ -59,7 +59,7 @@ fn the_simulator_links_neither_libtorch_nor_any_ipc() {
 
 #[test]
 fn evaluation_and_the_amodal_module_link_no_ipc_and_not_the_learner() {
-    for package in ["opg-eval", "opg-amodal", "opg-play"] {
+    for package in ["opg-eval", "opg-amodal", "opg-play", "opg-ge-grasp"] {
         assert_free_of(
             package,
             &["iceoryx2", "opg-ipc", "opg-learner", "opg-replay"],

@@ -3,6 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::ge_grasp::GeGraspConfig;
 use super::gti::GtiConfig;
 use super::Validator;
 
@@ -122,6 +123,9 @@ pub struct MethodConfig {
     pub hidden_target: HiddenTarget,
     /// GTI's constants: read under `family = "gti"` and by the explorer.
     pub gti: GtiConfig,
+    /// GE-Grasp's constants: read by its generator, decision rule and evaluator trainer
+    /// (`opg_play::ge_grasp`, `opg-ge-grasp`).
+    pub ge_grasp: GeGraspConfig,
 }
 
 /// Whose method a run trains (`method.family`).
@@ -212,6 +216,7 @@ impl Default for MethodConfig {
             family: MethodFamily::Opg,
             hidden_target: HiddenTarget::Push,
             gti: GtiConfig::default(),
+            ge_grasp: GeGraspConfig::default(),
         }
     }
 }
@@ -274,5 +279,6 @@ impl MethodConfig {
             v.fail("method.grasp_when_actions_left", "must be in 0..=100");
         }
         m.gti.validate(v);
+        m.ge_grasp.validate(v);
     }
 }
