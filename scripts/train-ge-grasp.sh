@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # GE-Grasp's evaluators trained in the platform within one wall-clock budget (issue #21): label
 # candidates on cloned simulators for GENERATE, then train both evaluators for TRAIN.
-#   bash scripts/train-ge-grasp.sh OUT [GENERATE=40m] [TRAIN=50m] [--config FILE]
+#   bash scripts/train-ge-grasp.sh OUT [GENERATE=20m] [TRAIN=70m] [--config FILE]
 # Writes OUT/data (the dataset), OUT/checkpoint (for opg-eval --policy ge-grasp), OUT/*.json.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-out=${1:?usage: bash scripts/train-ge-grasp.sh OUT [GENERATE=40m] [TRAIN=50m] [--config FILE]}
-generate=${2:-40m}
-train=${3:-50m}
+out=${1:?usage: bash scripts/train-ge-grasp.sh OUT [GENERATE=20m] [TRAIN=70m] [--config FILE]}
+generate=${2:-20m}
+train=${3:-70m}
 shift $(( $# < 3 ? $# : 3 ))
 source scripts/env.sh
 opg_env
