@@ -1,7 +1,8 @@
 //! The policy shipped in `models/` plays as its recorded evaluation says: one random-15 trial
 //! at seed 0 with the amodal network it is deployed with (`models/amodal-v1`), action for
 //! action as the first trial of the recorded 100 (`models/<name>/eval/learned-s0/results.json`),
-//! from the files a fresh clone has.
+//! from the files a fresh clone has; so does each baseline checkpoint of the paper's Table I
+//! (issue #21) with its own recorded evaluation.
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -71,6 +72,45 @@ fn the_shipped_policy_plays_its_first_recorded_trial_again() {
             "trial 0's {field} differs from the recorded evaluation"
         );
     }
+}
+
+/// The first recorded trial of `suite` at `seed` in `models/<model>/eval/<eval>/results.json`,
+/// played again by `--policy <policy>` on `models/<model>`.
+fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed: &str) {
+    let dir = model_dir().parent().expect("models/").join(model);
+    let out = tempfile::tempdir().unwrap();
+    let status = Command::new(binary("opg-eval"))
+        .args(["--policy", policy, "--checkpoint"])
+        .arg(&dir)
+        .args(["--suite", suite, "--trials", "1", "--seed", seed])
+        .args(["--workers", "1", "--out"])
+        .arg(out.path())
+        .status()
+        .expect("opg-eval runs");
+    assert!(status.success(), "opg-eval exited with {status}");
+    let played = first_trial(&read_json(&out.path().join("results.json")), suite);
+    let recorded = first_trial(
+        &read_json(&dir.join("eval").join(eval).join("results.json")),
+        suite,
+    );
+    for field in ["scene_seed", "actions", "end"] {
+        assert_eq!(
+            played[field], recorded[field],
+            "{model}: trial 0's {field} differs from the recorded evaluation"
+        );
+    }
+}
+
+#[test]
+fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
+    replays_first_trial("gti-90m-v1", "gti", "eval-s7000", "random-15", "7000");
+    replays_first_trial(
+        "opg-visible-90m-v1",
+        "opg-visible",
+        "visible-s0",
+        "random-15",
+        "0",
+    );
 }
 
 /// Every file under `dir`.
