@@ -22,7 +22,7 @@ use std::time::{Duration, Instant};
 
 use opg_common::config::Config;
 use opg_common::seeds::mix;
-use opg_play::ge_grasp::{self, border_sweep, Candidates, GeScene, LabelView, Played};
+use opg_play::ge_grasp::{self, border_sweep, GeScene, LabelView, Played};
 use opg_sim::masks::occlusion_stats;
 use opg_sim::{Action, Palette, Perception, Primitive, SimError, Simulator};
 use rand::seq::SliceRandom;
@@ -196,40 +196,11 @@ fn play_scene_into(
     };
     let mut grasps_in_a_row = 0;
     for step in 0..g.data_actions_per_scene {
-        let labelled = label_state(config, perception, &sim, target, &mut rng)?;
-        let (record, outcomes) = labelled;
+        let (record, outcomes, chosen) =
+            label_state(config, perception, &sim, target, grasps_in_a_row, &mut rng)?;
         if outcomes.is_empty() {
             break;
         }
-        let scene_view = record_scene(&record, config);
-        let chosen = if rng.random::<f32>() < g.data_random_action {
-            rng.random_range(0..outcomes.len())
-        } else {
-            let (grasps, pushes): (Vec<&CandidateRecord>, Vec<&CandidateRecord>) = record
-                .candidates
-                .iter()
-                .partition(|c| c.action.primitive == Primitive::Grasp);
-            let cands = Candidates {
-                grasps: grasps.iter().map(|c| c.action).collect(),
-                pushes: pushes.iter().map(|c| c.action).collect(),
-            };
-            let scores = |cs: &[&CandidateRecord]| cs.iter().map(|c| c.label).collect::<Vec<_>>();
-            let hm = scene_view.heightmap();
-            let scene = GeScene::new(&hm, config.sim.rotations, &scene_view.visible);
-            let pick = ge_grasp::decide(
-                config,
-                &scene,
-                &cands,
-                &scores(&grasps),
-                &scores(&pushes),
-                grasps_in_a_row,
-            );
-            record
-                .candidates
-                .iter()
-                .position(|c| c.action == pick)
-                .unwrap_or(0)
-        };
         let mut step_record = record;
         step_record.scene = index;
         step_record.step = step;
@@ -258,15 +229,16 @@ struct CloneOutcome {
     ended: bool,
 }
 
-/// The state's record (heights and visible mask, for [`record_scene`]) and its labelled
-/// candidates with the clones they left.
+/// The state's record with its labelled candidates, the clones they left, and the index of the
+/// candidate the scene goes on with (module docs).
 fn label_state(
     config: &Config,
     perception: &Perception,
     sim: &Simulator,
     target: usize,
+    grasps_in_a_row: u32,
     rng: &mut ChaCha8Rng,
-) -> Result<(StateRecord, Vec<CloneOutcome>), SimError> {
+) -> Result<(StateRecord, Vec<CloneOutcome>, usize), SimError> {
     let g = &config.method.ge_grasp;
     let obs = perception.observe(sim);
     let truth = perception.masks(sim, &obs, target)?;
@@ -320,6 +292,33 @@ fn label_state(
             ended: !in_scene,
         });
     }
+    let chosen = if outcomes.is_empty() {
+        0
+    } else if rng.random::<f32>() < g.data_random_action {
+        rng.random_range(0..outcomes.len())
+    } else {
+        // GE-Grasp's rule with the labels as scores (`cands` holds the labelled candidates).
+        let labels = |p: Primitive| -> Vec<f32> {
+            candidates
+                .iter()
+                .filter(|c| c.action.primitive == p)
+                .map(|c| c.label)
+                .collect()
+        };
+        let (grasp_labels, push_labels) = (labels(Primitive::Grasp), labels(Primitive::Push));
+        let pick = ge_grasp::decide(
+            config,
+            &scene,
+            &cands,
+            &grasp_labels,
+            &push_labels,
+            grasps_in_a_row,
+        );
+        candidates
+            .iter()
+            .position(|c| c.action == pick)
+            .unwrap_or(0)
+    };
     let record = StateRecord {
         scene: 0,
         step: 0,
@@ -327,7 +326,7 @@ fn label_state(
         visible: StateRecord::pack(&visible),
         candidates,
     };
-    Ok((record, outcomes))
+    Ok((record, outcomes, chosen))
 }
 
 /// `data_grasps_per_state` of `grasps`, `data_on_target_share` of them (rounded up) on the
@@ -353,47 +352,6 @@ fn stratified_grasps(
     let short = wanted - picked.len();
     picked.extend(on.into_iter().chain(off).take(short));
     picked
-}
-
-/// A stored state as GE-Grasp's generator reads it (heights at the stored precision).
-pub struct RecordScene {
-    heights: Vec<f32>,
-    /// The target's visible mask.
-    pub visible: Vec<bool>,
-    side: usize,
-    resolution: f32,
-}
-
-impl RecordScene {
-    /// The heightmap the generator's geometry reads (heights only).
-    pub fn heightmap(&self) -> opg_sim::Heightmap {
-        let n = self.side * self.side;
-        opg_sim::Heightmap {
-            size: self.side,
-            resolution: self.resolution,
-            origin: [0.0, 0.0],
-            height: self.heights.clone(),
-            color: vec![[0, 0, 0]; n],
-            ids: vec![opg_sim::NO_OBJECT; n],
-            filled: vec![true; n],
-        }
-    }
-}
-
-/// The scene of a stored state.
-pub fn record_scene(record: &StateRecord, config: &Config) -> RecordScene {
-    RecordScene {
-        heights: record.heights_m(),
-        visible: record.visible_mask(),
-        side: config.sim.heightmap_side(),
-        resolution: config.sim.heightmap.resolution,
-    }
-}
-
-impl std::fmt::Debug for RecordScene {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "RecordScene({0} × {0})", self.side)
-    }
 }
 
 #[cfg(test)]
