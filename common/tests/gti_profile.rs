@@ -4,7 +4,7 @@
 
 use std::path::PathBuf;
 
-use opg_common::config::{AmodalMode, HiddenTarget, MethodFamily, TeacherChoice};
+use opg_common::config::{AmodalMode, ExploreAction, HiddenTarget, MethodFamily, TeacherChoice};
 use opg_common::Config;
 
 fn profile(name: &str) -> Config {
@@ -34,6 +34,23 @@ fn the_gti_profile_is_gtis_method_without_opgs_training_aids() {
     assert_eq!((m.gamma, m.grasp_gamma), (0.5, 0.5));
     assert!(!m.grasp_inside_mask && !m.repeat_guard && !m.push_must_meet && !m.grasp_must_clear);
     assert_eq!((m.push_near_mask_cells, m.grasp_when_actions_left), (0, 0));
+    // GTI's exploration: grasp with probability 0.5 · 0.998^t + 0.05 (0.55 at t = 0, 0.118
+    // at t = 1000, its 0.05 floor later).
+    assert_eq!(m.explore_action, ExploreAction::Grasp);
+    let s = &c.schedule;
+    assert_eq!(s.epsilon_greedy_iterations, 1000);
+    let gti_epsilon = |t: f32| 0.5 * 0.998f32.powf(t) + 0.05;
+    assert!(
+        (s.epsilon[0] - gti_epsilon(0.0)).abs() < 1e-3,
+        "{:?}",
+        s.epsilon
+    );
+    assert!(
+        (s.epsilon[1] - gti_epsilon(1000.0)).abs() < 1e-3,
+        "{:?}",
+        s.epsilon
+    );
+    assert_eq!(s.coordinator_epsilon, 0.05);
     let a = &c.actor;
     assert_eq!(a.teacher, TeacherChoice::None);
     assert_eq!((a.counterfactual_grasps, a.grasp_exploration), (0, 0.0));

@@ -1,6 +1,7 @@
 //! The policy's decision on one state (ARCHITECTURE §5): the action type — ε-greedy during the first
-//! stage, the coordinator after it (in training still a random type with probability
-//! `schedule.coordinator_epsilon`) — then the argmax pixel and rotation of that head. Shared by
+//! stage, the coordinator after it (in training still an exploring draw with probability
+//! `schedule.coordinator_epsilon`; `method.explore_action` says what it draws) — then the
+//! argmax pixel and rotation of that head. Shared by
 //! the training actors and the evaluator (which decides with ε = 0).
 //!
 //! In the coordinator stage `method.action_type` says who decides: the coordinator alone (the
@@ -26,7 +27,7 @@
 //! for the training actors and the evaluator alike.
 
 use opg_common::action::{Action, BestAction, Primitive};
-use opg_common::config::{ActionTypeRule, MethodFamily};
+use opg_common::config::{ActionTypeRule, ExploreAction, MethodFamily};
 use opg_common::coordinator::CoordinatorFeatures;
 use opg_common::schedule::Stage;
 use opg_policy::net::{best_action, q_at};
@@ -90,6 +91,8 @@ pub struct DecisionContext {
     /// Whose greedy rule the first stage follows (`method.family`): OPG's T_g rule or GTI's
     /// higher best Q.
     pub family: MethodFamily,
+    /// What an exploring draw (probability `epsilon`) does (`method.explore_action`).
+    pub explore_action: ExploreAction,
 }
 
 impl DecisionContext {
@@ -109,6 +112,7 @@ impl DecisionContext {
             rule: config.action_type,
             grasp_probability: config.coordinator_grasp_probability,
             family: config.family,
+            explore_action: config.explore_action,
         }
     }
 
@@ -197,13 +201,10 @@ pub fn choose(
     let t_g_says_grasp = features.best_grasp_q > t_g;
     let explore = epsilon > 0.0 && coin() < epsilon;
     let primitive = match stage {
-        _ if explore => {
-            if coin() < 0.5 {
-                Primitive::Push
-            } else {
-                Primitive::Grasp
-            }
-        }
+        _ if explore => match context.explore_action {
+            ExploreAction::Random if coin() < 0.5 => Primitive::Push,
+            ExploreAction::Random | ExploreAction::Grasp => Primitive::Grasp,
+        },
         // The ablation without a coordinator compares the heads in either stage.
         _ if rule == ActionTypeRule::HigherQ => higher_q(features),
         Stage::EpsilonGreedy => context.greedy(features),
@@ -341,6 +342,60 @@ mod tests {
             (explored.action.primitive, explored.action.rotation),
             (Primitive::Push, 5)
         );
+    }
+
+    #[test]
+    fn gti_exploration_grasps_where_the_greedy_rule_and_the_coordinator_push() {
+        // Push is the better head and T_g is above the best grasp: every greedy rule pushes.
+        let (policy, q, f) = fixture(((3, 10, 20), 0.2), ((5, 30, 40), 0.9), [0.3, 0.2, 0.1], 0);
+        let f = CoordinatorFeatures {
+            best_push_q: 0.9,
+            ..f
+        };
+        let method = |explore_action| MethodConfig {
+            family: MethodFamily::Gti,
+            action_type: ActionTypeRule::Coordinator,
+            // A coordinator that never says grasp.
+            coordinator_grasp_probability: 1.0 - 1e-6,
+            explore_action,
+            ..MethodConfig::default()
+        };
+        let decide = |explore_action, stage, epsilon, coins: &[f32]| {
+            let method = method(explore_action);
+            let context = DecisionContext::new(&method, stage, true, epsilon, 0.5);
+            let mut coins = coins.iter().copied();
+            let c = choose(&policy, &q, &f, true, context, || {
+                coins.next().expect("a coin")
+            });
+            (placed(&c), coins.len())
+        };
+        let grasp = (Primitive::Grasp, 3, 10, 20);
+        let push = (Primitive::Push, 5, 30, 40);
+        for stage in [Stage::EpsilonGreedy, Stage::Coordinator] {
+            // Exploring (first coin below ε): GTI's grasps whatever the second coin would say,
+            // drawing only the one; the even-odds draw follows its second coin.
+            assert_eq!(
+                decide(ExploreAction::Grasp, stage, 0.3, &[0.2, 0.1]),
+                (grasp, 1),
+                "{stage:?}"
+            );
+            assert_eq!(
+                decide(ExploreAction::Random, stage, 0.3, &[0.2, 0.1]),
+                (push, 0),
+                "{stage:?}"
+            );
+            assert_eq!(
+                decide(ExploreAction::Random, stage, 0.3, &[0.2, 0.7]),
+                (grasp, 0),
+                "{stage:?}"
+            );
+            // Not exploring (coin at or above ε): the greedy rule or the coordinator pushes.
+            assert_eq!(
+                decide(ExploreAction::Grasp, stage, 0.3, &[0.3]),
+                (push, 0),
+                "{stage:?}"
+            );
+        }
     }
 
     #[test]

@@ -56,6 +56,12 @@ pub struct MethodConfig {
     /// 61 / 59 %, coordinator at probability 0.3 60 / 50 %; under the coordinator alone 29 of
     /// 100 trials pushed five times and never grasped.
     pub action_type: ActionTypeRule,
+    /// Training only: what an exploring action (drawn with probability ε, `[schedule]`) does
+    /// to the action type. Default `random`: push or grasp with even odds. GTI's code grasps
+    /// whenever it explores (`grasp`; its main.py sets the type to `1-0`), which shows its
+    /// coordinator grasps its greedy rule would not try: the 90-minute GTI run with `random`
+    /// trained a coordinator that pushed at 392 of 423 random-15 actions.
+    pub explore_action: ExploreAction,
     /// The coordinator says grasp when its success probability exceeds this. Paper: 0.5.
     pub coordinator_grasp_probability: f32,
     /// Where the target mask the policy perceives comes from: the A heightmap plane the DQNs
@@ -186,6 +192,16 @@ pub enum ActionTypeRule {
     HigherQ,
 }
 
+/// What an exploring action does to the action type (`method.explore_action`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExploreAction {
+    /// Push or grasp with even odds.
+    Random,
+    /// Grasp (GTI's code).
+    Grasp,
+}
+
 impl Default for MethodConfig {
     fn default() -> Self {
         Self {
@@ -202,6 +218,7 @@ impl Default for MethodConfig {
             occupied_height_m: 0.005,
             grasp_inside_mask: true,
             action_type: ActionTypeRule::CoordinatorOrTG,
+            explore_action: ExploreAction::Random,
             coordinator_grasp_probability: 0.5,
             amodal: AmodalMode::Oracle,
             amodal_checkpoint: String::new(),

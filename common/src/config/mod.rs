@@ -34,7 +34,9 @@ pub use ge_grasp::GeGraspConfig;
 pub use gti::GtiConfig;
 pub use ipc::{namespace_for_run_dir, IpcConfig, STANDALONE_NAMESPACE};
 pub use learner::{LearnerConfig, NextQSource, OptimizerKind, MAX_SAMPLE_HOLD_MS};
-pub use method::{ActionTypeRule, AmodalMode, HiddenTarget, MethodConfig, MethodFamily};
+pub use method::{
+    ActionTypeRule, AmodalMode, ExploreAction, HiddenTarget, MethodConfig, MethodFamily,
+};
 pub use network::{NetworkConfig, Normalisation, TrunkKind};
 pub use planner::PlannerConfig;
 pub use replay::{ReplayConfig, SamplerKind};

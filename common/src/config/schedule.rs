@@ -25,8 +25,8 @@ pub struct ScheduleConfig {
     /// ε at the start and at the end of the ε-greedy stage, linear in between (the paper
     /// leaves the values open).
     pub epsilon: [f32; 2],
-    /// Training only: in the coordinator stage, the probability that the action type is drawn
-    /// at random instead of asked of the coordinator. The coordinator learns only from the
+    /// Training only: in the coordinator stage, the probability that the action type is an
+    /// exploring draw (`method.explore_action`) instead of asked of the coordinator. The coordinator learns only from the
     /// grasps it is shown; one that has come to say "push" everywhere would otherwise never
     /// see another (measured: 39 grasps in 631 coordinator-stage actions, the training success
     /// rate falling from 48 % to 11 %). Default 0.1 (the ε-greedy stage's final ε); 0: the
