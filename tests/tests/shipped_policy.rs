@@ -105,6 +105,13 @@ fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed:
 fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
     replays_first_trial("gti-90m-v1", "gti", "eval-s7000", "random-15", "7000");
     replays_first_trial(
+        "ge-grasp-90m-v1",
+        "ge-grasp",
+        "eval-s7000",
+        "random-15",
+        "7000",
+    );
+    replays_first_trial(
         "opg-visible-90m-v1",
         "opg-visible",
         "visible-s0",
