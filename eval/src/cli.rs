@@ -47,7 +47,7 @@ pub struct Cli {
 enum Command {
     /// One table across result directories (and, with --charts, one chart per metric).
     Compare {
-        /// Directories holding a results.json.
+        /// Directories holding a results.json (or its `zstd` compression, results.json.zst).
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
         /// Also draw compare-success.png and compare-attempts.png here: every method's bar
@@ -76,7 +76,7 @@ struct RunArgs {
     /// Seed of trial 0; the same seed gives the same results.json.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Output directory (created; refused if it already holds a results.json).
+    /// Output directory (created; refused if it already holds results, plain or compressed).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Worker threads (default: the machine's cores). The results do not depend on it.
@@ -192,9 +192,9 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
         method,
         checkpoint.as_ref().and_then(Trained::run_config),
     )?;
-    if out.join("results.json").exists() {
+    if report::holds_results(&out) {
         return Err(BadInput(format!(
-            "{} already holds a results.json; choose another --out",
+            "{} already holds results; choose another --out",
             out.display()
         ))
         .into());

@@ -176,21 +176,52 @@ fn first_suite_version() -> u32 {
     1
 }
 
+/// A result directory's results file.
+pub const RESULTS_FILE: &str = "results.json";
+/// The same file compressed (`zstd -19 results.json`), which [`read_results`] reads in its
+/// place: a results.json of every suite is about 1 MB and 45 KB so, which is how `models/`
+/// keeps Table I's result directories under its 10 MB.
+pub const COMPRESSED_RESULTS_FILE: &str = "results.json.zst";
+/// A compressed results file that inflates beyond this is refused (the largest written today
+/// is about 1 MB).
+const MAX_RESULTS_BYTES: u64 = 256 << 20;
+
 /// Writes `results.json` atomically.
 pub fn write_results(out: &Path, results: &Results) -> anyhow::Result<()> {
     use anyhow::Context;
-    let path = out.join("results.json");
+    let path = out.join(RESULTS_FILE);
     let tmp = out.join(".results.json.tmp");
     let text = serde_json::to_string_pretty(results)? + "\n";
     std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
     std::fs::rename(&tmp, &path).with_context(|| format!("writing {}", path.display()))
 }
 
-/// Reads the `results.json` of a result directory.
+/// Whether `dir` already holds results, plain or compressed.
+pub fn holds_results(dir: &Path) -> bool {
+    dir.join(RESULTS_FILE).exists() || dir.join(COMPRESSED_RESULTS_FILE).exists()
+}
+
+/// Reads the results of a result directory: its `results.json`, or its
+/// [`COMPRESSED_RESULTS_FILE`] when that is the one it holds (never both: they could differ).
 pub fn read_results(dir: &Path) -> anyhow::Result<Results> {
     use anyhow::Context;
-    let path = dir.join("results.json");
-    let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+    let plain = dir.join(RESULTS_FILE);
+    let packed = dir.join(COMPRESSED_RESULTS_FILE);
+    let (path, bytes) = match (plain.exists(), packed.exists()) {
+        (true, true) => anyhow::bail!(
+            "{} holds both {RESULTS_FILE} and {COMPRESSED_RESULTS_FILE}; keep one",
+            dir.display()
+        ),
+        (false, true) => {
+            let bytes = inflate(&packed)?;
+            (packed, bytes)
+        }
+        _ => {
+            let bytes =
+                std::fs::read(&plain).with_context(|| format!("reading {}", plain.display()))?;
+            (plain, bytes)
+        }
+    };
     let results: Results = serde_json::from_slice(&bytes)
         .with_context(|| format!("{}: not an opg-eval results file", path.display()))?;
     anyhow::ensure!(
@@ -200,6 +231,27 @@ pub fn read_results(dir: &Path) -> anyhow::Result<Results> {
         results.format
     );
     Ok(results)
+}
+
+/// The bytes of the zstd file `path`, at most [`MAX_RESULTS_BYTES`] of them.
+fn inflate(path: &Path) -> anyhow::Result<Vec<u8>> {
+    use anyhow::Context;
+    use std::io::Read;
+    let file = std::fs::File::open(path).with_context(|| format!("reading {}", path.display()))?;
+    let decoder = zstd::stream::read::Decoder::new(file)
+        .with_context(|| format!("reading {}", path.display()))?;
+    let mut bytes = Vec::new();
+    decoder
+        .take(MAX_RESULTS_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .with_context(|| format!("{}: not a zstd-compressed results file", path.display()))?;
+    anyhow::ensure!(
+        bytes.len() as u64 <= MAX_RESULTS_BYTES,
+        "{}: inflates beyond {} MiB; not a results file",
+        path.display(),
+        MAX_RESULTS_BYTES >> 20
+    );
+    Ok(bytes)
 }
 
 /// The paper's Table I (OPG-Policy, simulation, random test), as printed: success (%) on
@@ -532,6 +584,57 @@ mod tests {
                 actions: vec![],
             },
         }
+    }
+
+    #[test]
+    fn a_compressed_results_file_reads_as_the_plain_one_and_bad_ones_are_named() {
+        let limits = opg_play::evaluate::TrialLimits {
+            max_actions: 5,
+            max_consecutive_failures: 5,
+        };
+        let results = Results {
+            format: RESULTS_FORMAT.into(),
+            method: "heuristic".into(),
+            checkpoint: None,
+            amodal: "oracle".into(),
+            seed: 3,
+            suite_version: SUITE_VERSION,
+            suites: vec![SuiteResult::new(
+                "random-15",
+                limits,
+                2,
+                &[played("all", true, 1), played("all", false, 5)],
+            )],
+        };
+        let plain = tempfile::tempdir().unwrap();
+        write_results(plain.path(), &results).unwrap();
+        let text = std::fs::read(plain.path().join(RESULTS_FILE)).unwrap();
+        let packed = tempfile::tempdir().unwrap();
+        let zst = packed.path().join(COMPRESSED_RESULTS_FILE);
+        std::fs::write(&zst, zstd::bulk::compress(&text, 19).unwrap()).unwrap();
+        assert!(holds_results(packed.path()));
+        assert_eq!(read_results(packed.path()).unwrap(), results);
+        assert_eq!(read_results(plain.path()).unwrap(), results);
+
+        // Both files: refused, whichever is right.
+        std::fs::copy(&zst, plain.path().join(COMPRESSED_RESULTS_FILE)).unwrap();
+        let err = format!("{:#}", read_results(plain.path()).unwrap_err());
+        assert!(err.contains("holds both"), "{err}");
+        // Not zstd, or zstd of something else: the file is named.
+        std::fs::write(&zst, b"{\"format\": 1}").unwrap();
+        let err = format!("{:#}", read_results(packed.path()).unwrap_err());
+        assert!(
+            err.contains("results.json.zst") && err.contains("zstd"),
+            "{err}"
+        );
+        std::fs::write(&zst, zstd::bulk::compress(b"[1, 2]", 3).unwrap()).unwrap();
+        let err = format!("{:#}", read_results(packed.path()).unwrap_err());
+        assert!(err.contains("not an opg-eval results file"), "{err}");
+        // Neither: the plain file's name, as before.
+        let empty = tempfile::tempdir().unwrap();
+        assert!(!holds_results(empty.path()));
+        let err = format!("{:#}", read_results(empty.path()).unwrap_err());
+        assert!(err.contains("results.json"), "{err}");
     }
 
     #[test]
