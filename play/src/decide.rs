@@ -1,8 +1,8 @@
 //! The policy's decision on one state (ARCHITECTURE §5): the action type — ε-greedy during the first
 //! stage, the coordinator after it (in training still an exploring draw with probability
 //! `schedule.coordinator_epsilon`; `method.explore_action` says what it draws) — then the
-//! argmax pixel and rotation of that head. Shared by
-//! the training actors and the evaluator (which decides with ε = 0).
+//! argmax pixel and rotation of that head. Shared by the training actors and the evaluator
+//! (which decides with ε = 0).
 //!
 //! In the coordinator stage `method.action_type` says who decides: the coordinator alone (the
 //! paper's), the T_g rule below alone, or either (the default: grasp when the coordinator or
