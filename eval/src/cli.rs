@@ -7,6 +7,7 @@
 //!          [--amodal oracle|learned|visible] [--amodal-checkpoint FILE]
 //! opg-eval --policy P --suite SUITES --retry-failed DIR [--retry-max 20] --out DIR2
 //! opg-eval compare DIR... [--charts DIR]
+//! opg-eval merge DIR DIR... --out DIR
 //! ```
 
 use std::path::{Path, PathBuf};
@@ -54,6 +55,16 @@ enum Command {
         /// per suite and group, with standard-error whiskers.
         #[arg(long)]
         charts: Option<PathBuf>,
+    },
+    /// One method's results on disjoint suites (the same checkpoint, mask and seed, played in
+    /// several sittings) as one results directory: one Table I row for `compare`.
+    Merge {
+        /// Result directories, suites kept in this order.
+        #[arg(required = true, num_args = 2..)]
+        dirs: Vec<PathBuf>,
+        /// Where the merged results.json and report.md go (refused if it holds results).
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -115,6 +126,7 @@ struct BadInput(String);
 pub fn main_with_args(cli: Cli) -> i32 {
     let result = match cli.command {
         Some(Command::Compare { dirs, charts }) => compare(&dirs, charts.as_deref()),
+        Some(Command::Merge { dirs, out }) => merge(&dirs, &out),
         None => run(&cli.config, cli.run),
     };
     exit_code("opg-eval", result, is_bad_input)
@@ -265,7 +277,7 @@ fn run(config_args: &ConfigArgs, args: RunArgs) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let seconds = started.elapsed().as_secs_f64();
     report::write_results(&out, &results)?;
-    let md = report::report_markdown(&results, seconds, workers);
+    let md = report::report_markdown(&results, &format!("{seconds:.0} s on {workers} worker(s)"));
     std::fs::write(out.join("report.md"), md)
         .with_context(|| format!("writing {}", out.join("report.md").display()))?;
     if method == Method::Planner {
@@ -436,15 +448,52 @@ fn planner_costs(costs: &[DecisionCost]) -> CostSummary {
     }
 }
 
-fn compare(dirs: &[PathBuf], charts: Option<&Path>) -> anyhow::Result<()> {
-    let runs = dirs
-        .iter()
+/// Each directory's results, labelled by the directory; an unreadable one is bad input.
+fn read_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<(String, Results)>> {
+    dirs.iter()
         .map(|d| {
             report::read_results(d)
                 .map(|r| (d.display().to_string(), r))
-                .map_err(|e| BadInput(format!("{e:#}")))
+                .map_err(|e| BadInput(format!("{e:#}")).into())
         })
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect()
+}
+
+fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
+    let parts = read_runs(dirs)?;
+    let merged = report::merge(&parts).map_err(BadInput)?;
+    if report::holds_results(out) {
+        return Err(BadInput(format!(
+            "{} already holds results; choose another --out",
+            out.display()
+        ))
+        .into());
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    report::write_results(out, &merged)?;
+    let from = parts
+        .iter()
+        .map(|(dir, r)| {
+            let suites: Vec<&str> = r.suites.iter().map(|s| s.suite.as_str()).collect();
+            format!("`{dir}` ({})", suites.join(", "))
+        })
+        .collect::<Vec<_>>()
+        .join(" and ");
+    let md = report::report_markdown(&merged, &format!("merged by `opg-eval merge` from {from}"));
+    std::fs::write(out.join("report.md"), md)
+        .with_context(|| format!("writing {}", out.join("report.md").display()))?;
+    if let Err(e) = report::draw_plots(out, &merged) {
+        eprintln!("opg-eval: plots not drawn: {e}");
+    }
+    println!(
+        "wrote {}, report.md and the plots",
+        out.join("results.json").display()
+    );
+    Ok(())
+}
+
+fn compare(dirs: &[PathBuf], charts: Option<&Path>) -> anyhow::Result<()> {
+    let runs = read_runs(dirs)?;
     print!("{}", report::compare_table(&runs));
     if let Some(out) = charts {
         std::fs::create_dir_all(out)

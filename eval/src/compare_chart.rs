@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::report::{Figures, Results};
 
@@ -73,16 +74,13 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
     let keys = compared_keys(runs);
     let names: Vec<String> = runs
         .iter()
-        .map(|(dir, r)| {
-            let leaf = Path::new(dir)
-                .file_name()
-                .map_or_else(|| dir.clone(), |f| f.to_string_lossy().into_owned());
-            format!("{} ({leaf})", r.method)
-        })
+        .map(|(dir, r)| format!("{} ({})", r.method, short_dir(dir)))
         .collect();
-    // Segments top to bottom: per row, one per run and a spacer.
+    // Segments top to bottom: per row, one per run and a spacer; then empty ones at the
+    // bottom for the legend, which would otherwise cover the last rows' bars.
     let per_row = runs.len() + 1;
-    let segments = keys.len() * per_row;
+    let legend_segments = runs.len() + 2;
+    let segments = keys.len() * per_row + legend_segments;
     let mut written = Vec::new();
     for metric in &METRICS {
         let path = out.join(metric.file);
@@ -106,7 +104,7 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
             .map(|s| {
                 let from_top = segments - 1 - s;
                 let (k, j) = (from_top / per_row, from_top % per_row);
-                if j == 0 {
+                if j == 0 && k < keys.len() {
                     let (suite, group) = &keys[k];
                     if group == "all" {
                         suite.clone()
@@ -155,6 +153,19 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
                     )
                 }))
                 .map_err(|x| e(&x))?;
+            // The value at the bar's root, so that a 0 reads as played and failed, not absent.
+            chart
+                .draw_series(bars.iter().map(|&(k, v, _)| {
+                    Text::new(
+                        value_label(metric.file, v),
+                        (0.0, SegmentValue::CenterOf(segment(k, j))),
+                        ("sans-serif", 11)
+                            .into_font()
+                            .color(&BLACK)
+                            .pos(Pos::new(HPos::Left, VPos::Center)),
+                    )
+                }))
+                .map_err(|x| e(&x))?;
         }
         chart
             .configure_series_labels()
@@ -168,6 +179,26 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
         written.push(path.clone());
     }
     Ok(written)
+}
+
+/// A run's name in the legend: its directory's last two parts, an `eval` folder skipped, so
+/// that `models/<name>/eval/<results>` reads `<name>/<results>`.
+fn short_dir(dir: &str) -> String {
+    let parts: Vec<String> = Path::new(dir)
+        .components()
+        .map(|c| c.as_os_str().to_string_lossy().into_owned())
+        .filter(|c| c != "eval" && c != "." && c != "/")
+        .collect();
+    parts[parts.len().saturating_sub(2)..].join("/")
+}
+
+/// A bar's value as its label: a whole percentage, or attempts to two decimals.
+fn value_label(file: &str, v: f64) -> String {
+    if file == "compare-success.png" {
+        format!(" {v:.0}")
+    } else {
+        format!(" {v:.2}")
+    }
 }
 
 #[cfg(test)]
@@ -255,6 +286,12 @@ mod tests {
                 .success_rate,
             0.4
         );
+        assert_eq!(
+            short_dir("models/recipe-90m-v1/eval/table-i-s0"),
+            "recipe-90m-v1/table-i-s0"
+        );
+        assert_eq!(short_dir("runs/a"), "runs/a");
+        assert_eq!(short_dir("a"), "a");
         let dir = tempfile::tempdir().unwrap();
         let files = draw_comparison(dir.path(), &runs).unwrap();
         assert_eq!(files.len(), 2);

@@ -254,6 +254,63 @@ fn inflate(path: &Path) -> anyhow::Result<Vec<u8>> {
     Ok(bytes)
 }
 
+/// `opg-eval merge`: one method's runs on disjoint suites as one run's results, suites in the
+/// order given, so that a method evaluated in two sittings (say the random suites, then the
+/// occlusion and challenging ones) is one Table I row. Refused unless every part is the same
+/// method, mask, seed, suite version and checkpoint (its folder aside: a checkpoint copied into
+/// `models/` is the same checkpoint), and no suite is in two parts.
+pub fn merge(parts: &[(String, Results)]) -> Result<Results, String> {
+    let Some(((first_dir, first), rest)) = parts.split_first() else {
+        return Err("nothing to merge".into());
+    };
+    let without_dir = |c: &Option<serde_json::Value>| {
+        let mut c = c.clone();
+        if let Some(serde_json::Value::Object(m)) = c.as_mut() {
+            m.remove("dir");
+        }
+        c
+    };
+    let mut merged = first.clone();
+    for (dir, part) in rest {
+        let differs = |what: &str, a: &dyn std::fmt::Debug, b: &dyn std::fmt::Debug| {
+            format!("{dir} is not the same run as {first_dir}: its {what} is {b:?}, not {a:?}")
+        };
+        if part.method != first.method {
+            return Err(differs("method", &first.method, &part.method));
+        }
+        if part.amodal != first.amodal {
+            return Err(differs("target mask", &first.amodal, &part.amodal));
+        }
+        if part.seed != first.seed {
+            return Err(differs("seed", &first.seed, &part.seed));
+        }
+        if part.suite_version != first.suite_version {
+            return Err(differs(
+                "suite version",
+                &first.suite_version,
+                &part.suite_version,
+            ));
+        }
+        if without_dir(&part.checkpoint) != without_dir(&first.checkpoint) {
+            return Err(differs(
+                "checkpoint",
+                &first.checkpoint.as_ref().map(ToString::to_string),
+                &part.checkpoint.as_ref().map(ToString::to_string),
+            ));
+        }
+        for s in &part.suites {
+            if merged.suites.iter().any(|m| m.suite == s.suite) {
+                return Err(format!(
+                    "suite {} is in {dir} and in an earlier part; merge disjoint suites only",
+                    s.suite
+                ));
+            }
+            merged.suites.push(s.clone());
+        }
+    }
+    Ok(merged)
+}
+
 /// The paper's Table I (OPG-Policy, simulation, random test), as printed: success (%) on
 /// 15 / 30 / 30-hard objects and their average, then attempts likewise, per method.
 #[rustfmt::skip] // a table, one method a row
@@ -332,12 +389,13 @@ fn paper_rows() -> String {
     s
 }
 
-/// `report.md` for one run; `seconds` is its wall time.
-pub fn report_markdown(r: &Results, seconds: f64, workers: usize) -> String {
+/// `report.md` for one run; `provenance` says how it was made (its wall time and workers, or
+/// the parts it was merged from).
+pub fn report_markdown(r: &Results, provenance: &str) -> String {
     let mut md = format!("# opg-eval: {}\n\n", r.method);
     md += &format!(
-        "Seed {}, target mask `{}`; {:.0} s on {workers} worker(s).\n",
-        r.seed, r.amodal, seconds
+        "Seed {}, target mask `{}`; {provenance}.\n",
+        r.seed, r.amodal
     );
     if let Some(c) = r
         .checkpoint
@@ -635,6 +693,57 @@ mod tests {
         assert!(!holds_results(empty.path()));
         let err = format!("{:#}", read_results(empty.path()).unwrap_err());
         assert!(err.contains("results.json"), "{err}");
+    }
+
+    #[test]
+    fn merging_joins_one_runs_suites_and_refuses_anything_else() {
+        let limits = opg_play::evaluate::TrialLimits {
+            max_actions: 5,
+            max_consecutive_failures: 5,
+        };
+        let run = |dir: &str, suites: &[&str]| Results {
+            format: RESULTS_FORMAT.into(),
+            method: "opg".into(),
+            checkpoint: Some(serde_json::json!({"dir": dir, "updates": 7})),
+            amodal: "learned".into(),
+            seed: 0,
+            suite_version: SUITE_VERSION,
+            suites: suites
+                .iter()
+                .map(|s| SuiteResult::new(s, limits, 1, &[played("all", true, 1)]))
+                .collect(),
+        };
+        let random = run("models/x/ckpt", &["random-15", "random-30"]);
+        // The same checkpoint evaluated from the run folder it was copied from.
+        let hard = run("runs/x/ckpt", &["occlusion"]);
+        let parts = [("A".to_string(), random.clone()), ("B".into(), hard)];
+        let merged = merge(&parts).unwrap();
+        let names: Vec<&str> = merged.suites.iter().map(|s| s.suite.as_str()).collect();
+        assert_eq!(names, ["random-15", "random-30", "occlusion"]);
+        assert_eq!(
+            merged.checkpoint, random.checkpoint,
+            "the first part's folder is kept"
+        );
+
+        let refused = |change: &dyn Fn(&mut Results), needle: &str| {
+            let mut other = run("runs/x/ckpt", &["challenging"]);
+            change(&mut other);
+            let err = merge(&[("A".to_string(), random.clone()), ("B".into(), other)]).unwrap_err();
+            assert!(err.contains(needle) && err.contains('B'), "{err}");
+        };
+        refused(&|r| r.method = "gti".into(), "method");
+        refused(&|r| r.amodal = "oracle".into(), "target mask");
+        refused(&|r| r.seed = 7000, "seed");
+        refused(&|r| r.suite_version = 1, "suite version");
+        refused(
+            &|r| r.checkpoint = Some(serde_json::json!({"dir": "models/x/ckpt", "updates": 8})),
+            "checkpoint",
+        );
+        refused(
+            &|r| r.suites[0].suite = "random-30".into(),
+            "suite random-30",
+        );
+        assert!(merge(&[]).is_err());
     }
 
     #[test]

@@ -497,6 +497,61 @@ fn eval_writes_the_same_results_for_any_worker_count_and_refuses_bad_input() {
 }
 
 #[test]
+fn eval_merge_makes_one_row_of_two_sittings_and_refuses_a_suite_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let heuristic = |suite: &str, trials: &str, out: &Path| {
+        let line = "--policy heuristic --suite {} --trials {} --seed 4 --out {}";
+        run_ok(
+            "opg-eval",
+            &argv(line, &[suite, trials, out.to_str().unwrap()]),
+        );
+    };
+    let (one, two) = (dir.path().join("a"), dir.path().join("b"));
+    heuristic("random-15", "2", &one);
+    heuristic("random-15", "2", &two);
+    let (one_s, two_s) = (one.to_str().unwrap(), two.to_str().unwrap());
+    let hard = dir.path().join("hard");
+    heuristic("random-30-hard", "2", &hard);
+    let merged = dir.path().join("merged");
+    let merged_s = merged.to_str().unwrap();
+    run_ok(
+        "opg-eval",
+        &argv(
+            "merge {} {} --out {}",
+            &[one_s, hard.to_str().unwrap(), merged_s],
+        ),
+    );
+    let results = read_json(&merged.join("results.json"));
+    let suites: Vec<&str> = results["suites"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["suite"].as_str().unwrap())
+        .collect();
+    assert_eq!(suites, ["random-15", "random-30-hard"]);
+    let report = std::fs::read_to_string(merged.join("report.md")).unwrap();
+    assert!(report.contains("merged by `opg-eval merge`"), "{report}");
+    let again = dir.path().join("again");
+    let err = refused(
+        "opg-eval",
+        &argv(
+            "merge {} {} --out {}",
+            &[one_s, two_s, again.to_str().unwrap()],
+        ),
+    );
+    assert!(err.contains("suite random-15"), "{err}");
+    assert!(!again.exists(), "a refused merge writes nothing");
+    let err = refused(
+        "opg-eval",
+        &argv(
+            "merge {} {} --out {}",
+            &[one_s, hard.to_str().unwrap(), merged_s],
+        ),
+    );
+    assert!(err.contains("already holds"), "{err}");
+}
+
+#[test]
 fn planner_results_do_not_depend_on_the_worker_count_and_failures_can_be_retried() {
     let dir = tempfile::tempdir().unwrap();
     let planner = |out: &Path, workers: &str| {

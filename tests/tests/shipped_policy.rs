@@ -1,6 +1,6 @@
 //! The policy shipped in `models/` plays as its recorded evaluation says: one random-15 trial
 //! at seed 0 with the amodal network it is deployed with (`models/amodal-v1`), action for
-//! action as the first trial of the recorded 100 (`models/<name>/eval/learned-s0/results.json`),
+//! action as the first trial of the recorded 100 (`models/<name>/eval/learned-s0`),
 //! from the files a fresh clone has; so does each baseline checkpoint of the paper's Table I
 //! (issue #21) with its own recorded evaluation.
 
@@ -20,10 +20,12 @@ fn model_dir() -> PathBuf {
     PathBuf::from(manifest).join("../models").join(SHIPPED)
 }
 
-fn read_json(path: &std::path::Path) -> Value {
-    let text =
-        std::fs::read_to_string(path).unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
-    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+/// A result directory's results (its results.json, or the zstd-compressed results.json.zst
+/// that `models/` keeps), as JSON.
+fn read_results(dir: &std::path::Path) -> Value {
+    let results = opg_eval::report::read_results(dir)
+        .unwrap_or_else(|e| panic!("reading {}: {e:#}", dir.display()));
+    serde_json::to_value(results).expect("results serialise")
 }
 
 /// The first trial of the suite `name` in an opg-eval results.json.
@@ -61,11 +63,8 @@ fn the_shipped_policy_plays_its_first_recorded_trial_again() {
         .status()
         .expect("opg-eval runs");
     assert!(status.success(), "opg-eval exited with {status}");
-    let played = first_trial(&read_json(&out.path().join("results.json")), "random-15");
-    let recorded = first_trial(
-        &read_json(&model.join("eval/learned-s0/results.json")),
-        "random-15",
-    );
+    let played = first_trial(&read_results(out.path()), "random-15");
+    let recorded = first_trial(&read_results(&model.join("eval/learned-s0")), "random-15");
     for field in ["scene_seed", "actions", "end"] {
         assert_eq!(
             played[field], recorded[field],
@@ -74,7 +73,8 @@ fn the_shipped_policy_plays_its_first_recorded_trial_again() {
     }
 }
 
-/// The first recorded trial of `suite` at `seed` in `models/<model>/eval/<eval>/results.json`,
+/// The first recorded trial of `suite` at `seed` in `models/<model>/eval/<eval>` (plain or
+/// compressed),
 /// played again by `--policy <policy>` on `models/<model>`.
 fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed: &str) {
     let dir = model_dir().parent().expect("models/").join(model);
@@ -88,11 +88,8 @@ fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed:
         .status()
         .expect("opg-eval runs");
     assert!(status.success(), "opg-eval exited with {status}");
-    let played = first_trial(&read_json(&out.path().join("results.json")), suite);
-    let recorded = first_trial(
-        &read_json(&dir.join("eval").join(eval).join("results.json")),
-        suite,
-    );
+    let played = first_trial(&read_results(out.path()), suite);
+    let recorded = first_trial(&read_results(&dir.join("eval").join(eval)), suite);
     for field in ["scene_seed", "actions", "end"] {
         assert_eq!(
             played[field], recorded[field],
