@@ -101,6 +101,7 @@ fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed:
 #[test]
 fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
     replays_first_trial("gti-90m-v1", "gti", "eval-s7000", "random-15", "7000");
+    replays_first_trial("gti-90m-v2", "gti", "eval-s7000", "random-15", "7000");
     replays_first_trial(
         "ge-grasp-90m-v1",
         "ge-grasp",
