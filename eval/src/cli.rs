@@ -459,6 +459,8 @@ fn read_runs(dirs: &[PathBuf]) -> anyhow::Result<Vec<(String, Results)>> {
         .collect()
 }
 
+/// `opg-eval merge`: the parts read and checked (`report::merge`) before anything is written,
+/// so a refused merge leaves no folder behind.
 fn merge(dirs: &[PathBuf], out: &Path) -> anyhow::Result<()> {
     let parts = read_runs(dirs)?;
     let merged = report::merge(&parts).map_err(BadInput)?;
