@@ -51,6 +51,8 @@ struct Metric {
     title: &'static str,
     value: fn(&Figures) -> f64,
     stderr: fn(&Figures) -> f64,
+    /// A bar's value as its label.
+    label: fn(f64) -> String,
 }
 
 const METRICS: [Metric; 2] = [
@@ -59,12 +61,14 @@ const METRICS: [Metric; 2] = [
         title: "success rate (%), ± one standard error",
         value: |f| 100.0 * f.success_rate,
         stderr: |f| 100.0 * f.success_stderr,
+        label: |v| format!(" {v:.0}"),
     },
     Metric {
         file: "compare-attempts.png",
         title: "attempts per trial, ± one standard error",
         value: |f| f.mean_attempts,
         stderr: |f| f.std_attempts / (f.trials.max(1) as f64).sqrt(),
+        label: |v| format!(" {v:.2}"),
     },
 ];
 
@@ -157,7 +161,7 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
             chart
                 .draw_series(bars.iter().map(|&(k, v, _)| {
                     Text::new(
-                        value_label(metric.file, v),
+                        (metric.label)(v),
                         (0.0, SegmentValue::CenterOf(segment(k, j))),
                         ("sans-serif", 11)
                             .into_font()
@@ -190,15 +194,6 @@ fn short_dir(dir: &str) -> String {
         .filter(|c| c != "eval" && c != "." && c != "/")
         .collect();
     parts[parts.len().saturating_sub(2)..].join("/")
-}
-
-/// A bar's value as its label: a whole percentage, or attempts to two decimals.
-fn value_label(file: &str, v: f64) -> String {
-    if file == "compare-success.png" {
-        format!(" {v:.0}")
-    } else {
-        format!(" {v:.2}")
-    }
 }
 
 #[cfg(test)]
