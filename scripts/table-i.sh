@@ -19,7 +19,7 @@ rows=(
     models/opg-no-coordinator-90m-v1/eval/table-i-s0   # OPG trained with the higher Q deciding
     models/opg-visible-90m-v1/eval/table-i-s0          # OPG on the visible mask
     models/gti-90m-v2/eval/eval-s0                     # GTI
-    models/gti-amodal-90m-v1/eval/eval-s0              # GTI on our learned amodal mask
+    models/gti-amodal-90m-v1/eval/eval-s0              # GTI trained on the exact amodal mask, played on the learned one
     models/ge-grasp-90m-v1/eval/eval-s0                # GE-Grasp
 )
 present=()
