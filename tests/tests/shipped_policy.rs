@@ -15,9 +15,10 @@ const SHIPPED: &str = "recipe-90m-v1";
 /// The amodal network it is evaluated with, under `models/`.
 const AMODAL: &str = "amodal-v1/amodal.safetensors";
 
-fn model_dir() -> PathBuf {
+/// The repository's `models/`.
+fn models_dir() -> PathBuf {
     let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("run the tests through cargo");
-    PathBuf::from(manifest).join("../models").join(SHIPPED)
+    PathBuf::from(manifest).join("../models")
 }
 
 /// A result directory's results (its results.json, or the zstd-compressed results.json.zst
@@ -41,9 +42,8 @@ fn first_trial(results: &Value, name: &str) -> Value {
 
 #[test]
 fn the_shipped_policy_plays_its_first_recorded_trial_again() {
-    let model = model_dir();
-    let models = model.parent().expect("models/");
-    let total: u64 = walk(models)
+    let models = models_dir();
+    let total: u64 = walk(&models)
         .iter()
         .map(|f| f.metadata().unwrap().len())
         .sum();
@@ -51,43 +51,48 @@ fn the_shipped_policy_plays_its_first_recorded_trial_again() {
         total <= 10_000_000,
         "models/ holds {total} bytes, over 10 MB"
     );
-    let out = tempfile::tempdir().unwrap();
-    let status = Command::new(binary("opg-eval"))
-        .args(["--policy", "opg", "--checkpoint"])
-        .arg(&model)
-        .args(["--suite", "random-15", "--trials", "1", "--seed", "0"])
-        .args(["--amodal", "learned", "--amodal-checkpoint"])
-        .arg(models.join(AMODAL))
-        .args(["--workers", "1", "--out"])
-        .arg(out.path())
-        .status()
-        .expect("opg-eval runs");
-    assert!(status.success(), "opg-eval exited with {status}");
-    let played = first_trial(&read_results(out.path()), "random-15");
-    let recorded = first_trial(&read_results(&model.join("eval/learned-s0")), "random-15");
-    for field in ["scene_seed", "actions", "end"] {
-        assert_eq!(
-            played[field], recorded[field],
-            "trial 0's {field} differs from the recorded evaluation"
-        );
-    }
+    replays_first_trial(
+        SHIPPED,
+        "opg",
+        Mask::Learned,
+        "learned-s0",
+        "random-15",
+        "0",
+    );
+}
+
+/// The mask a replayed checkpoint perceives.
+#[derive(Clone, Copy)]
+enum Mask {
+    /// What its configuration says (visible for GTI and OPG-visible).
+    Configured,
+    /// The learned amodal network's prediction (`models/amodal-v1`), as the amodal rows are
+    /// deployed.
+    Learned,
 }
 
 /// The first recorded trial of `suite` at `seed` in `models/<model>/eval/<eval>` (plain or
-/// compressed),
-/// played again by `--policy <policy>` on `models/<model>`.
-fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed: &str) {
-    let dir = model_dir().parent().expect("models/").join(model);
+/// compressed), played again by `--policy <policy>` on `models/<model>`, action for action.
+fn replays_first_trial(model: &str, policy: &str, mask: Mask, eval: &str, suite: &str, seed: &str) {
+    let models = models_dir();
+    let dir = models.join(model);
     let out = tempfile::tempdir().unwrap();
-    let status = Command::new(binary("opg-eval"))
+    let mut eval_cmd = Command::new(binary("opg-eval"));
+    eval_cmd
         .args(["--policy", policy, "--checkpoint"])
         .arg(&dir)
-        .args(["--suite", suite, "--trials", "1", "--seed", seed])
+        .args(["--suite", suite, "--trials", "1", "--seed", seed]);
+    if let Mask::Learned = mask {
+        eval_cmd
+            .args(["--amodal", "learned", "--amodal-checkpoint"])
+            .arg(models.join(AMODAL));
+    }
+    let status = eval_cmd
         .args(["--workers", "1", "--out"])
         .arg(out.path())
         .status()
         .expect("opg-eval runs");
-    assert!(status.success(), "opg-eval exited with {status}");
+    assert!(status.success(), "{model}: opg-eval exited with {status}");
     let played = first_trial(&read_results(out.path()), suite);
     let recorded = first_trial(&read_results(&dir.join("eval").join(eval)), suite);
     for field in ["scene_seed", "actions", "end"] {
@@ -100,18 +105,18 @@ fn replays_first_trial(model: &str, policy: &str, eval: &str, suite: &str, seed:
 
 #[test]
 fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
-    replays_first_trial("gti-90m-v1", "gti", "eval-s7000", "random-15", "7000");
-    replays_first_trial("gti-90m-v2", "gti", "eval-s7000", "random-15", "7000");
-    replays_first_trial(
-        "ge-grasp-90m-v1",
-        "ge-grasp",
-        "eval-s7000",
-        "random-15",
-        "7000",
-    );
+    use Mask::{Configured, Learned};
+    let s7000 = |model, policy, mask| {
+        replays_first_trial(model, policy, mask, "eval-s7000", "random-15", "7000")
+    };
+    s7000("gti-90m-v1", "gti", Configured);
+    s7000("gti-90m-v2", "gti", Configured);
+    s7000("gti-amodal-90m-v1", "gti-amodal", Learned);
+    s7000("ge-grasp-90m-v1", "ge-grasp", Configured);
     replays_first_trial(
         "opg-visible-90m-v1",
         "opg-visible",
+        Configured,
         "visible-s0",
         "random-15",
         "0",
