@@ -114,6 +114,7 @@ fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
     s7000("gti-amodal-90m-v1", "gti-amodal", Learned);
     s7000("ge-grasp-90m-v1", "ge-grasp", Configured);
     s7000("opg-no-coordinator-90m-v1", "opg-no-coordinator", Learned);
+    s7000("opg-paper-90m-v1", "opg", Learned);
     replays_first_trial(
         "opg-visible-90m-v1",
         "opg-visible",
