@@ -55,6 +55,22 @@ struct Metric {
     label: fn(f64) -> String,
 }
 
+/// One colour per method, in the order the runs are given: a qualitative palette (Tableau 10)
+/// whose ten hues stay apart side by side — plotters' `Palette99` puts two yellows at 2 and 8,
+/// and Table I has nine rows. Past ten methods the hues repeat.
+const METHOD_COLOURS: [RGBColor; 10] = [
+    RGBColor(0x4e, 0x79, 0xa7),
+    RGBColor(0xf2, 0x8e, 0x2b),
+    RGBColor(0xe1, 0x57, 0x59),
+    RGBColor(0x76, 0xb7, 0xb2),
+    RGBColor(0x59, 0xa1, 0x4f),
+    RGBColor(0xed, 0xc9, 0x48),
+    RGBColor(0xb0, 0x7a, 0xa1),
+    RGBColor(0xff, 0x9d, 0xa7),
+    RGBColor(0x9c, 0x75, 0x5f),
+    RGBColor(0xba, 0xb0, 0xac),
+];
+
 const METRICS: [Metric; 2] = [
     Metric {
         file: "compare-success.png",
@@ -123,7 +139,7 @@ pub fn draw_comparison(out: &Path, runs: &[(String, Results)]) -> Result<Vec<Pat
         let mut chart = crate::report::bar_frame(&root, metric.title, x_max, &labels, 240)
             .map_err(|x| e(&x))?;
         for (j, ((_, r), name)) in runs.iter().zip(&names).enumerate() {
-            let color = Palette99::pick(j).mix(0.85);
+            let color = METHOD_COLOURS[j % METHOD_COLOURS.len()].mix(0.9);
             let bars: Vec<(usize, f64, f64)> = keys
                 .iter()
                 .enumerate()
