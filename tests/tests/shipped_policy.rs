@@ -115,6 +115,15 @@ fn the_baseline_checkpoints_play_their_first_recorded_trials_again() {
     s7000("ge-grasp-90m-v1", "ge-grasp", Configured);
     s7000("opg-no-coordinator-90m-v1", "opg-no-coordinator", Learned);
     s7000("opg-paper-90m-v1", "opg", Learned);
+    // #18's teacher-window run keeps its evaluations under the recipe runs' names.
+    replays_first_trial(
+        "recipe-teacher9k-90m-v1",
+        "opg",
+        Learned,
+        "learned-s7000",
+        "random-15",
+        "7000",
+    );
     replays_first_trial(
         "opg-visible-90m-v1",
         "opg-visible",
