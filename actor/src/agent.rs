@@ -268,6 +268,9 @@ struct Acted {
     outcome: Outcome,
     grasped_target: bool,
     next: Option<Decision>,
+    /// After a push, under `method.push_reward_checked`: whether the policy's best grasp at
+    /// `next`, tried on a clone, lifted the target ([`check_grasp_after`]).
+    grasp_after: Option<bool>,
 }
 
 /// `actor.teacher`: drawn once per episode; it plays every action of the episodes it got.
@@ -389,7 +392,10 @@ pub fn run(
             (&mut teaching, &mut memory),
             &decision,
         )?;
-        let tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
+        let mut tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
+        tried.extend(try_pushes_on_clones(
+            &senses, &episodes, &decided, &decision,
+        )?);
         // GTI's augmented replay needs the scene as it was before a grasp.
         let before_grasp = (config.actor.relabel_other_grasps
             && decided.choice.action.primitive == Primitive::Grasp)
@@ -549,8 +555,8 @@ fn decide<'a>(
     })
 }
 
-/// The transitions of one action, the executed one first, then its labels: the grasps tried
-/// on clones (`actor.counterfactual_grasps`) and, when the grasp lifted another object than
+/// The transitions of one action, the executed one first, then its labels: the grasps and
+/// pushes tried on clones (`actor.counterfactual_grasps`, `actor.counterfactual_pushes`) and, when the grasp lifted another object than
 /// the target, GTI's relabelled copy (`actor.relabel_other_grasps`; `before_grasp` is the
 /// scene before it).
 fn transitions_of(
@@ -668,6 +674,7 @@ fn try_on_clones(
             outcome,
             grasped_target,
             next,
+            grasp_after: None,
         };
         let result = if grasped_target { "target" } else { "miss" };
         let counted = &senses.metrics.counterfactual_grasps;
@@ -681,7 +688,103 @@ fn try_on_clones(
     Ok(tried)
 }
 
-/// Executes the decided primitive and observes the next state while the target is there.
+/// `actor.counterfactual_pushes` pushes at `decision` ([`crate::counterfactual::choose_pushes`]),
+/// each on its own clone of the scene before the action, with what each did: its next state
+/// observed while the target is there (a push's target has a future term) and, under
+/// `method.push_reward_checked`, the policy's best grasp there tried on a clone of that.
+fn try_pushes_on_clones(
+    senses: &Senses<'_>,
+    episodes: &Episodes,
+    decided: &Decided,
+    decision: &Decision,
+) -> anyhow::Result<Vec<(Decided, Acted)>> {
+    let k = senses.config.actor.counterfactual_pushes;
+    if k == 0 {
+        return Ok(Vec::new());
+    }
+    let t = Instant::now();
+    let seed = opg_common::seeds::mix(
+        opg_common::seeds::mix(senses.config.run.seed ^ 0x9a5e, episodes.scene_id),
+        episodes.episode_id << 16 | episodes.step as u64,
+    );
+    let pushes = crate::counterfactual::choose_pushes(k, &decision.q, decided.choice.action, seed);
+    let argmax = opg_policy::net::best_action(&decision.q, Primitive::Push);
+    let target = episodes.target;
+    let mut tried = Vec::with_capacity(pushes.len());
+    for action in pushes {
+        let mut clone = episodes.sim.clone();
+        let outcome = clone
+            .execute(action, &decision.obs.heightmap)
+            .context("a counterfactual push")?;
+        let next = if clone.in_scene().any(|i| i == target) {
+            Some(observe(&clone, target, senses)?)
+        } else {
+            None
+        };
+        let grasp_after = check_grasp_after(senses, &clone, next.as_ref(), target)?;
+        let q = Some(opg_policy::net::q_at(&decision.q, action)).filter(|q| q.is_finite());
+        let choice = Choice {
+            action,
+            q: q.unwrap_or(0.0),
+            explored: !(action == argmax.action && argmax.q.is_finite()),
+        };
+        let decided = Decided {
+            choice,
+            features: decided.features,
+            demonstration: None,
+        };
+        senses.metrics.counterfactual_pushes.inc();
+        tried.push((
+            decided,
+            Acted {
+                outcome,
+                grasped_target: false,
+                next,
+                grasp_after,
+            },
+        ));
+    }
+    senses
+        .metrics
+        .seconds("counterfactual_push")
+        .inc_by(t.elapsed().as_secs_f64());
+    Ok(tried)
+}
+
+/// Under `method.push_reward_checked`, whether the policy's best grasp at `next` (the state
+/// after a push, observed on `after`) lifts `target` when tried on a clone of `after`; `None`
+/// where the check is off or the push left no target.
+fn check_grasp_after(
+    senses: &Senses<'_>,
+    after: &opg_sim::Simulator,
+    next: Option<&Decision>,
+    target: usize,
+) -> anyhow::Result<Option<bool>> {
+    let Some(next) = next.filter(|_| senses.config.method.push_reward_checked) else {
+        return Ok(None);
+    };
+    let t = Instant::now();
+    let grasp = opg_policy::net::best_action(&next.q, Primitive::Grasp).action;
+    let outcome = after
+        .clone()
+        .execute_and_discard(grasp, &next.obs.heightmap)
+        .context("the grasp that checks a push")?;
+    let lifted = outcome.grasped == Some(target);
+    let result = if lifted { "target" } else { "miss" };
+    senses
+        .metrics
+        .push_checks
+        .with_label_values(&[result])
+        .inc();
+    senses
+        .metrics
+        .seconds("push_check")
+        .inc_by(t.elapsed().as_secs_f64());
+    Ok(Some(lifted))
+}
+
+/// Executes the decided primitive and observes the next state while the target is there
+/// (after a push, checking the grasp it enables: `method.push_reward_checked`).
 fn act(
     senses: &Senses<'_>,
     episodes: &mut Episodes,
@@ -705,10 +808,15 @@ fn act(
     } else {
         None
     };
+    let grasp_after = match decided.choice.action.primitive {
+        Primitive::Push => check_grasp_after(senses, &episodes.sim, next.as_ref(), target)?,
+        Primitive::Grasp => None,
+    };
     Ok(Acted {
         outcome,
         grasped_target,
         next,
+        grasp_after,
     })
 }
 
@@ -739,7 +847,8 @@ fn record(
             (&decision.truth, decision.obs.heightmap.height.as_slice()),
             next.map(|d| (&d.truth, d.obs.heightmap.height.as_slice())),
         ),
-    );
+    )
+    .with_grasp_after(acted.grasp_after);
     // No future term once the target is gone: grasped (the paper's case) or lost.
     let terminal = next.is_none();
     let meta = TransitionMeta {
@@ -1010,6 +1119,82 @@ mod tests {
             let settled = episodes.sim.clone().execute(action, &heightmap).unwrap();
             assert_eq!(settled.grasped, a.outcome.grasped, "{action:?}");
         }
+    }
+
+    #[test]
+    fn pushes_on_clones_observe_their_next_state_and_check_the_grasp_they_enable() {
+        let mut config = Config::default();
+        config.actor.counterfactual_pushes = 3;
+        config.method.push_reward_checked = true;
+        let kit = Kit::new(&config);
+        let senses = kit.senses(&config);
+        let mut episodes = Episodes::new(&config, 0, &control(), &kit.perception).unwrap();
+        let target = episodes.target;
+        let poses = |sim: &opg_sim::Simulator| -> Vec<[f32; 3]> {
+            sim.in_scene()
+                .map(|i| sim.pose(i).unwrap().position.to_array())
+                .collect()
+        };
+        let before = poses(&episodes.sim);
+        let decision = observe(&episodes.sim, target, &senses).unwrap();
+        let executed = opg_policy::net::best_action(&decision.q, Primitive::Push);
+        let decided = Decided {
+            choice: Choice::greedy(executed),
+            features: features_at(&config, &decision, 0.0),
+            demonstration: None,
+        };
+        let tried = try_pushes_on_clones(&senses, &episodes, &decided, &decision).unwrap();
+        assert_eq!(tried.len(), 3);
+        assert_eq!(
+            poses(&episodes.sim),
+            before,
+            "the scene itself is untouched"
+        );
+        let heightmap = &decision.obs.heightmap;
+        let mut checked = 0;
+        for (d, a) in &tried {
+            let action = d.choice.action;
+            assert_eq!(action.primitive, Primitive::Push);
+            assert_ne!(action, executed.action);
+            // The same push on another clone does the same, and the check is the policy's
+            // best grasp at the state it led to, tried on a clone of that scene.
+            let mut again = episodes.sim.clone();
+            assert_eq!(again.execute(action, heightmap).unwrap(), a.outcome);
+            match &a.next {
+                Some(next) => {
+                    let grasp = opg_policy::net::best_action(&next.q, Primitive::Grasp).action;
+                    let outcome = again.execute_and_discard(grasp, &next.obs.heightmap);
+                    assert_eq!(
+                        a.grasp_after,
+                        Some(outcome.unwrap().grasped == Some(target))
+                    );
+                    checked += 1;
+                }
+                None => assert_eq!(a.grasp_after, None, "a lost target checks nothing"),
+            }
+        }
+        assert!(checked > 0, "a first push keeps its target in the scene");
+        // The executed push is checked too; each transition carries its check.
+        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        assert_eq!(acted.grasp_after.is_some(), acted.next.is_some());
+        let executed_push = std::iter::once((&decided, &acted));
+        for (d, a) in tried.iter().map(|(d, a)| (d, a)).chain(executed_push) {
+            let t = record(&config, 0, &episodes, (&control(), 0), d, &decision, a);
+            assert!(matches!(
+                t.meta.outcome,
+                OutcomeFacts::Push { grasp_after, .. } if grasp_after == a.grasp_after
+            ));
+            assert_eq!(t.meta.has_next_state, a.next.is_some());
+        }
+        let pushes = kit.metrics.push_checks.with_label_values(&["target"]).get()
+            + kit.metrics.push_checks.with_label_values(&["miss"]).get();
+        assert_eq!(pushes, checked + acted.next.is_some() as u64);
+        // Without the key nothing is checked.
+        config.method.push_reward_checked = false;
+        let senses = kit.senses(&config);
+        let decision = observe(&episodes.sim, target, &senses).unwrap();
+        let tried = try_pushes_on_clones(&senses, &episodes, &decided, &decision).unwrap();
+        assert!(tried.iter().all(|(_, a)| a.grasp_after.is_none()));
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Which grasps an actor also tries on clones of its scene (`actor.counterfactual_grasps`).
+//! Which grasps and pushes an actor also tries on clones of its scene
+//! (`actor.counterfactual_grasps`, `actor.counterfactual_pushes`).
 //!
 //! The grasp head has to learn which of a target's cells and rotations retrieve it, and one
 //! executed grasp per action teaches it one of them. The simulator is deterministic and
@@ -6,7 +7,9 @@
 //! each outcome as a labelled transition. This module chooses them: a quarter at the policy's
 //! best grasps (where its mistakes are), a quarter on cells just around the perceived mask (its
 //! edge is where a perceived mask is least sure), the rest on the mask, at drawn rotations.
-//! Only what the policy perceives chooses them; the simulator's outcome is the label.
+//! Pushes: half the policy's best (where its mistakes are), the rest drawn from every push its
+//! restrictions allow. Only what the policy perceives chooses them; the simulator's outcome is
+//! the label.
 
 use opg_common::action::{Action, Primitive};
 use opg_common::seeds::SplitMix64;
@@ -42,7 +45,7 @@ pub fn choose_grasps(
             chosen.push(a);
         }
     };
-    for a in best_grasps(q, best_share + 1) {
+    for a in best_actions(q, Primitive::Grasp, best_share + 1) {
         if chosen.len() < best_share {
             push(a, &mut chosen);
         }
@@ -69,11 +72,44 @@ pub fn choose_grasps(
     chosen
 }
 
-/// The `n` best grasps of decision maps `q` (`[R, 2, S, S]`), best first.
-fn best_grasps(q: &Tensor, n: usize) -> Vec<Action> {
-    let grasp = q.select(1, head_index(Primitive::Grasp)); // [R, S, S]
-    let side = grasp.size()[2];
-    let flat = grasp.flatten(0, -1);
+/// Up to `k` distinct pushes other than `executed` for a state whose decision maps are `q`
+/// (`[R, 2, S, S]`, the cells its restrictions rule out at −∞), drawn from `seed`: the first
+/// half (rounded up) the policy's best pushes, the rest drawn uniformly from the allowed ones.
+pub fn choose_pushes(k: usize, q: &Tensor, executed: Action, seed: u64) -> Vec<Action> {
+    let mut stream = SplitMix64::new(seed);
+    let best_share = k.div_ceil(2);
+    let mut chosen: Vec<Action> = Vec::with_capacity(k);
+    for a in best_actions(q, Primitive::Push, best_share + 1) {
+        if a != executed && chosen.len() < best_share {
+            chosen.push(a);
+        }
+    }
+    let push = q.select(1, head_index(Primitive::Push)); // [R, S, S]
+    let side = push.size()[2];
+    let allowed: Vec<i64> =
+        Vec::try_from(push.flatten(0, -1).isfinite().nonzero().view([-1])).expect("indices");
+    // A bounded number of draws, so a scene with few allowed pushes cannot loop forever.
+    for _ in 0..8 * k {
+        if chosen.len() >= k || allowed.is_empty() {
+            break;
+        }
+        let a = action_at(
+            Primitive::Push,
+            allowed[(stream.next() % allowed.len() as u64) as usize],
+            side,
+        );
+        if a != executed && !chosen.contains(&a) {
+            chosen.push(a);
+        }
+    }
+    chosen
+}
+
+/// The `n` best `primitive` actions of decision maps `q` (`[R, 2, S, S]`), best first.
+fn best_actions(q: &Tensor, primitive: Primitive, n: usize) -> Vec<Action> {
+    let head = q.select(1, head_index(primitive)); // [R, S, S]
+    let side = head.size()[2];
+    let flat = head.flatten(0, -1);
     let n = (n as i64).min(flat.size()[0]);
     let (values, index) = flat.topk(n, 0, true, true);
     let index: Vec<i64> = Vec::try_from(index).expect("indices");
@@ -82,16 +118,19 @@ fn best_grasps(q: &Tensor, n: usize) -> Vec<Action> {
         .into_iter()
         .zip(values)
         .filter(|(_, v)| v.is_finite()) // cells the decision rules out sit at −∞
-        .map(|(i, _)| {
-            let cell = (i % (side * side)) as usize;
-            Action::at(
-                Primitive::Grasp,
-                cell / side as usize,
-                cell % side as usize,
-                (i / (side * side)) as usize,
-            )
-        })
+        .map(|(i, _)| action_at(primitive, i, side))
         .collect()
+}
+
+/// The action at flat index `i` of one head's `[R, S, S]` maps.
+fn action_at(primitive: Primitive, i: i64, side: i64) -> Action {
+    let cell = (i % (side * side)) as usize;
+    Action::at(
+        primitive,
+        cell / side as usize,
+        cell % side as usize,
+        (i / (side * side)) as usize,
+    )
 }
 
 /// Cells within `width` cells (Chebyshev) of the mask, not on it.
@@ -187,5 +226,48 @@ mod tests {
             ]
         );
         assert_eq!(ring_around(&empty, 16, 3), Vec::<usize>::new());
+    }
+
+    #[test]
+    fn pushes_come_from_the_policy_s_best_then_from_the_allowed_ones_and_never_repeat() {
+        // Pushes allowed only at rows 2–3, columns 4–5 of rotations 0 and 3: 8 in all.
+        let q = Tensor::full(
+            [4, 2, 16, 16],
+            f64::NEG_INFINITY,
+            (Kind::Float, Device::Cpu),
+        );
+        for r in [0i64, 3] {
+            let _ = q.get(r).get(0).narrow(0, 2, 2).narrow(1, 4, 2).fill_(0.1);
+        }
+        let _ = q.get(3).get(0).get(2).get(5).fill_(0.9);
+        let _ = q.get(0).get(0).get(3).get(4).fill_(0.7);
+        let _ = q.get(0).get(0).get(2).get(4).fill_(0.5);
+        // Grasps everywhere, better than any push: never chosen.
+        let _ = q.select(1, 1).fill_(2.0);
+        let executed = Action::at(Primitive::Push, 2, 5, 3); // the best push itself
+        let chosen = choose_pushes(4, &q, executed, 9);
+        assert_eq!(chosen.len(), 4, "{chosen:?}");
+        assert_eq!(
+            chosen[..2],
+            [
+                Action::at(Primitive::Push, 3, 4, 0),
+                Action::at(Primitive::Push, 2, 4, 0)
+            ],
+            "the best pushes other than the executed one, best first"
+        );
+        for (i, a) in chosen.iter().enumerate() {
+            assert_eq!(a.primitive, Primitive::Push);
+            assert!(a.rotation == 0 || a.rotation == 3, "{a:?}");
+            assert!((2..4).contains(&a.row) && (4..6).contains(&a.col), "{a:?}");
+            assert!(!chosen[..i].contains(a) && *a != executed, "{a:?}");
+        }
+        assert_eq!(
+            choose_pushes(4, &q, executed, 9),
+            chosen,
+            "same seed, same pushes"
+        );
+        // Asked for more than are allowed: every allowed push but the executed one, once.
+        assert_eq!(choose_pushes(16, &q, executed, 9).len(), 7);
+        assert_eq!(choose_pushes(0, &q, executed, 9), Vec::<Action>::new());
     }
 }

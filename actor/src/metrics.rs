@@ -20,8 +20,10 @@ pub struct ActorMetrics {
     pub teacher_decisions: IntCounter,
     /// Seconds spent per phase: sim (physics, scenes), render (camera, heightmap, exact
     /// masks), amodal (the perceived mask: the amodal module under `learned`), inference,
-    /// paced (waiting for the learner), counterfactual (grasps on clones), teacher (its
-    /// decisions, `actor.teacher`).
+    /// paced (waiting for the learner), counterfactual (grasps on clones), counterfactual_push
+    /// (pushes on clones, their observations included: these overlap render, amodal and
+    /// inference), push_check (the grasp that checks a push), teacher (its decisions,
+    /// `actor.teacher`).
     pub phase_seconds: CounterVec,
     /// Target attempts by result.
     pub attempts: IntCounterVec,
@@ -31,6 +33,11 @@ pub struct ActorMetrics {
     /// Counterfactual grasps tried on clones (`actor.counterfactual_grasps`), by result:
     /// target (retrieved it on the clone) or miss.
     pub counterfactual_grasps: IntCounterVec,
+    /// Counterfactual pushes tried on clones (`actor.counterfactual_pushes`).
+    pub counterfactual_pushes: IntCounter,
+    /// Grasps that checked what a push enabled (`method.push_reward_checked`: the policy's best
+    /// grasp after an executed or counterfactual push, on a clone), by result: target or miss.
+    pub push_checks: IntCounterVec,
     /// Success rate over the last [`SUCCESS_WINDOW`] attempts.
     pub success_rate: Gauge,
     /// Weights version in use.
@@ -71,6 +78,8 @@ impl ActorMetrics {
             "restrictions",
             "paced",
             "counterfactual",
+            "counterfactual_push",
+            "push_check",
             "teacher",
         ] {
             phase_seconds.with_label_values(&[p]);
@@ -96,7 +105,24 @@ impl ActorMetrics {
             "result",
             &["target", "miss"],
         );
+        let push_checks = counter_by_label(
+            &registry,
+            (
+                "opg_actor_push_checks_total",
+                "Grasps tried on a clone after a push to check what it enabled, by result",
+            ),
+            "result",
+            &["target", "miss"],
+        );
         ActorMetrics {
+            push_checks,
+            counterfactual_pushes: register(
+                &registry,
+                IntCounter::new(
+                    "opg_actor_counterfactual_pushes_total",
+                    "Pushes tried on clones of the scene and sent as labels",
+                ),
+            ),
             rejected: opg_ipc::broadcast::rejected_broadcasts(
                 &registry,
                 "opg_actor_rejected_broadcasts_total",

@@ -14,8 +14,10 @@ use crate::transition::OutcomeFacts;
 /// OPG's (`opg`):
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
 ///   if the grasp point lay inside its amodal mask, else 0.
-/// - Push: `reward_push_enables_grasp` if the next best grasp Q exceeds T_g, else
-///   `reward_push_reveals` if the occlusion ratio fell by at least `occlusion_drop`, else 0.
+/// - Push: `reward_push_enables_grasp` if the next best grasp Q exceeds T_g (with
+///   `push_reward_checked`, if the policy's best grasp after the push lifted the target, where
+///   the actor checked it), else `reward_push_reveals` if the occlusion ratio fell by at least
+///   `occlusion_drop`, else 0.
 ///
 /// GTI's (`gti`, [`gti_reward`]).
 pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &MethodConfig) -> f32 {
@@ -32,14 +34,30 @@ pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &Method
             ..
         } => m.reward_grasp_inside_amodal,
         OutcomeFacts::Grasp { .. } => 0.0,
+        OutcomeFacts::Push {
+            grasp_after: Some(lifted),
+            ..
+        } if m.push_reward_checked && lifted => m.reward_push_enables_grasp,
+        OutcomeFacts::Push {
+            grasp_after: Some(_),
+            ..
+        } if m.push_reward_checked => reveals(facts, m),
         OutcomeFacts::Push { .. } if next_best_grasp_q > t_g => m.reward_push_enables_grasp,
+        OutcomeFacts::Push { .. } => reveals(facts, m),
+    }
+}
+
+/// A push's reward below "enables a grasp": `reward_push_reveals` if the occlusion ratio fell
+/// by at least `occlusion_drop`, else 0.
+fn reveals(facts: &OutcomeFacts, m: &MethodConfig) -> f32 {
+    match *facts {
         // A small tolerance so a drop of exactly `occlusion_drop` counts despite rounding.
         OutcomeFacts::Push {
             occlusion_before,
             occlusion_after,
             ..
         } if occlusion_before - occlusion_after >= m.occlusion_drop - 1e-6 => m.reward_push_reveals,
-        OutcomeFacts::Push { .. } => 0.0,
+        _ => 0.0,
     }
 }
 
@@ -186,6 +204,7 @@ mod tests {
         let p = |before, after| OutcomeFacts::Push {
             occlusion_before: before,
             occlusion_after: after,
+            grasp_after: None,
             gti: GtiFacts::default(),
         };
         // Next best grasp Q above T_g wins regardless of occlusion.
@@ -198,6 +217,41 @@ mod tests {
         // Fell by less, or rose.
         assert_eq!(reward(&p(0.5, 0.45), 0.1, 0.6, &m()), 0.0);
         assert_eq!(reward(&p(0.3, 0.6), 0.1, 0.6, &m()), 0.0);
+    }
+
+    #[test]
+    fn a_checked_push_is_rewarded_by_the_grasp_it_enabled_not_by_the_q_that_promised_it() {
+        let p = |before, after, lifted| {
+            OutcomeFacts::Push {
+                occlusion_before: before,
+                occlusion_after: after,
+                grasp_after: None,
+                gti: GtiFacts::default(),
+            }
+            .with_grasp_after(lifted)
+        };
+        let checked = MethodConfig {
+            push_reward_checked: true,
+            ..m()
+        };
+        // The grasp lifted the target: enabled, whatever the Q said.
+        assert_eq!(reward(&p(0.5, 0.5, Some(true)), 0.1, 0.6, &checked), 1.0);
+        // It missed: a Q above T_g earns nothing; a reveal still earns its 0.5.
+        assert_eq!(reward(&p(0.5, 0.5, Some(false)), 0.9, 0.6, &checked), 0.0);
+        assert_eq!(reward(&p(0.5, 0.3, Some(false)), 0.9, 0.6, &checked), 0.5);
+        // Unchecked pushes fall back to the Q rule.
+        assert_eq!(reward(&p(0.5, 0.5, None), 0.9, 0.6, &checked), 1.0);
+        assert_eq!(reward(&p(0.5, 0.5, None), 0.1, 0.6, &checked), 0.0);
+        // The paper's rule ignores the check.
+        assert_eq!(reward(&p(0.5, 0.5, Some(true)), 0.1, 0.6, &m()), 0.0);
+        assert_eq!(reward(&p(0.5, 0.5, Some(false)), 0.9, 0.6, &m()), 1.0);
+        // A grasp's facts carry no check.
+        let g = OutcomeFacts::Grasp {
+            target_grasped: false,
+            inside_amodal: false,
+            gti: GtiFacts::default(),
+        };
+        assert_eq!(g.with_grasp_after(Some(true)), g);
     }
 
     #[test]
@@ -276,6 +330,7 @@ mod tests {
             OutcomeFacts::Push {
                 occlusion_before: 0.9,
                 occlusion_after: 0.1,
+                grasp_after: None,
                 gti,
             }
         }

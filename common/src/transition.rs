@@ -40,13 +40,18 @@ pub enum OutcomeFacts {
         /// What GTI's reward reads.
         gti: GtiFacts,
     },
-    /// A push: reward 1 if the next best grasp Q exceeds `T_g`, else 0.5 if the occlusion ratio
-    /// fell by at least 0.1, else 0 (OPG's).
+    /// A push: reward 1 if the next best grasp Q exceeds `T_g` (or, with
+    /// `method.push_reward_checked`, if the policy's best grasp after it lifted the target),
+    /// else 0.5 if the occlusion ratio fell by at least 0.1, else 0 (OPG's).
     Push {
         /// Target occlusion ratio before the push.
         occlusion_before: f32,
         /// Target occlusion ratio after it.
         occlusion_after: f32,
+        /// Whether the policy's best grasp at the state after the push, tried on a clone of
+        /// that scene, lifted the target (`method.push_reward_checked`); `None` where it was
+        /// not tried (the check is off, or the push lost the target).
+        grasp_after: Option<bool>,
         /// What GTI's reward reads.
         gti: GtiFacts,
     },
@@ -80,9 +85,18 @@ impl OutcomeFacts {
             Primitive::Push => OutcomeFacts::Push {
                 occlusion_before: m.occlusion_before,
                 occlusion_after: m.occlusion_after,
+                grasp_after: None,
                 gti: m.gti,
             },
         }
+    }
+
+    /// The same facts with a push's checked grasp (`grasp_after`); a grasp's are unchanged.
+    pub fn with_grasp_after(mut self, checked: Option<bool>) -> Self {
+        if let OutcomeFacts::Push { grasp_after, .. } = &mut self {
+            *grasp_after = checked;
+        }
+        self
     }
 
     /// GTI's facts of either primitive.

@@ -52,6 +52,14 @@ pub struct ActorConfig {
     /// grasp's target is its own reward, so these are exact labels; otherwise each also
     /// renders its next state. 0: off (the paper's one executed grasp per state); default 8.
     pub counterfactual_grasps: usize,
+    /// Counterfactual push labels: at each state this many pushes are also tried on clones
+    /// of the scene — half the policy's best pushes, the rest drawn from the pushes its
+    /// restrictions allow — each with its next state observed (a push's target has a future
+    /// term) and, under `method.push_reward_checked`, the policy's best grasp there tried on a
+    /// clone of that. Sent flagged `counterfactual` like the grasps. A push costs an
+    /// observation (the Q maps at its next state), so these are dearer than grasp labels.
+    /// 0: off (the paper's one executed action per state); default 0.
+    pub counterfactual_pushes: usize,
     /// GTI's augmented replay: an executed grasp that lifted another object instead of the
     /// target is also sent relabelled as a successful grasp of that object (its perceived
     /// mask in the state's planes, reward and terminal as a target grasp), flagged so that
@@ -90,6 +98,7 @@ impl Default for ActorConfig {
             teacher_share: 0.5,
             teacher_until: 4000,
             counterfactual_grasps: 8,
+            counterfactual_pushes: 0,
             relabel_other_grasps: false,
             metrics_addr: "127.0.0.1:0".into(),
         }
@@ -119,6 +128,9 @@ impl ActorConfig {
         }
         if a.counterfactual_grasps > 64 {
             v.fail("actor.counterfactual_grasps", "must be at most 64");
+        }
+        if a.counterfactual_pushes > 16 {
+            v.fail("actor.counterfactual_pushes", "must be at most 16");
         }
         if a.attempt_max_actions == 0 {
             v.fail("actor.attempt_max_actions", "must be at least 1");

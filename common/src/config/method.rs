@@ -32,6 +32,13 @@ pub struct MethodConfig {
     pub reward_grasp_inside_amodal: f32,
     /// Push reward when the next best grasp Q exceeds T_g. Paper: 1.
     pub reward_push_enables_grasp: f32,
+    /// What "the push enables a grasp" means for `reward_push_enables_grasp`. Off (the
+    /// paper's): the next best grasp Q exceeds T_g, the policy's own estimate. On: the actor
+    /// tries the policy's best grasp at the state after each push on a clone of that scene,
+    /// and the push earns the reward when that grasp lifted the target (a push it could not
+    /// check, e.g. in test-time learning, falls back to the Q rule). A push then earns 1 for
+    /// what the next grasp does, not for what the grasp head believes of it.
+    pub push_reward_checked: bool,
     /// Push reward when the occlusion ratio fell by at least `occlusion_drop`. Paper: 0.5.
     pub reward_push_reveals: f32,
     /// Occlusion drop that earns `reward_push_reveals`. Paper: 0.1.
@@ -212,6 +219,7 @@ impl Default for MethodConfig {
             reward_grasp_target: 1.0,
             reward_grasp_inside_amodal: 0.25,
             reward_push_enables_grasp: 1.0,
+            push_reward_checked: false,
             reward_push_reveals: 0.5,
             occlusion_drop: 0.1,
             boundary_strip_px: 10,
