@@ -622,10 +622,7 @@ fn try_on_clones(
         return Ok(Vec::new());
     }
     let t = Instant::now();
-    let seed = opg_common::seeds::mix(
-        opg_common::seeds::mix(config.run.seed ^ 0xc0f7, episodes.scene_id),
-        episodes.episode_id << 16 | episodes.step as u64,
-    );
+    let seed = clone_seed(config.run.seed ^ 0xc0f7, episodes);
     let grasps = crate::counterfactual::choose_grasps(
         k,
         &decision.state.amodal,
@@ -658,18 +655,7 @@ fn try_on_clones(
         } else {
             None
         };
-        // A cell the decision rules out (outside the mask) has no prediction: 0.
-        let q = Some(opg_policy::net::q_at(&decision.q, action)).filter(|q| q.is_finite());
-        let choice = Choice {
-            action,
-            q: q.unwrap_or(0.0),
-            explored: !(action == argmax.action && argmax.q.is_finite()),
-        };
-        let decided = Decided {
-            choice,
-            features: decided.features,
-            demonstration: None,
-        };
+        let decided = tried_as(action, decision, &argmax, decided.features);
         let acted = Acted {
             outcome,
             grasped_target,
@@ -688,6 +674,37 @@ fn try_on_clones(
     Ok(tried)
 }
 
+/// The seed that draws the labels tried on clones at the current state of `episodes`, from a
+/// stream of the run's seed (`salted`: one per kind of label), so a resumed run draws the same.
+fn clone_seed(salted: u64, episodes: &Episodes) -> u64 {
+    opg_common::seeds::mix(
+        opg_common::seeds::mix(salted, episodes.scene_id),
+        episodes.episode_id << 16 | episodes.step as u64,
+    )
+}
+
+/// How an `action` tried on a clone at `decision` is recorded: with the policy's Q at it (0
+/// where the decision's restrictions rule it out: no prediction there, and the wire refuses
+/// −∞), explored unless it is the policy's own best action of its head (`argmax`), the state's
+/// coordinator `features`, no teacher.
+fn tried_as(
+    action: Action,
+    decision: &Decision,
+    argmax: &opg_common::action::BestAction,
+    features: CoordinatorFeatures,
+) -> Decided {
+    let q = Some(opg_policy::net::q_at(&decision.q, action)).filter(|q| q.is_finite());
+    Decided {
+        choice: Choice {
+            action,
+            q: q.unwrap_or(0.0),
+            explored: !(action == argmax.action && argmax.q.is_finite()),
+        },
+        features,
+        demonstration: None,
+    }
+}
+
 /// `actor.counterfactual_pushes` pushes at `decision` ([`crate::counterfactual::choose_pushes`]),
 /// each on its own clone of the scene before the action, with what each did: its next state
 /// observed while the target is there (a push's target has a future term) and, under
@@ -703,10 +720,7 @@ fn try_pushes_on_clones(
         return Ok(Vec::new());
     }
     let t = Instant::now();
-    let seed = opg_common::seeds::mix(
-        opg_common::seeds::mix(senses.config.run.seed ^ 0x9a5e, episodes.scene_id),
-        episodes.episode_id << 16 | episodes.step as u64,
-    );
+    let seed = clone_seed(senses.config.run.seed ^ 0x9a5e, episodes);
     let pushes = crate::counterfactual::choose_pushes(k, &decision.q, decided.choice.action, seed);
     let argmax = opg_policy::net::best_action(&decision.q, Primitive::Push);
     let target = episodes.target;
@@ -722,17 +736,7 @@ fn try_pushes_on_clones(
             None
         };
         let grasp_after = check_grasp_after(senses, &clone, next.as_ref(), target)?;
-        let q = Some(opg_policy::net::q_at(&decision.q, action)).filter(|q| q.is_finite());
-        let choice = Choice {
-            action,
-            q: q.unwrap_or(0.0),
-            explored: !(action == argmax.action && argmax.q.is_finite()),
-        };
-        let decided = Decided {
-            choice,
-            features: decided.features,
-            demonstration: None,
-        };
+        let decided = tried_as(action, decision, &argmax, decided.features);
         senses.metrics.counterfactual_pushes.inc();
         tried.push((
             decided,
