@@ -556,9 +556,9 @@ fn decide<'a>(
 }
 
 /// The transitions of one action, the executed one first, then its labels: the grasps and
-/// pushes tried on clones (`actor.counterfactual_grasps`, `actor.counterfactual_pushes`) and, when the grasp lifted another object than
-/// the target, GTI's relabelled copy (`actor.relabel_other_grasps`; `before_grasp` is the
-/// scene before it).
+/// pushes tried on clones (`actor.counterfactual_grasps`, `actor.counterfactual_pushes`) and,
+/// when the grasp lifted another object than the target, GTI's relabelled copy
+/// (`actor.relabel_other_grasps`; `before_grasp` is the scene before it).
 fn transitions_of(
     senses: &Senses<'_>,
     (actor_id, episodes): (u32, &Episodes),
