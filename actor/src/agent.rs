@@ -263,11 +263,17 @@ struct Decided {
     demonstration: Option<Teacher>,
 }
 
+/// Actions tried on clones of a state, each with what it did there: labelled transitions.
+type TriedOnClones = Vec<(Decided, Acted)>;
+
 /// What the primitive did, and the next state when the target is still there.
 struct Acted {
     outcome: Outcome,
     grasped_target: bool,
     next: Option<Decision>,
+    /// For a push, under `method.push_reward_relative`: whether the policy's best grasp at the
+    /// state before it, tried on a clone, lifted the target ([`check_grasp_before`]).
+    grasp_before: Option<bool>,
     /// After a push, under `method.push_reward_checked`: whether the policy's best grasp at
     /// `next`, tried on a clone, lifted the target ([`check_grasp_after`]).
     grasp_after: Option<bool>,
@@ -392,15 +398,12 @@ pub fn run(
             (&mut teaching, &mut memory),
             &decision,
         )?;
-        let mut tried = try_on_clones(&senses, &episodes, &decided, &decision)?;
-        tried.extend(try_pushes_on_clones(
-            &senses, &episodes, &decided, &decision,
-        )?);
+        let (tried, grasp_before) = try_at_state(&senses, &episodes, &decided, &decision)?;
         // GTI's augmented replay needs the scene as it was before a grasp.
         let before_grasp = (config.actor.relabel_other_grasps
             && decided.choice.action.primitive == Primitive::Grasp)
             .then(|| episodes.sim.clone());
-        let acted = act(&senses, &mut episodes, &decided, &decision)?;
+        let acted = act(&senses, &mut episodes, (&decided, &decision), grasp_before)?;
         let decided_under = (&learner.control, learner.version);
         let step = (&decided, &decision, &acted);
         let sent = transitions_of(
@@ -615,7 +618,7 @@ fn try_on_clones(
     episodes: &Episodes,
     decided: &Decided,
     decision: &Decision,
-) -> anyhow::Result<Vec<(Decided, Acted)>> {
+) -> anyhow::Result<TriedOnClones> {
     let config = senses.config;
     let k = config.actor.counterfactual_grasps;
     if k == 0 {
@@ -660,6 +663,7 @@ fn try_on_clones(
             outcome,
             grasped_target,
             next,
+            grasp_before: None,
             grasp_after: None,
         };
         let result = if grasped_target { "target" } else { "miss" };
@@ -705,16 +709,34 @@ fn tried_as(
     }
 }
 
-/// `actor.counterfactual_pushes` pushes at `decision` ([`crate::counterfactual::choose_pushes`]),
-/// each on its own clone of the scene before the action, with what each did: its next state
-/// observed while the target is there (a push's target has a future term) and, under
-/// `method.push_reward_checked`, the policy's best grasp there tried on a clone of that.
-fn try_pushes_on_clones(
+/// Everything tried on clones of the scene at `decision` before the action: the counterfactual
+/// grasps and pushes, and the relative push rule's check of the state, which the executed push
+/// carries too.
+fn try_at_state(
     senses: &Senses<'_>,
     episodes: &Episodes,
     decided: &Decided,
     decision: &Decision,
-) -> anyhow::Result<Vec<(Decided, Acted)>> {
+) -> anyhow::Result<(TriedOnClones, Option<bool>)> {
+    let mut tried = try_on_clones(senses, episodes, decided, decision)?;
+    // One check of the state serves the executed push and every counterfactual one.
+    let grasp_before = check_grasp_before(senses, episodes, decided, decision)?;
+    let pushes = try_pushes_on_clones(senses, episodes, (decided, decision), grasp_before)?;
+    tried.extend(pushes);
+    Ok((tried, grasp_before))
+}
+
+/// `actor.counterfactual_pushes` pushes at `decision` ([`crate::counterfactual::choose_pushes`]),
+/// each on its own clone of the scene before the action, with what each did: its next state
+/// observed while the target is there (a push's target has a future term) and, under
+/// `method.push_reward_checked`, the policy's best grasp there tried on a clone of that
+/// (`grasp_before`: the same check at `decision`, [`check_grasp_before`]).
+fn try_pushes_on_clones(
+    senses: &Senses<'_>,
+    episodes: &Episodes,
+    (decided, decision): (&Decided, &Decision),
+    grasp_before: Option<bool>,
+) -> anyhow::Result<TriedOnClones> {
     let k = senses.config.actor.counterfactual_pushes;
     if k == 0 {
         return Ok(Vec::new());
@@ -744,6 +766,7 @@ fn try_pushes_on_clones(
                 outcome,
                 grasped_target: false,
                 next,
+                grasp_before,
                 grasp_after,
             },
         ));
@@ -753,6 +776,24 @@ fn try_pushes_on_clones(
         .seconds("counterfactual_push")
         .inc_by(t.elapsed().as_secs_f64());
     Ok(tried)
+}
+
+/// Under `method.push_reward_relative`, whether the policy's best grasp at `decision` lifts the
+/// target when tried on a clone of the scene, for a state where a push is executed or tried
+/// (`actor.counterfactual_pushes`); `None` where no push needs it.
+fn check_grasp_before(
+    senses: &Senses<'_>,
+    episodes: &Episodes,
+    decided: &Decided,
+    decision: &Decision,
+) -> anyhow::Result<Option<bool>> {
+    let (config, m) = (senses.config, &senses.config.method);
+    let pushes = decided.choice.action.primitive == Primitive::Push
+        || config.actor.counterfactual_pushes > 0;
+    if !(m.push_reward_checked && m.push_reward_relative && pushes) {
+        return Ok(None);
+    }
+    best_grasp_lifts(senses, &episodes.sim, decision, episodes.target).map(Some)
 }
 
 /// Under `method.push_reward_checked`, whether the policy's best grasp at `next` (the state
@@ -767,11 +808,22 @@ fn check_grasp_after(
     let Some(next) = next.filter(|_| senses.config.method.push_reward_checked) else {
         return Ok(None);
     };
+    best_grasp_lifts(senses, after, next, target).map(Some)
+}
+
+/// Whether the policy's best grasp at `state` (observed on `scene`) lifts `target` when tried
+/// on a clone of `scene`: a push check (`opg_actor_push_checks_total`).
+fn best_grasp_lifts(
+    senses: &Senses<'_>,
+    scene: &opg_sim::Simulator,
+    state: &Decision,
+    target: usize,
+) -> anyhow::Result<bool> {
     let t = Instant::now();
-    let grasp = opg_policy::net::best_action(&next.q, Primitive::Grasp).action;
-    let outcome = after
+    let grasp = opg_policy::net::best_action(&state.q, Primitive::Grasp).action;
+    let outcome = scene
         .clone()
-        .execute_and_discard(grasp, &next.obs.heightmap)
+        .execute_and_discard(grasp, &state.obs.heightmap)
         .context("the grasp that checks a push")?;
     let lifted = outcome.grasped == Some(target);
     let result = if lifted { "target" } else { "miss" };
@@ -784,16 +836,17 @@ fn check_grasp_after(
         .metrics
         .seconds("push_check")
         .inc_by(t.elapsed().as_secs_f64());
-    Ok(Some(lifted))
+    Ok(lifted)
 }
 
 /// Executes the decided primitive and observes the next state while the target is there
-/// (after a push, checking the grasp it enables: `method.push_reward_checked`).
+/// (after a push, checking the grasp it enables: `method.push_reward_checked`; `grasp_before`
+/// is the check at `decision`, [`check_grasp_before`]).
 fn act(
     senses: &Senses<'_>,
     episodes: &mut Episodes,
-    decided: &Decided,
-    decision: &Decision,
+    (decided, decision): (&Decided, &Decision),
+    grasp_before: Option<bool>,
 ) -> anyhow::Result<Acted> {
     let target = episodes.target;
     let t = Instant::now();
@@ -812,14 +865,18 @@ fn act(
     } else {
         None
     };
-    let grasp_after = match decided.choice.action.primitive {
-        Primitive::Push => check_grasp_after(senses, &episodes.sim, next.as_ref(), target)?,
-        Primitive::Grasp => None,
+    let (grasp_before, grasp_after) = match decided.choice.action.primitive {
+        Primitive::Push => (
+            grasp_before,
+            check_grasp_after(senses, &episodes.sim, next.as_ref(), target)?,
+        ),
+        Primitive::Grasp => (None, None),
     };
     Ok(Acted {
         outcome,
         grasped_target,
         next,
+        grasp_before,
         grasp_after,
     })
 }
@@ -852,7 +909,7 @@ fn record(
             next.map(|d| (&d.truth, d.obs.heightmap.height.as_slice())),
         ),
     )
-    .with_grasp_after(acted.grasp_after);
+    .with_grasp_checks(acted.grasp_before, acted.grasp_after);
     // No future term once the target is gone: grasped (the paper's case) or lost.
     let terminal = next.is_none();
     let meta = TransitionMeta {
@@ -1130,6 +1187,7 @@ mod tests {
         let mut config = Config::default();
         config.actor.counterfactual_pushes = 3;
         config.method.push_reward_checked = true;
+        config.method.push_reward_relative = true;
         let kit = Kit::new(&config);
         let senses = kit.senses(&config);
         let mut episodes = Episodes::new(&config, 0, &control(), &kit.perception).unwrap();
@@ -1147,7 +1205,16 @@ mod tests {
             features: features_at(&config, &decision, 0.0),
             demonstration: None,
         };
-        let tried = try_pushes_on_clones(&senses, &episodes, &decided, &decision).unwrap();
+        // The relative rule's check: the policy's best grasp at the state before, on a clone.
+        let before_check = check_grasp_before(&senses, &episodes, &decided, &decision).unwrap();
+        let grasp = opg_policy::net::best_action(&decision.q, Primitive::Grasp).action;
+        let outcome = episodes
+            .sim
+            .clone()
+            .execute_and_discard(grasp, &decision.obs.heightmap);
+        assert_eq!(before_check, Some(outcome.unwrap().grasped == Some(target)));
+        let tried = try_pushes_on_clones(&senses, &episodes, (&decided, &decision), before_check);
+        let tried = tried.unwrap();
         assert_eq!(tried.len(), 3);
         assert_eq!(
             poses(&episodes.sim),
@@ -1178,27 +1245,35 @@ mod tests {
             }
         }
         assert!(checked > 0, "a first push keeps its target in the scene");
-        // The executed push is checked too; each transition carries its check.
-        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        // The executed push is checked too; each transition carries both checks.
+        let acted = act(&senses, &mut episodes, (&decided, &decision), before_check).unwrap();
         assert_eq!(acted.grasp_after.is_some(), acted.next.is_some());
         let executed_push = std::iter::once((&decided, &acted));
         for (d, a) in tried.iter().map(|(d, a)| (d, a)).chain(executed_push) {
+            assert_eq!(a.grasp_before, before_check);
             let t = record(&config, 0, &episodes, (&control(), 0), d, &decision, a);
             assert!(matches!(
                 t.meta.outcome,
-                OutcomeFacts::Push { grasp_after, .. } if grasp_after == a.grasp_after
+                OutcomeFacts::Push { grasp_before, grasp_after, .. }
+                    if grasp_before == before_check && grasp_after == a.grasp_after
             ));
             assert_eq!(t.meta.has_next_state, a.next.is_some());
         }
         let pushes = kit.metrics.push_checks.with_label_values(&["target"]).get()
             + kit.metrics.push_checks.with_label_values(&["miss"]).get();
-        assert_eq!(pushes, checked + acted.next.is_some() as u64);
-        // Without the key nothing is checked.
+        assert_eq!(pushes, 1 + checked + acted.next.is_some() as u64);
+        // The absolute rule checks no state before; without the key nothing is checked.
+        config.method.push_reward_relative = false;
+        let senses = kit.senses(&config);
+        assert_eq!(
+            check_grasp_before(&senses, &episodes, &decided, &decision).unwrap(),
+            None
+        );
         config.method.push_reward_checked = false;
         let senses = kit.senses(&config);
         let decision = observe(&episodes.sim, target, &senses).unwrap();
-        let tried = try_pushes_on_clones(&senses, &episodes, &decided, &decision).unwrap();
-        assert!(tried.iter().all(|(_, a)| a.grasp_after.is_none()));
+        let tried = try_pushes_on_clones(&senses, &episodes, (&decided, &decision), None);
+        assert!(tried.unwrap().iter().all(|(_, a)| a.grasp_after.is_none()));
     }
 
     #[test]
@@ -1267,7 +1342,7 @@ mod tests {
             features: features_at(&config, &decision, 0.0),
             demonstration: Some(Teacher::Planner),
         };
-        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        let acted = act(&senses, &mut episodes, (&decided, &decision), None).unwrap();
         let t = record(
             &config,
             0,
@@ -1298,7 +1373,7 @@ mod tests {
             features: features_at(&config, &decision, best.q),
             demonstration: None,
         };
-        let acted = act(&senses, &mut episodes, &decided, &decision).unwrap();
+        let acted = act(&senses, &mut episodes, (&decided, &decision), None).unwrap();
         let t = record(
             &config,
             0,

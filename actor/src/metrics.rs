@@ -36,7 +36,8 @@ pub struct ActorMetrics {
     /// Counterfactual pushes tried on clones (`actor.counterfactual_pushes`).
     pub counterfactual_pushes: IntCounter,
     /// Grasps that checked what a push enabled (`method.push_reward_checked`: the policy's best
-    /// grasp after an executed or counterfactual push, on a clone), by result: target or miss.
+    /// grasp after an executed or counterfactual push, and under `push_reward_relative` before
+    /// it, on a clone), by result: target or miss.
     pub push_checks: IntCounterVec,
     /// Success rate over the last [`SUCCESS_WINDOW`] attempts.
     pub success_rate: Gauge,
@@ -109,7 +110,7 @@ impl ActorMetrics {
             &registry,
             (
                 "opg_actor_push_checks_total",
-                "Grasps tried on a clone after a push to check what it enabled, by result",
+                "Grasps tried on a clone around a push to check what it enabled, by result",
             ),
             "result",
             &["target", "miss"],

@@ -15,8 +15,8 @@ use crate::transition::OutcomeFacts;
 /// - Grasp: `reward_grasp_target` if the target was grasped, else `reward_grasp_inside_amodal`
 ///   if the grasp point lay inside its amodal mask, else 0.
 /// - Push: `reward_push_enables_grasp` if the next best grasp Q exceeds T_g (with
-///   `push_reward_checked`, if the policy's best grasp after the push lifted the target, where
-///   the actor checked it), else `reward_push_reveals` if the occlusion ratio fell by at least
+///   `push_reward_checked`, if the checks the actor made say the push enabled a grasp:
+///   [`checked_enables`]), else `reward_push_reveals` if the occlusion ratio fell by at least
 ///   `occlusion_drop`, else 0.
 ///
 /// GTI's (`gti`, [`gti_reward`]).
@@ -34,17 +34,36 @@ pub fn reward(facts: &OutcomeFacts, next_best_grasp_q: f32, t_g: f32, m: &Method
             ..
         } => m.reward_grasp_inside_amodal,
         OutcomeFacts::Grasp { .. } => 0.0,
-        OutcomeFacts::Push {
-            grasp_after: Some(lifted),
-            ..
-        } if m.push_reward_checked && lifted => m.reward_push_enables_grasp,
-        OutcomeFacts::Push {
-            grasp_after: Some(_),
-            ..
-        } if m.push_reward_checked => reveals(facts, m),
-        OutcomeFacts::Push { .. } if next_best_grasp_q > t_g => m.reward_push_enables_grasp,
-        OutcomeFacts::Push { .. } => reveals(facts, m),
+        OutcomeFacts::Push { .. } => match checked_enables(facts, m) {
+            Some(true) => m.reward_push_enables_grasp,
+            Some(false) => reveals(facts, m),
+            None if next_best_grasp_q > t_g => m.reward_push_enables_grasp,
+            None => reveals(facts, m),
+        },
     }
+}
+
+/// Under `method.push_reward_checked`, whether a push enabled a grasp by the grasps the actor
+/// tried on clones: the policy's best grasp after it lifted the target and, under
+/// `push_reward_relative`, the one before it did not. `None` where the rule is off or a check
+/// it reads was not made (test-time learning, a lost target): the Q rule decides.
+fn checked_enables(facts: &OutcomeFacts, m: &MethodConfig) -> Option<bool> {
+    let OutcomeFacts::Push {
+        grasp_before,
+        grasp_after,
+        ..
+    } = *facts
+    else {
+        return None;
+    };
+    if !m.push_reward_checked {
+        return None;
+    }
+    let after = grasp_after?;
+    if !m.push_reward_relative {
+        return Some(after);
+    }
+    Some(after && !grasp_before?)
 }
 
 /// A push's reward below "enables a grasp": `reward_push_reveals` if the occlusion ratio fell
@@ -204,6 +223,7 @@ mod tests {
         let p = |before, after| OutcomeFacts::Push {
             occlusion_before: before,
             occlusion_after: after,
+            grasp_before: None,
             grasp_after: None,
             gti: GtiFacts::default(),
         };
@@ -225,10 +245,11 @@ mod tests {
             OutcomeFacts::Push {
                 occlusion_before: before,
                 occlusion_after: after,
+                grasp_before: None,
                 grasp_after: None,
                 gti: GtiFacts::default(),
             }
-            .with_grasp_after(lifted)
+            .with_grasp_checks(None, lifted)
         };
         let checked = MethodConfig {
             push_reward_checked: true,
@@ -251,7 +272,62 @@ mod tests {
             inside_amodal: false,
             gti: GtiFacts::default(),
         };
-        assert_eq!(g.with_grasp_after(Some(true)), g);
+        assert_eq!(g.with_grasp_checks(Some(false), Some(true)), g);
+    }
+
+    #[test]
+    fn a_relative_check_rewards_only_a_push_that_turned_a_miss_into_a_lift() {
+        let p = |after_occlusion, before, after| {
+            OutcomeFacts::Push {
+                occlusion_before: 0.5,
+                occlusion_after: after_occlusion,
+                grasp_before: None,
+                grasp_after: None,
+                gti: GtiFacts::default(),
+            }
+            .with_grasp_checks(before, after)
+        };
+        let relative = MethodConfig {
+            push_reward_checked: true,
+            push_reward_relative: true,
+            ..m()
+        };
+        // Missed before, lifted after: the push enabled it, whatever the Q said.
+        assert_eq!(
+            reward(&p(0.5, Some(false), Some(true)), 0.1, 0.6, &relative),
+            1.0
+        );
+        // Lifted before too: the push added nothing; only a reveal earns.
+        assert_eq!(
+            reward(&p(0.5, Some(true), Some(true)), 0.9, 0.6, &relative),
+            0.0
+        );
+        assert_eq!(
+            reward(&p(0.3, Some(true), Some(true)), 0.9, 0.6, &relative),
+            0.5
+        );
+        // Missed after: nothing enabled.
+        assert_eq!(
+            reward(&p(0.5, Some(false), Some(false)), 0.9, 0.6, &relative),
+            0.0
+        );
+        assert_eq!(
+            reward(&p(0.5, Some(true), Some(false)), 0.9, 0.6, &relative),
+            0.0
+        );
+        // A missing check falls back to the Q rule.
+        assert_eq!(reward(&p(0.5, None, Some(true)), 0.9, 0.6, &relative), 1.0);
+        assert_eq!(reward(&p(0.5, None, Some(true)), 0.1, 0.6, &relative), 0.0);
+        assert_eq!(reward(&p(0.5, Some(false), None), 0.1, 0.6, &relative), 0.0);
+        // The absolute check ignores the grasp before.
+        let absolute = MethodConfig {
+            push_reward_relative: false,
+            ..relative.clone()
+        };
+        assert_eq!(
+            reward(&p(0.5, Some(true), Some(true)), 0.1, 0.6, &absolute),
+            1.0
+        );
     }
 
     #[test]
@@ -330,6 +406,7 @@ mod tests {
             OutcomeFacts::Push {
                 occlusion_before: 0.9,
                 occlusion_after: 0.1,
+                grasp_before: None,
                 grasp_after: None,
                 gti,
             }

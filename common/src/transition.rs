@@ -41,13 +41,18 @@ pub enum OutcomeFacts {
         gti: GtiFacts,
     },
     /// A push: reward 1 if the next best grasp Q exceeds `T_g` (or, with
-    /// `method.push_reward_checked`, if the policy's best grasp after it lifted the target),
-    /// else 0.5 if the occlusion ratio fell by at least 0.1, else 0 (OPG's).
+    /// `method.push_reward_checked`, if the policy's best grasp after it lifted the target and,
+    /// `push_reward_relative`, the one before it did not), else 0.5 if the occlusion ratio
+    /// fell by at least 0.1, else 0 (OPG's).
     Push {
         /// Target occlusion ratio before the push.
         occlusion_before: f32,
         /// Target occlusion ratio after it.
         occlusion_after: f32,
+        /// Whether the policy's best grasp at the state before the push, tried on a clone of
+        /// that scene, lifted the target (`method.push_reward_relative`); `None` where it was
+        /// not tried.
+        grasp_before: Option<bool>,
         /// Whether the policy's best grasp at the state after the push, tried on a clone of
         /// that scene, lifted the target (`method.push_reward_checked`); `None` where it was
         /// not tried (the check is off, or the push lost the target).
@@ -85,16 +90,24 @@ impl OutcomeFacts {
             Primitive::Push => OutcomeFacts::Push {
                 occlusion_before: m.occlusion_before,
                 occlusion_after: m.occlusion_after,
+                grasp_before: None,
                 grasp_after: None,
                 gti: m.gti,
             },
         }
     }
 
-    /// The same facts with a push's checked grasp (`grasp_after`); a grasp's are unchanged.
-    pub fn with_grasp_after(mut self, checked: Option<bool>) -> Self {
-        if let OutcomeFacts::Push { grasp_after, .. } = &mut self {
-            *grasp_after = checked;
+    /// The same facts with a push's checked grasps, at the state before it and after it; a
+    /// grasp's are unchanged.
+    pub fn with_grasp_checks(mut self, before: Option<bool>, after: Option<bool>) -> Self {
+        if let OutcomeFacts::Push {
+            grasp_before,
+            grasp_after,
+            ..
+        } = &mut self
+        {
+            *grasp_before = before;
+            *grasp_after = after;
         }
         self
     }

@@ -27,7 +27,7 @@ use opg_common::transition::{
 /// First bytes of every message.
 pub const MAGIC: [u8; 4] = *b"OPGW";
 /// Version of the layout and of the metadata schema. Bump on any change to either.
-pub const WIRE_VERSION: u16 = 8;
+pub const WIRE_VERSION: u16 = 9;
 /// Size of the fixed header, bytes.
 pub const HEADER_LEN: usize = 24;
 /// Largest metadata accepted, bytes (real metadata is about 100 bytes).
@@ -422,6 +422,7 @@ pub mod fixtures {
                 OutcomeFacts::Push {
                     occlusion_before: 0.6,
                     occlusion_after: 0.4,
+                    grasp_before: (seed % 6 == 0).then_some(seed % 12 == 0),
                     grasp_after: (seed % 4 == 0).then_some(seed % 8 == 0),
                     gti: GtiFacts {
                         cells_on_target: (seed % 13) as u32,

@@ -39,6 +39,12 @@ pub struct MethodConfig {
     /// check, e.g. in test-time learning, falls back to the Q rule). A push then earns 1 for
     /// what the next grasp does, not for what the grasp head believes of it.
     pub push_reward_checked: bool,
+    /// With `push_reward_checked`, the check is relative: the push earns
+    /// `reward_push_enables_grasp` only if the policy's best grasp at the state *before* it,
+    /// tried on a clone too, did not lift the target. The absolute check rewards a push beside
+    /// a target that was graspable already (`models/recipe-cfpush-90m-v1`: pushes that moved
+    /// nothing rose from 1–2 % to 12–17 % of the random-30-hard actions). Off: absolute.
+    pub push_reward_relative: bool,
     /// Push reward when the occlusion ratio fell by at least `occlusion_drop`. Paper: 0.5.
     pub reward_push_reveals: f32,
     /// Occlusion drop that earns `reward_push_reveals`. Paper: 0.1.
@@ -220,6 +226,7 @@ impl Default for MethodConfig {
             reward_grasp_inside_amodal: 0.25,
             reward_push_enables_grasp: 1.0,
             push_reward_checked: false,
+            push_reward_relative: false,
             reward_push_reveals: 0.5,
             occlusion_drop: 0.1,
             boundary_strip_px: 10,
@@ -266,6 +273,12 @@ impl MethodConfig {
             v.fail(
                 "method.amodal_checkpoint",
                 "must name an opg-amodal checkpoint when method.amodal = \"learned\"",
+            );
+        }
+        if m.push_reward_relative && !m.push_reward_checked {
+            v.fail(
+                "method.push_reward_relative",
+                "needs method.push_reward_checked = true (it says how the check is read)",
             );
         }
         for (name, value) in [

@@ -477,6 +477,15 @@ mod tests {
         let text = "[method]\namodal = \"learned\"\namodal_checkpoint = \"a.safetensors\"\n";
         let c = Config::from_toml_str(text, "m.toml").unwrap();
         assert_eq!(c.method.amodal, AmodalMode::Learned);
+        let text = "[method]\npush_reward_relative = true\n";
+        let err = Config::from_toml_str(text, "m.toml").unwrap_err();
+        assert!(
+            err.to_string().contains("method.push_reward_relative"),
+            "{err}"
+        );
+        let text = "[method]\npush_reward_checked = true\npush_reward_relative = true\n";
+        let c = Config::from_toml_str(text, "m.toml").unwrap();
+        assert!(c.method.push_reward_relative);
     }
 
     #[test]
